@@ -1,0 +1,130 @@
+import pytest
+import torch
+
+from torchfuzzy import NNC, NNC_MODES, NotFittedError
+from torchfuzzy.reference import nnc_fit_reference, nnc_predict_reference
+
+
+def _data(n, d=3, o=2, seed=0, dtype=torch.float64):
+    g = torch.Generator().manual_seed(seed)
+    x = torch.rand(n, d, generator=g, dtype=dtype) * 2 - 1
+    y = torch.randn(n, o, generator=g, dtype=dtype)
+    return x, y
+
+
+@pytest.mark.parametrize("mode", list(NNC_MODES))
+@pytest.mark.parametrize("chunk_size", [1, 37, 4096])
+def test_fit_matches_per_sample_reference(mode, chunk_size):
+    x, y = _data(1500, seed=1)
+    nnc = NNC(3, 2, radius=0.35, sigma=0.4, mode=mode, bias=0.05, chunk_size=chunk_size,
+              dtype=torch.float64).fit(x, y)
+    centers, values, counts = nnc_fit_reference(x, y, 0.35, mode)
+    assert nnc.n_nodes == centers.shape[0] > 50
+    torch.testing.assert_close(nnc.centers, centers, rtol=0, atol=0)
+    torch.testing.assert_close(nnc.counts, counts, rtol=0, atol=0)
+    torch.testing.assert_close(nnc.values, values, rtol=1e-6, atol=1e-6)
+    xt, _ = _data(64, seed=2)
+    expected = nnc_predict_reference(xt, centers, values, counts, nnc.sigmas, mode, 0.05)
+    torch.testing.assert_close(nnc(xt), expected, rtol=1e-6, atol=1e-6)
+
+
+def test_partial_fit_continues_in_order_and_skips_fixed_nodes():
+    x, y = _data(900, seed=4)
+    nnc = NNC(3, 2, radius=0.3, sigma=0.3, dtype=torch.float64)
+    nnc.partial_fit(x[:300], y[:300])
+    nnc.add_nodes(x[300:310] + 0.01, torch.zeros(10, 2, dtype=torch.float64), sigma=0.1)
+    nnc.partial_fit(x[300:], y[300:])
+    c0, v0, n0 = nnc_fit_reference(x[:300], y[:300], 0.3)
+    # continue the reference from the same state, fixed nodes included but not learning
+    centers = list(c0) + list(x[300:310] + 0.01)
+    sums = list(v0 * n0[:, None]) + [torch.zeros(2, dtype=torch.float64)] * 10
+    counts = n0.tolist() + [1.0] * 10
+    learning = [True] * len(c0) + [False] * 10
+    centers, values, counts = nnc_fit_reference(x[300:], y[300:], 0.3, "mean", centers, sums, counts, learning)
+    torch.testing.assert_close(nnc.centers, centers, rtol=0, atol=0)
+    torch.testing.assert_close(nnc.counts, counts, rtol=0, atol=0)
+    torch.testing.assert_close(nnc.values, values, rtol=1e-9, atol=1e-9)
+    assert nnc.fixed.sum() == 10
+    assert (nnc.values[nnc.fixed] == 0).all()
+    assert torch.allclose(nnc.sigmas[nnc.fixed], torch.tensor(0.1, dtype=torch.float64))
+
+
+def test_order_dependence_is_the_thesis_rule():
+    # 0 makes a node; 0.6 is farther than the radius, so it makes another; 0.35 joins the
+    # nearer one (0.6).  In the order 0, 0.35, 0.6 the sample 0.35 joins node 0 instead.
+    x = torch.tensor([[0.0], [0.6], [0.35]])
+    y = torch.tensor([[1.0], [3.0], [5.0]])
+    nnc = NNC(1, 1, radius=0.5, sigma=0.3).fit(x, y)
+    assert nnc.centers.flatten().tolist() == pytest.approx([0.0, 0.6])
+    assert nnc.values.flatten().tolist() == pytest.approx([1.0, 4.0])
+    assert nnc.counts.tolist() == [1.0, 2.0]
+    swapped = NNC(1, 1, radius=0.5, sigma=0.3).fit(x[[0, 2, 1]], y[[0, 2, 1]])
+    assert swapped.centers.flatten().tolist() == pytest.approx([0.0, 0.6])
+    assert swapped.values.flatten().tolist() == pytest.approx([3.0, 3.0])
+    assert swapped.counts.tolist() == [2.0, 1.0]
+
+
+def test_modes_differ_as_described():
+    x = torch.tensor([[0.0], [0.1], [0.2]])
+    y = torch.tensor([[2.0], [8.0], [5.0]])
+    got = {m: NNC(1, 1, radius=1.0, sigma=1.0, mode=m).fit(x, y).values.item() for m in NNC_MODES}
+    assert got == pytest.approx({"mean": 5.0, "first": 2.0, "wta": 5.0, "max": 8.0})
+
+
+def test_biased_activation_falls_to_zero_far_away_and_never_nans():
+    x, y = _data(300, seed=5)
+    y = y.abs() + 1
+    plain = NNC(3, 2, radius=0.3, sigma=0.2).fit(x.float(), y.float())
+    biased = NNC(3, 2, radius=0.3, sigma=0.2, bias=0.01).fit(x.float(), y.float())
+    far = torch.full((2, 3), 50.0)
+    assert torch.isfinite(plain(far)).all() and (plain(far) > 0.5).all()  # nearest node's value
+    torch.testing.assert_close(biased(far), torch.zeros(2, 2))
+    far.requires_grad_(True)
+    biased(far).sum().backward()
+    assert torch.isfinite(far.grad).all()
+
+
+def test_wta_uses_the_winner_only():
+    x = torch.tensor([[0.0], [1.0]])
+    y = torch.tensor([[0.0], [10.0]])
+    nnc = NNC(1, 1, radius=0.5, sigma=2.0, mode="wta").fit(x, y)
+    assert nnc(torch.tensor([[0.4]])).item() == 0.0
+    assert nnc(torch.tensor([[0.6]])).item() == 10.0
+
+
+def test_gradient_is_finite_at_a_node_centre():
+    x, y = _data(50, seed=6)
+    nnc = NNC(3, 2, radius=0.3, sigma=0.3, dtype=torch.float64).fit(x, y)
+    at = nnc.centers[:3].clone().requires_grad_(True)
+    nnc(at).sum().backward()
+    assert torch.isfinite(at.grad).all()
+
+
+def test_large_inference_is_chunked_and_equal():
+    x, y = _data(3000, seed=7, dtype=torch.float32)
+    nnc = NNC(3, 2, radius=0.2, sigma=0.3).fit(x, y)
+    probe = torch.rand(40000, 3) * 2 - 1
+    full = nnc(probe)
+    torch.testing.assert_close(full[:500], nnc(probe[:500]))
+
+
+def test_errors():
+    nnc = NNC(3, 1, radius=0.3, sigma=0.3)
+    with pytest.raises(NotFittedError, match="no nodes yet"):
+        nnc(torch.zeros(2, 3))
+    with pytest.raises(ValueError, match=r"last dimension 3 \(in_features\), got shape \(5, 4\)"):
+        nnc.fit(torch.zeros(5, 4), torch.zeros(5, 1))
+    with pytest.raises(ValueError, match="y must have leading shape"):
+        nnc.fit(torch.zeros(5, 3), torch.zeros(4, 1))
+    with pytest.raises(ValueError, match="x contains NaN or Inf"):
+        nnc.fit(torch.tensor([[0.0, float("nan"), 0.0]]), torch.zeros(1, 1))
+    with pytest.raises(TypeError, match="floating-point"):
+        nnc.fit(torch.zeros(5, 3, dtype=torch.long), torch.zeros(5, 1))
+    with pytest.raises(TypeError, match="dtype torch.float64 but the module is torch.float32"):
+        nnc.fit(torch.zeros(5, 3, dtype=torch.float64), torch.zeros(5, 1, dtype=torch.float64))
+    with pytest.raises(ValueError, match="unknown NNC mode 'avg'; valid: 'mean', 'first'"):
+        NNC(3, 1, radius=0.3, sigma=0.3, mode="avg")
+    with pytest.raises(ValueError, match="radius must be finite and > 0"):
+        NNC(3, 1, radius=0.0, sigma=0.3)
+    with pytest.raises(ValueError, match="sigma must be finite and > 0"):
+        nnc.fit(torch.zeros(5, 3), torch.zeros(5, 1)).add_nodes(torch.zeros(1, 3), torch.zeros(1, 1), sigma=-1)

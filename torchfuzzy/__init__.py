@@ -1,0 +1,34 @@
+"""torchfuzzy: differentiable neuro-fuzzy modules for PyTorch.
+
+Every model is a :class:`Function` (an ``nn.Module`` mapping ``(*, in_features)`` to
+``(*, out_features)``); interpretable ones print their rules with ``rules_text()`` and
+:func:`from_rules_text` rebuilds them.
+"""
+
+from torchfuzzy import clustering, membership
+from torchfuzzy._validation import NotFittedError
+from torchfuzzy.ffn import GaussianFFN
+from torchfuzzy.function import Function
+from torchfuzzy.mlp import MLP
+from torchfuzzy.nnc import NNC, NNC_MODES
+from torchfuzzy.rbf import RBF
+from torchfuzzy.rules import Antecedent, Rule, RuleSyntaxError, from_rules_text
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "Antecedent",
+    "Function",
+    "GaussianFFN",
+    "MLP",
+    "NNC",
+    "NNC_MODES",
+    "NotFittedError",
+    "RBF",
+    "Rule",
+    "RuleSyntaxError",
+    "__version__",
+    "clustering",
+    "from_rules_text",
+    "membership",
+]

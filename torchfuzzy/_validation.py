@@ -1,0 +1,116 @@
+"""Shared input checks: every public entry point validates through these helpers so that
+bad input gets one consistent, actionable error (argument, expected, actual)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import torch
+from torch import Tensor
+
+
+class NotFittedError(ValueError):
+    """Raised when a module that learns its structure in ``fit`` is used before ``fit``."""
+
+
+def check_size(value: Any, name: str, minimum: int = 1) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise TypeError(f"{name} must be an int, got {type(value).__name__}")
+    if value < minimum:
+        raise ValueError(f"{name} must be >= {minimum}, got {value}")
+    return value
+
+
+def check_positive(value: Any, name: str, allow_zero: bool = False) -> float:
+    if isinstance(value, Tensor) and value.numel() == 1:
+        value = value.item()
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise TypeError(f"{name} must be a number, got {type(value).__name__}")
+    value = float(value)
+    ok = value >= 0 if allow_zero else value > 0
+    if not ok or not math.isfinite(value):
+        bound = ">= 0" if allow_zero else "> 0"
+        raise ValueError(f"{name} must be finite and {bound}, got {value}")
+    return value
+
+
+def choose(value: str, registry: Mapping[str, Any], name: str) -> Any:
+    """Look a string option up in its registry, listing the valid names when it is unknown."""
+    if not isinstance(value, str) or value not in registry:
+        valid = ", ".join(repr(k) for k in registry)
+        raise ValueError(f"unknown {name} {value!r}; valid: {valid}")
+    return registry[value]
+
+
+def check_tensor(x: Any, name: str) -> Tensor:
+    if not isinstance(x, Tensor):
+        raise TypeError(f"{name} must be a torch.Tensor, got {type(x).__name__}")
+    return x
+
+
+def check_input(
+    x: Any,
+    features: int,
+    name: str = "x",
+    dtype: torch.dtype | None = None,
+    device: torch.device | None = None,
+    feature_name: str = "in_features",
+) -> Tensor:
+    """Check a ``(*, features)`` floating-point tensor against the module it is fed to."""
+    x = check_tensor(x, name)
+    if not x.is_floating_point():
+        raise TypeError(f"{name} must be a floating-point tensor, got dtype {x.dtype}")
+    if dtype is not None and x.dtype != dtype:
+        raise TypeError(
+            f"{name} has dtype {x.dtype} but the module is {dtype}; "
+            f"convert one of them with .to({dtype}) or .to({x.dtype})"
+        )
+    if x.dim() == 0 or x.shape[-1] != features:
+        raise ValueError(
+            f"{name} must have last dimension {features} ({feature_name}), "
+            f"got shape {tuple(x.shape)}"
+        )
+    if device is not None and x.device != device:
+        raise ValueError(f"{name} is on {x.device} but the module is on {device}")
+    return x
+
+
+def check_finite(x: Tensor, name: str) -> Tensor:
+    """Reject NaN/Inf (used by ``fit``-style methods, where they would poison training)."""
+    bad = ~torch.isfinite(x)
+    if bool(bad.any()):
+        first = tuple(int(i) for i in bad.nonzero()[0])
+        raise ValueError(
+            f"{name} contains NaN or Inf ({int(bad.sum())} values, first at index {first})"
+        )
+    return x
+
+
+def check_samples(
+    x: Any,
+    y: Any,
+    in_features: int,
+    out_features: int,
+    dtype: torch.dtype | None = None,
+    device: torch.device | None = None,
+) -> tuple[Tensor, Tensor]:
+    """Validate a training set and flatten it to ``(N, in_features)``, ``(N, out_features)``.
+
+    ``y`` may drop its last dimension when ``out_features == 1``.
+    """
+    x = check_input(x, in_features, "x", dtype, device)
+    y = check_tensor(y, "y")
+    if out_features == 1 and y.shape == x.shape[:-1]:
+        y = y.unsqueeze(-1)
+    y = check_input(y, out_features, "y", dtype, device, feature_name="out_features")
+    if y.shape[:-1] != x.shape[:-1]:
+        raise ValueError(
+            f"y must have leading shape {tuple(x.shape[:-1])} to match x, got shape {tuple(y.shape)}"
+        )
+    x = x.reshape(-1, in_features)
+    y = y.reshape(-1, out_features)
+    if x.shape[0] == 0:
+        raise ValueError("x must hold at least one sample, got 0")
+    return check_finite(x, "x"), check_finite(y, "y")

@@ -1,0 +1,143 @@
+"""Clustering used to place rules and hidden units (thesis §2.4.2).
+
+- :func:`kmeans`: Lloyd's k-means through scikit-learn (k-means++ seeding).
+- :func:`fuzzy_c_means`: Bezdek's fuzzy c-means, in torch (any device).
+- :func:`subtractive_clustering`: Chiu's subtractive (mountain) clustering, in torch.
+
+Each takes ``(N, D)`` data and returns centres ``(K, D)`` on the data's device and dtype.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from torchfuzzy._validation import check_finite, check_positive, check_size, check_tensor
+
+
+def _check_data(x: Tensor, name: str = "x") -> Tensor:
+    x = check_tensor(x, name)
+    if x.dim() != 2 or not x.is_floating_point():
+        raise ValueError(
+            f"{name} must be a floating-point (N, D) matrix, got shape {tuple(x.shape)} "
+            f"and dtype {x.dtype}"
+        )
+    if x.shape[0] == 0:
+        raise ValueError(f"{name} must hold at least one sample, got 0")
+    return check_finite(x, name)
+
+
+def _seed(generator: torch.Generator | None) -> int:
+    if generator is None:
+        return int(torch.randint(0, 2**31 - 1, ()).item())
+    return int(torch.randint(0, 2**31 - 1, (), generator=generator).item())
+
+
+def kmeans(
+    x: Tensor, n_clusters: int, generator: torch.Generator | None = None
+) -> tuple[Tensor, Tensor]:
+    """k-means centres ``(K, D)`` and the label ``(N,)`` of each sample (scikit-learn)."""
+    from sklearn.cluster import KMeans
+
+    x = _check_data(x)
+    check_size(n_clusters, "n_clusters")
+    if n_clusters > x.shape[0]:
+        raise ValueError(f"n_clusters ({n_clusters}) must not exceed the {x.shape[0]} samples")
+    data = x.detach().cpu().double().numpy()
+    km = KMeans(n_clusters=n_clusters, n_init=4, random_state=_seed(generator)).fit(data)
+    centers = torch.as_tensor(km.cluster_centers_, dtype=x.dtype, device=x.device)
+    labels = torch.as_tensor(km.labels_.astype(np.int64), device=x.device)
+    return centers, labels
+
+
+def fuzzy_c_means(
+    x: Tensor,
+    n_clusters: int,
+    m: float = 2.0,
+    max_iter: int = 300,
+    tol: float = 1e-6,
+    generator: torch.Generator | None = None,
+) -> tuple[Tensor, Tensor]:
+    """Fuzzy c-means (Bezdek): centres ``(K, D)`` and memberships ``(N, K)`` (rows sum to 1).
+
+    Alternates ``c_k = Σ u_nk^m x_n / Σ u_nk^m`` and ``u_nk ∝ d_nk^(-2/(m-1))`` until the
+    memberships move less than ``tol``.
+    """
+    x = _check_data(x)
+    check_size(n_clusters, "n_clusters")
+    if n_clusters > x.shape[0]:
+        raise ValueError(f"n_clusters ({n_clusters}) must not exceed the {x.shape[0]} samples")
+    m = check_positive(m, "m")
+    if m <= 1.0:
+        raise ValueError(f"m (fuzzifier) must be > 1, got {m}")
+    u = torch.rand(x.shape[0], n_clusters, generator=generator, dtype=x.dtype).to(x.device)
+    u = u / u.sum(1, keepdim=True)
+    exponent = 2.0 / (m - 1.0)
+    for _ in range(max_iter):
+        um = u**m  # (N, K)
+        centers = (um.T @ x) / um.sum(0)[:, None]  # (K, D)
+        d2 = torch.cdist(x, centers).square().clamp_min(torch.finfo(x.dtype).tiny)  # (N, K)
+        # u_nk = 1 / Σ_j (d_nk / d_nj)^(2/(m-1)), computed in log space to survive tiny d
+        log_inv = -0.5 * exponent * d2.log()
+        new_u = torch.softmax(log_inv, dim=1)
+        shift = (new_u - u).abs().max()
+        u = new_u
+        if shift < tol:
+            break
+    return centers, u
+
+
+def subtractive_clustering(
+    x: Tensor,
+    radius: float = 0.5,
+    n_centers: int | None = None,
+    squash: float = 1.25,
+    accept: float = 0.5,
+    reject: float = 0.15,
+    chunk_size: int = 4096,
+) -> Tensor:
+    """Chiu's subtractive clustering: centres ``(K, D)`` picked from the samples.
+
+    Data are scaled to the unit hypercube; each sample's potential is
+    ``P_i = Σ_j exp(-4 |x_i - x_j|^2 / radius^2)``.  The highest potential becomes a centre and
+    its neighbourhood's potential is subtracted (radius ``squash · radius``).  With ``n_centers``
+    given, exactly that many centres are taken in this order; otherwise Chiu's accept/reject
+    ratios decide when to stop.
+    """
+    x = _check_data(x)
+    radius = check_positive(radius, "radius")
+    if n_centers is not None:
+        check_size(n_centers, "n_centers")
+        if n_centers > x.shape[0]:
+            raise ValueError(f"n_centers ({n_centers}) must not exceed the {x.shape[0]} samples")
+    low, high = x.amin(0), x.amax(0)
+    scaled = (x - low) / torch.where(high > low, high - low, torch.ones_like(high))
+    alpha = 4.0 / radius**2
+    beta = 4.0 / (squash * radius) ** 2
+    potential = torch.cat(
+        [
+            torch.exp(-alpha * torch.cdist(scaled[i : i + chunk_size], scaled).square()).sum(1)
+            for i in range(0, x.shape[0], chunk_size)
+        ]
+    )
+    chosen: list[int] = []
+    first = None
+    while len(chosen) < (n_centers or x.shape[0]):
+        best = int(potential.argmax())
+        p = float(potential[best])
+        if first is None:
+            first = p
+        elif n_centers is None:
+            if p < reject * first:
+                break
+            if p < accept * first:
+                d_min = float(torch.cdist(scaled[best : best + 1], scaled[chosen]).min())
+                if d_min / radius + p / first < 1.0:
+                    potential[best] = 0.0  # grey zone and too close: discard this candidate
+                    continue
+        chosen.append(best)
+        d2 = (scaled - scaled[best]).square().sum(1)
+        potential = potential - p * torch.exp(-beta * d2)
+        potential[best] = -torch.inf  # never picked twice, even when n_centers forces more
+    return x[chosen].clone()

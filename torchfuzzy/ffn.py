@@ -1,0 +1,210 @@
+"""Gaussian fuzzy feed-forward network (thesis eq 2.10, §2.4.1.1, Table 8.5; Wang 1994)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import Tensor, nn
+
+from torchfuzzy._positive import check_positive_tensor, positive, softplus_inverse
+from torchfuzzy._validation import check_samples, check_size, choose
+from torchfuzzy.clustering import fuzzy_c_means, kmeans, subtractive_clustering
+from torchfuzzy.function import Function
+from torchfuzzy.rules import (
+    ParsedRules,
+    about_rules,
+    about_tensors,
+    format_rules,
+    mean_firing,
+    names,
+    prune,
+    register_rule_model,
+    round_trip_digits,
+)
+
+INIT_METHODS = ("kmeans", "fcm", "subtractive", "samples")
+
+
+@register_rule_model("GaussianFFN")
+class GaussianFFN(Function):
+    r"""Fuzzy system with centre-average defuzzification, product inference, singleton
+    fuzzifier and Gaussian membership (eq 2.10):
+
+    .. math::
+        f(x) = \frac{\sum_l \bar y^l \prod_i \exp(-((x_i - \bar x_i^l)/\sigma_i^l)^2)}
+                    {\sum_l \prod_i \exp(-((x_i - \bar x_i^l)/\sigma_i^l)^2)}
+
+    Computed as a softmax over the rules' log firing strengths, so it never divides 0 by 0
+    however far an input lies from every rule.
+
+    Args:
+        in_features: inputs ``n``.
+        n_rules: rules ``M``.
+        out_features: outputs (one ``ȳ`` per rule and output).
+
+    Shape:
+        ``(*, in_features)`` → ``(*, out_features)``
+
+    Attributes:
+        centers: ``(n_rules, in_features)`` rule centres ``x̄``, uniform in ``[-1, 1]``.
+        sigmas: ``(n_rules, in_features)`` widths ``σ > 0`` (softplus of ``raw_sigmas``), 1.
+        consequents: ``(n_rules, out_features)`` rule outputs ``ȳ``, normal with std 0.1.
+
+    Example:
+        >>> ffn = GaussianFFN(2, 16, 1)
+        >>> x = torch.rand(100, 2); y = (x[:, :1] * 3).sin()
+        >>> ffn = ffn.initialize(x, y)
+        >>> ffn(x).shape
+        torch.Size([100, 1])
+    """
+
+    def __init__(
+        self, in_features: int, n_rules: int, out_features: int, device=None, dtype=None
+    ) -> None:
+        super().__init__(in_features, out_features)
+        self.n_rules = check_size(n_rules, "n_rules")
+        kw = {"device": device, "dtype": dtype}
+        self.centers = nn.Parameter(torch.empty(n_rules, in_features, **kw))
+        self.raw_sigmas = nn.Parameter(torch.empty(n_rules, in_features, **kw))
+        self.consequents = nn.Parameter(torch.empty(n_rules, out_features, **kw))
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        with torch.no_grad():
+            self.centers.uniform_(-1.0, 1.0)
+            self.sigmas = torch.ones_like(self.raw_sigmas)
+            self.consequents.normal_(0.0, 0.1)
+
+    @property
+    def sigmas(self) -> Tensor:
+        return positive(self.raw_sigmas)
+
+    @sigmas.setter
+    def sigmas(self, value: Tensor) -> None:
+        value = check_positive_tensor(value, "sigmas", tuple(self.raw_sigmas.shape))
+        with torch.no_grad():
+            self.raw_sigmas.copy_(softplus_inverse(value.to(self.raw_sigmas)))
+
+    def firing_logits(self, x: Tensor) -> Tensor:
+        """Log firing strength of every rule: ``(N, in_features)`` → ``(N, n_rules)``."""
+        z = (x[:, None, :] - self.centers) / self.sigmas  # (N, R, D)
+        return -z.square().sum(-1)  # (N, R)
+
+    def normalised_firing(self, x: Tensor) -> Tensor:
+        """Firing strengths normalised to sum 1 over the rules, ``(*, in)`` → ``(*, n_rules)``."""
+        x = self.check_input(x)
+        flat = self.firing_logits(x.reshape(-1, self.in_features)).softmax(-1)
+        return flat.reshape(*x.shape[:-1], self.n_rules)
+
+    def forward_flat(self, x: Tensor) -> Tensor:
+        return self.firing_logits(x).softmax(-1) @ self.consequents  # (N, O)
+
+    @torch.no_grad()
+    def initialize(
+        self,
+        x: Tensor,
+        y: Tensor | None = None,
+        method: str = "kmeans",
+        generator: torch.Generator | None = None,
+    ) -> GaussianFFN:
+        """Place the rules on the data, then fit the consequents by least squares.
+
+        Args:
+            x: ``(N, in_features)`` inputs.
+            y: ``(N, out_features)`` targets; without them the consequents keep their values.
+            method: ``"kmeans"``, ``"fcm"`` (fuzzy c-means), ``"subtractive"`` or ``"samples"``
+                (random distinct samples).
+            generator: seeds k-means, FCM and sample selection.
+
+        Widths are each rule's per-input spread of its nearest samples (at least 1/10 of
+        the input's overall spread, so no rule starts as a spike).
+        """
+        choose(method, dict.fromkeys(INIT_METHODS), "initialisation method")
+        targets = y if y is not None else x.new_zeros(x.shape[:-1] + (self.out_features,))
+        x, targets = check_samples(x, targets, self.in_features, self.out_features, self.dtype)
+        if x.shape[0] < self.n_rules:
+            raise ValueError(f"initialize needs at least n_rules={self.n_rules} samples, got {x.shape[0]}")
+        if method == "kmeans":
+            centers, _ = kmeans(x, self.n_rules, generator)
+        elif method == "fcm":
+            centers, _ = fuzzy_c_means(x, self.n_rules, generator=generator)
+        elif method == "subtractive":
+            centers = subtractive_clustering(x, n_centers=self.n_rules)
+        else:
+            pick = torch.randperm(x.shape[0], generator=generator)[: self.n_rules]
+            centers = x[pick.to(x.device)]
+        nearest = torch.cdist(x, centers).argmin(1)  # (N,)
+        spread = x.std(0, unbiased=False).clamp_min(torch.finfo(x.dtype).eps)  # (D,)
+        sigmas = spread.expand(self.n_rules, -1).clone()
+        for r in range(self.n_rules):  # R iterations at initialisation only
+            members = x[nearest == r]
+            if members.shape[0] > 1:
+                sigmas[r] = members.std(0, unbiased=False)
+        self.centers.copy_(centers)
+        self.sigmas = torch.maximum(sigmas, 0.1 * spread)
+        if y is not None:
+            phi = self.firing_logits(x).softmax(-1).double()  # (N, R)
+            solution = torch.linalg.lstsq(phi.cpu(), targets.double().cpu(), driver="gelsd")
+            self.consequents.copy_(solution.solution.to(self.consequents))
+        return self
+
+    def rules(
+        self,
+        input_names: Sequence[str] | None = None,
+        output_names: Sequence[str] | None = None,
+        labels: int | Sequence[str] | None = None,
+        x: Tensor | None = None,
+        min_firing: float = 0.0,
+    ):
+        """One rule per row of the parameters; with data ``x`` each rule's mean normalised
+        firing strength is measured and rules below ``min_firing`` are pruned."""
+        firing = mean_firing(self.normalised_firing(x).reshape(-1, self.n_rules)) if x is not None else None
+        rules = about_rules(
+            self.centers,
+            self.sigmas,
+            self.consequents,
+            names(input_names, self.in_features, "x", "input_names"),
+            names(output_names, self.out_features, "y", "output_names"),
+            labels,
+            firing=firing,
+        )
+        return prune(rules, min_firing)
+
+    def rules_text(
+        self,
+        input_names: Sequence[str] | None = None,
+        output_names: Sequence[str] | None = None,
+        labels: int | Sequence[str] | None = None,
+        precision: int | None = None,
+        x: Tensor | None = None,
+        min_firing: float = 0.0,
+    ) -> str:
+        """The rule base as text; ``from_rules_text`` rebuilds the module from it.
+
+        A term ``x1 is about c (±w)`` means ``exp(-((x1 - c) / w)^2)``.
+        """
+        settings = {
+            "inputs": names(input_names, self.in_features, "x", "input_names"),
+            "outputs": names(output_names, self.out_features, "y", "output_names"),
+        }
+        rules = self.rules(input_names, output_names, labels, x, min_firing)
+        return format_rules(
+            "GaussianFFN", settings, rules, digits=round_trip_digits(self.dtype), precision=precision
+        )
+
+    @classmethod
+    def from_parsed_rules(cls, parsed: ParsedRules) -> GaussianFFN:
+        centers, widths, values, _, _ = about_tensors(parsed)
+        module = cls(centers.shape[1], centers.shape[0], values.shape[1], dtype=torch.float64)
+        with torch.no_grad():
+            module.centers.copy_(centers)
+            module.sigmas = widths
+            module.consequents.copy_(values)
+        return module
+
+    def extra_repr(self) -> str:
+        return (
+            f"in_features={self.in_features}, n_rules={self.n_rules}, "
+            f"out_features={self.out_features}"
+        )

@@ -1,0 +1,111 @@
+"""Membership functions, T-norms, S-norms and the complement (thesis §2.3.2).
+
+Every membership function takes ``x`` and its parameters as tensors that broadcast against each
+other, so one call evaluates every term of every input of a whole batch.  They are looked up by
+name in :data:`MEMBERSHIPS`, the T-norms in :data:`T_NORMS` and the S-norms in :data:`S_NORMS`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from torchfuzzy._validation import choose
+
+
+def _safe_div(num: Tensor, den: Tensor) -> Tensor:
+    # A zero-width side (a == b in a triangle) is a vertical edge: the ratio is +inf there, which
+    # the surrounding clamp turns into full membership, with no NaN in value or gradient.
+    tiny = torch.finfo(num.dtype).tiny
+    return num / torch.where(den.abs() > tiny, den, torch.full_like(den, tiny))
+
+
+def gaussian(x: Tensor, c: Tensor, sigma: Tensor) -> Tensor:
+    """``exp(-(x - c)^2 / (2 sigma^2))`` (eq 2.6)."""
+    return torch.exp(-0.5 * ((x - c) / sigma) ** 2)
+
+
+def bell(x: Tensor, a: Tensor, b: Tensor, c: Tensor) -> Tensor:
+    """Generalised bell ``1 / (1 + |(x - c) / a|^(2b))`` (Jang 1993)."""
+    return 1.0 / (1.0 + ((x - c) / a).abs() ** (2.0 * b))
+
+
+def triangular(x: Tensor, a: Tensor, b: Tensor, c: Tensor) -> Tensor:
+    """Triangle with feet ``a``, ``c`` and peak ``b`` (``a <= b <= c``)."""
+    rise = _safe_div(x - a, b - a)
+    fall = _safe_div(c - x, c - b)
+    return torch.clamp(torch.minimum(rise, fall), 0.0, 1.0)
+
+
+def trapezoidal(x: Tensor, a: Tensor, b: Tensor, c: Tensor, d: Tensor) -> Tensor:
+    """Trapezoid with feet ``a``, ``d`` and shoulders ``b``, ``c`` (``a <= b <= c <= d``)."""
+    rise = _safe_div(x - a, b - a)
+    fall = _safe_div(d - x, d - c)
+    return torch.clamp(torch.minimum(rise, fall), 0.0, 1.0)
+
+
+def sigmoid(x: Tensor, a: Tensor, c: Tensor) -> Tensor:
+    """``1 / (1 + exp(-a (x - c)))``: eq 2.5 with slope ``a`` and threshold ``c``."""
+    return torch.sigmoid(a * (x - c))
+
+
+@dataclass(frozen=True)
+class MembershipKind:
+    """A membership function and the names of its parameters, in call order."""
+
+    fn: Callable[..., Tensor]
+    params: tuple[str, ...]
+    center: str  # the parameter that locates the term (for labels and sorting)
+
+    def __call__(self, x: Tensor, *params: Tensor) -> Tensor:
+        return self.fn(x, *params)
+
+
+MEMBERSHIPS: dict[str, MembershipKind] = {
+    "gaussian": MembershipKind(gaussian, ("c", "sigma"), "c"),
+    "bell": MembershipKind(bell, ("a", "b", "c"), "c"),
+    "triangular": MembershipKind(triangular, ("a", "b", "c"), "b"),
+    "trapezoidal": MembershipKind(trapezoidal, ("a", "b", "c", "d"), "b"),
+    "sigmoid": MembershipKind(sigmoid, ("a", "c"), "c"),
+}
+
+
+def get_membership(name: str) -> MembershipKind:
+    return choose(name, MEMBERSHIPS, "membership function")
+
+
+def t_product(mu: Tensor, dim: int = -1) -> Tensor:
+    return mu.prod(dim)
+
+
+def t_min(mu: Tensor, dim: int = -1) -> Tensor:
+    return mu.amin(dim)
+
+
+def s_max(mu: Tensor, dim: int = -1) -> Tensor:
+    return mu.amax(dim)
+
+
+def s_probabilistic(mu: Tensor, dim: int = -1) -> Tensor:
+    """Probabilistic OR ``1 - prod(1 - mu)``."""
+    return 1.0 - (1.0 - mu).prod(dim)
+
+
+def complement(mu: Tensor) -> Tensor:
+    """Fuzzy NOT: ``1 - mu``."""
+    return 1.0 - mu
+
+
+T_NORMS: dict[str, Callable[..., Tensor]] = {"product": t_product, "min": t_min}
+S_NORMS: dict[str, Callable[..., Tensor]] = {"max": s_max, "probor": s_probabilistic}
+
+
+def get_t_norm(name: str) -> Callable[..., Tensor]:
+    return choose(name, T_NORMS, "T-norm")
+
+
+def get_s_norm(name: str) -> Callable[..., Tensor]:
+    return choose(name, S_NORMS, "S-norm")

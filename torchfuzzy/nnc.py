@@ -1,0 +1,371 @@
+"""Nearest-neighbourhood clustering function (thesis eq 2.11, §2.4.2.5, §8.2.3, §8.3.3–8.3.5)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from torchfuzzy._validation import (
+    NotFittedError,
+    check_finite,
+    check_input,
+    check_positive,
+    check_samples,
+    check_size,
+    choose,
+)
+from torchfuzzy.function import Function
+from torchfuzzy.rules import (
+    ParsedRules,
+    about_rules,
+    about_tensors,
+    format_rules,
+    names,
+    prune,
+    register_rule_model,
+    round_trip_digits,
+)
+
+# How a node's value learns from the samples assigned to it, and how nodes are combined.
+NNC_MODES: dict[str, str] = {
+    "mean": "eq 2.11 as printed: value = mean target (A/B), output = Σ A g / Σ B g",
+    "first": "one sample per cluster (§8.2.3): a node keeps the target of the sample that made it",
+    "wta": "winner takes all (§8.2.3): mean values, output from the most activated node alone",
+    "max": "Ant-Q (§8.3.4): a node keeps the highest target assigned to it (element-wise)",
+}
+
+
+def squared_distances(a: Tensor, b: Tensor) -> Tensor:
+    """``|a_i - b_j|^2`` as ``(N, M)``, by explicit differences (exact, used for the radius test
+    by both the fast path and the reference so that they decide identically)."""
+    return (a[:, None, :] - b[None, :, :]).square().sum(-1)
+
+
+@register_rule_model("NNC")
+class NNC(Function):
+    r"""Single-pass nearest-neighbourhood clustering function (eq 2.11):
+
+    .. math::
+        f(x) = \frac{\sum_l A^l \exp(-|x - x_0^l|^2 / \sigma_l^2)}
+                    {\sum_l B^l \exp(-|x - x_0^l|^2 / \sigma_l^2) + \text{bias}}
+
+    Training visits the samples once, in order: a sample farther than ``radius`` from every
+    (learning) node creates a node at itself; otherwise it is assigned to its nearest node,
+    which updates that node's value as ``mode`` says (:data:`NNC_MODES`).  Nodes never move.
+    ``bias > 0`` is the biased activation of §8.3.3: far from every node the output falls to 0
+    instead of extrapolating the nearest node.  :meth:`add_nodes` adds fixed-value nodes with
+    their own ``σ`` (the zero-value wall nodes of §8.3.5); they take no samples.
+
+    The fast path is exact: per chunk of samples it finds the nearest existing node for all of
+    them at once and runs the only sequential part — which of the uncovered samples become
+    leaders of new nodes — over a precomputed boolean neighbourhood matrix.
+
+    Args:
+        in_features: input size.
+        out_features: output (value) size.
+        radius: cluster radius (Euclidean, in input units).
+        sigma: smoothing ``σ`` of the learned nodes.
+        mode: ``"mean"``, ``"first"``, ``"wta"`` or ``"max"``.
+        bias: added to the total activation (0 reproduces eq 2.11 exactly).
+        chunk_size: samples per vectorised step of ``partial_fit``.
+
+    Shape:
+        ``(*, in_features)`` → ``(*, out_features)``
+
+    Attributes:
+        centers: ``(M, in_features)`` node centres (empty before ``fit``).
+        values: ``(M, out_features)`` node values (``A/B`` in mode ``mean``).
+        counts: ``(M,)`` samples assigned to each node (``B``).
+        sigmas: ``(M,)`` each node's ``σ``.
+        fixed: ``(M,)`` bool, nodes added by :meth:`add_nodes`.
+
+    Example:
+        >>> x = torch.rand(1000, 2) * 6 - 3; y = x.norm(dim=1, keepdim=True)
+        >>> nnc = NNC(2, 1, radius=0.5, sigma=0.4).fit(x, y)
+        >>> nnc(torch.zeros(1, 2)).shape
+        torch.Size([1, 1])
+    """
+
+    def __init__(
+        self,
+        in_features: int,
+        out_features: int,
+        radius: float,
+        sigma: float,
+        mode: str = "mean",
+        bias: float = 0.0,
+        chunk_size: int = 2048,
+        device=None,
+        dtype=None,
+    ) -> None:
+        super().__init__(in_features, out_features)
+        self.radius = check_positive(radius, "radius")
+        self.sigma = check_positive(sigma, "sigma")
+        choose(mode, NNC_MODES, "NNC mode")
+        self.mode = mode
+        self.bias = check_positive(bias, "bias", allow_zero=True)
+        self.chunk_size = check_size(chunk_size, "chunk_size")
+        dtype = dtype or torch.get_default_dtype()
+        kw = {"device": device, "dtype": dtype}
+        self.register_buffer("centers", torch.empty(0, in_features, **kw))
+        self.register_buffer("values", torch.empty(0, out_features, **kw))
+        self.register_buffer("counts", torch.empty(0, **kw))
+        self.register_buffer("sigmas", torch.empty(0, **kw))
+        self.register_buffer("fixed", torch.empty(0, dtype=torch.bool, device=device))
+
+    @property
+    def n_nodes(self) -> int:
+        return self.centers.shape[0]
+
+    def reset(self) -> NNC:
+        """Forget every node."""
+        for name in ("centers", "values", "counts", "sigmas", "fixed"):
+            buf = getattr(self, name)
+            setattr(self, name, buf.new_empty((0, *buf.shape[1:])))
+        return self
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        # The node count is learned, so adopt the stored sizes before the usual copy.
+        for name in ("centers", "values", "counts", "sigmas", "fixed"):
+            stored = state_dict.get(prefix + name)
+            if stored is not None:
+                buf = getattr(self, name)
+                setattr(self, name, buf.new_empty(stored.shape))
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
+    # ------------------------------------------------------------------ training
+    def fit(self, x: Tensor, y: Tensor) -> NNC:
+        """Forget all nodes, then learn ``(x, y)`` in one pass; returns ``self``."""
+        return self.reset().partial_fit(x, y)
+
+    @torch.no_grad()
+    def partial_fit(self, x: Tensor, y: Tensor) -> NNC:
+        """Learn ``x (*, in_features)``, ``y (*, out_features)`` in one pass, in order, on top of
+        the nodes already there; returns ``self``."""
+        x, y = check_samples(x, y, self.in_features, self.out_features, self.dtype, self.device)
+        for start in range(0, x.shape[0], self.chunk_size):
+            self._learn_chunk(x[start : start + self.chunk_size], y[start : start + self.chunk_size])
+        return self
+
+    def _learn_chunk(self, x: Tensor, y: Tensor) -> None:
+        n = x.shape[0]
+        r2 = self.radius**2
+        inf = x.new_tensor(torch.inf)
+        learning = (~self.fixed).nonzero().squeeze(1)  # indices of nodes that take samples
+        if learning.numel():
+            d_old, j_old = squared_distances(x, self.centers[learning]).min(1)  # (C,)
+            j_old = learning[j_old]
+        else:
+            d_old, j_old = inf.expand(n), torch.zeros(n, dtype=torch.long, device=x.device)
+
+        # The sequential part: a sample uncovered by the existing nodes becomes a leader
+        # unless an earlier leader of this chunk lies within the radius.
+        candidates = (d_old > r2).nonzero().squeeze(1)  # time-ordered
+        leaders = candidates[:0]
+        if candidates.numel():
+            near = (squared_distances(x[candidates], x[candidates]) <= r2).cpu().numpy()
+            open_ = np.ones(len(near), dtype=bool)
+            picked = []
+            for i in range(len(near)):
+                if open_[i]:
+                    picked.append(i)
+                    open_ &= ~near[i]
+            leaders = candidates[torch.as_tensor(picked, device=x.device)]
+
+        # Nearest node at each sample's own time: existing nodes, or leaders made before it.
+        first_new = self.n_nodes
+        if leaders.numel():
+            d_new = squared_distances(x, x[leaders])  # (C, L)
+            born_later = leaders[None, :] >= torch.arange(n, device=x.device)[:, None]
+            d_new = d_new.masked_fill(born_later, torch.inf)
+            d_new, j_new = d_new.min(1)
+            node = torch.where(d_new < d_old, first_new + j_new, j_old)  # ties: the older node
+        else:
+            node = j_old
+        node[leaders] = first_new + torch.arange(leaders.numel(), device=x.device)
+        is_leader = torch.zeros(n, dtype=torch.bool, device=x.device)
+        is_leader[leaders] = True
+
+        # Grow the node tables, then fold the assigned (non-leader) samples in.
+        n_new = leaders.numel()
+        self.centers = torch.cat([self.centers, x[leaders]])
+        self.values = torch.cat([self.values, y[leaders]])
+        self.counts = torch.cat([self.counts, x.new_ones(n_new)])
+        self.sigmas = torch.cat([self.sigmas, x.new_full((n_new,), self.sigma)])
+        self.fixed = torch.cat([self.fixed, self.fixed.new_zeros(n_new)])
+        assigned, targets = node[~is_leader], y[~is_leader]
+        if not assigned.numel():
+            return
+        added = torch.zeros_like(self.counts).index_add_(0, assigned, torch.ones_like(assigned, dtype=x.dtype))
+        if self.mode in ("mean", "wta"):
+            sums = torch.zeros_like(self.values).index_add_(0, assigned, targets)
+            total = self.counts + added
+            touched = (added > 0)[:, None]
+            mean = (self.values * self.counts[:, None] + sums) / total[:, None]
+            self.values = torch.where(touched, mean, self.values)
+        elif self.mode == "max":
+            index = assigned[:, None].expand(-1, self.out_features)
+            self.values = self.values.scatter_reduce(0, index, targets, "amax", include_self=True)
+        self.counts = self.counts + added
+
+    @torch.no_grad()
+    def add_nodes(self, centers: Tensor, values: Tensor, sigma: float | None = None) -> NNC:
+        """Add fixed-value nodes (e.g. zero-value wall nodes at collision states, §8.3.5).
+
+        They keep their value, take no training samples and use their own ``sigma``
+        (default: the module's).  Returns ``self``.
+        """
+        centers, values = check_samples(
+            centers, values, self.in_features, self.out_features, self.dtype, self.device
+        )
+        sigma = self.sigma if sigma is None else check_positive(sigma, "sigma")
+        k = centers.shape[0]
+        self.centers = torch.cat([self.centers, centers])
+        self.values = torch.cat([self.values, values])
+        self.counts = torch.cat([self.counts, centers.new_ones(k)])
+        self.sigmas = torch.cat([self.sigmas, centers.new_full((k,), sigma)])
+        self.fixed = torch.cat([self.fixed, self.fixed.new_ones(k)])
+        return self
+
+    # ----------------------------------------------------------------- inference
+    def node_logits(self, x: Tensor) -> Tensor:
+        """Log activation ``-|x - x_0^l|^2 / σ_l^2`` of every node, ``(N, M)``."""
+        # |x|^2 + |c|^2 - 2 x·c: no square root, so the gradient is finite at a node centre
+        d2 = x.square().sum(1, keepdim=True) + self.centers.square().sum(1) - 2 * x @ self.centers.T
+        return -d2.clamp_min(0) / self.sigmas.square()  # (N, M)
+
+    def _weights(self, logits: Tensor) -> tuple[Tensor, Tensor]:
+        """Normalised node weights ``(N, K)`` and the values ``(N or 1, K, O)`` they weigh.
+
+        The weight of a node is ``B^l g_l`` (modes mean, wta) or ``g_l`` (first, max), divided
+        by the total plus ``bias``.  It is a softmax over the nodes and a "bias node" of
+        constant activation ``bias``, so it never divides 0 by 0, however far x lies.
+        """
+        if self.mode == "wta":
+            winner = logits.argmax(1)  # (N,)
+            logits = logits.gather(1, winner[:, None]) + self.counts[winner, None].log()
+            values = self.values[winner][:, None, :]  # (N, 1, O)
+        else:
+            if self.mode == "mean":
+                logits = logits + self.counts.log()
+            values = self.values[None]  # (1, M, O)
+        if self.bias > 0:
+            bias = logits.new_full((logits.shape[0], 1), float(np.log(self.bias)))
+            return torch.cat([logits, bias], 1).softmax(1)[:, :-1], values
+        return logits.softmax(1), values
+
+    def _combine(self, logits: Tensor) -> Tensor:
+        weights, values = self._weights(logits)
+        return (weights[:, :, None] * values).sum(1)  # (N, O)
+
+    def forward_flat(self, x: Tensor) -> Tensor:
+        if self.n_nodes == 0:
+            raise NotFittedError("NNC has no nodes yet; call fit(x, y) or partial_fit(x, y) first")
+        rows = max(1, (1 << 24) // self.n_nodes)  # bound the (N, M) working set
+        if x.shape[0] <= rows:
+            return self._combine(self.node_logits(x))
+        return torch.cat([self._combine(self.node_logits(c)) for c in x.split(rows)])
+
+    def nearest(self, x: Tensor) -> Tensor:
+        """Index ``(*,)`` of the most activated node for each input."""
+        x = self.check_input(x)
+        flat = x.reshape(-1, self.in_features)
+        return self.node_logits(flat).argmax(1).reshape(x.shape[:-1])
+
+    # --------------------------------------------------------------------- rules
+    def rules(
+        self,
+        input_names: Sequence[str] | None = None,
+        output_names: Sequence[str] | None = None,
+        labels: int | Sequence[str] | None = None,
+        x: Tensor | None = None,
+        min_firing: float = 0.0,
+    ):
+        """One rule per node; with data ``x`` each node's mean normalised activation is
+        measured and nodes below ``min_firing`` are pruned."""
+        if self.n_nodes == 0:
+            raise NotFittedError("NNC has no nodes yet; call fit(x, y) first")
+        firing = None
+        if x is not None:
+            x = check_finite(check_input(x, self.in_features, "x", self.dtype, self.device), "x")
+            logits = self.node_logits(x.reshape(-1, self.in_features))
+            if self.mode == "mean":
+                logits = logits + self.counts.log()
+            firing = logits.softmax(1).double().mean(0).tolist()
+        counts = self.counts.double().tolist()
+        attributes = [
+            {"count": c, **({"fixed": True} if f else {})}
+            for c, f in zip(counts, self.fixed.tolist())
+        ]
+        rules = about_rules(
+            self.centers,
+            self.sigmas[:, None].expand(-1, self.in_features),
+            self.values,
+            names(input_names, self.in_features, "x", "input_names"),
+            names(output_names, self.out_features, "y", "output_names"),
+            labels,
+            attributes,
+            firing,
+        )
+        return prune(rules, min_firing)
+
+    def rules_text(
+        self,
+        input_names: Sequence[str] | None = None,
+        output_names: Sequence[str] | None = None,
+        labels: int | Sequence[str] | None = None,
+        precision: int | None = None,
+        x: Tensor | None = None,
+        min_firing: float = 0.0,
+    ) -> str:
+        """Nodes as rules: a term ``x1 is about c (±s)`` contributes ``exp(-(x1 - c)^2 / s^2)``
+        to the node's activation; ``(count B)`` is the node's sample count."""
+        settings = {
+            "inputs": names(input_names, self.in_features, "x", "input_names"),
+            "outputs": names(output_names, self.out_features, "y", "output_names"),
+            "mode": self.mode,
+            "radius": repr(self.radius),
+            "sigma": repr(self.sigma),
+            "bias": repr(self.bias),
+        }
+        rules = self.rules(input_names, output_names, labels, x, min_firing)
+        return format_rules(
+            "NNC", settings, rules, digits=round_trip_digits(self.dtype), precision=precision
+        )
+
+    @classmethod
+    def from_parsed_rules(cls, parsed: ParsedRules) -> NNC:
+        centers, widths, values, _, _ = about_tensors(parsed)
+        if not torch.allclose(widths, widths[:, :1].expand_as(widths)):
+            raise ValueError("NNC rules must use one width for every input of a node")
+        try:
+            s = parsed.settings
+            module = cls(
+                centers.shape[1],
+                values.shape[1],
+                radius=float(s["radius"]),
+                sigma=float(s["sigma"]),
+                mode=s["mode"],
+                bias=float(s["bias"]),
+                dtype=torch.float64,
+            )
+        except KeyError as missing:
+            raise ValueError(f"NNC rule text header lacks {missing.args[0]}=…") from None
+        counts = [float(r.attributes.get("count", 1.0)) for r in parsed.rules]
+        fixed = [bool(r.attributes.get("fixed", False)) for r in parsed.rules]
+        module.centers = centers
+        module.values = values
+        module.counts = torch.tensor(counts, dtype=torch.float64)
+        module.sigmas = widths[:, 0].clone()
+        module.fixed = torch.tensor(fixed, dtype=torch.bool)
+        return module
+
+    def extra_repr(self) -> str:
+        return (
+            f"in_features={self.in_features}, out_features={self.out_features}, "
+            f"radius={self.radius}, sigma={self.sigma}, mode={self.mode!r}, bias={self.bias}, "
+            f"n_nodes={self.n_nodes}"
+        )
