@@ -107,7 +107,8 @@ def check_samples(
     y = check_input(y, out_features, "y", dtype, device, feature_name="out_features")
     if y.shape[:-1] != x.shape[:-1]:
         raise ValueError(
-            f"y must have leading shape {tuple(x.shape[:-1])} to match x, got shape {tuple(y.shape)}"
+            f"y must have leading shape {tuple(x.shape[:-1])} to match x, "
+            f"got shape {tuple(y.shape)}"
         )
     x = x.reshape(-1, in_features)
     y = y.reshape(-1, out_features)

@@ -124,7 +124,9 @@ class GaussianFFN(Function):
         targets = y if y is not None else x.new_zeros(x.shape[:-1] + (self.out_features,))
         x, targets = check_samples(x, targets, self.in_features, self.out_features, self.dtype)
         if x.shape[0] < self.n_rules:
-            raise ValueError(f"initialize needs at least n_rules={self.n_rules} samples, got {x.shape[0]}")
+            raise ValueError(
+                f"initialize needs at least n_rules={self.n_rules} samples, got {x.shape[0]}"
+            )
         if method == "kmeans":
             centers, _ = kmeans(x, self.n_rules, generator)
         elif method == "fcm":
@@ -159,7 +161,11 @@ class GaussianFFN(Function):
     ):
         """One rule per row of the parameters; with data ``x`` each rule's mean normalised
         firing strength is measured and rules below ``min_firing`` are pruned."""
-        firing = mean_firing(self.normalised_firing(x).reshape(-1, self.n_rules)) if x is not None else None
+        firing = (
+            mean_firing(self.normalised_firing(x).reshape(-1, self.n_rules))
+            if x is not None
+            else None
+        )
         rules = about_rules(
             self.centers,
             self.sigmas,
@@ -190,7 +196,11 @@ class GaussianFFN(Function):
         }
         rules = self.rules(input_names, output_names, labels, x, min_firing)
         return format_rules(
-            "GaussianFFN", settings, rules, digits=round_trip_digits(self.dtype), precision=precision
+            "GaussianFFN",
+            settings,
+            rules,
+            digits=round_trip_digits(self.dtype),
+            precision=precision,
         )
 
     @classmethod

@@ -16,11 +16,14 @@ from torch import Tensor
 from torchfuzzy._validation import choose
 
 
-def _safe_div(num: Tensor, den: Tensor) -> Tensor:
-    # A zero-width side (a == b in a triangle) is a vertical edge: the ratio is +inf there, which
-    # the surrounding clamp turns into full membership, with no NaN in value or gradient.
-    tiny = torch.finfo(num.dtype).tiny
-    return num / torch.where(den.abs() > tiny, den, torch.full_like(den, tiny))
+def _ramp(x: Tensor, start: Tensor, end: Tensor) -> Tensor:
+    """``(x - start) / (end - start)``; a zero-width side (``start == end``) is a vertical edge:
+    0 before it and 1 from it on, with no NaN in value or gradient."""
+    width = end - start
+    steep = width == 0
+    safe = torch.where(steep, torch.ones_like(width), width)
+    edge = (x - start) * torch.sign(width + steep.to(width.dtype)) >= 0
+    return torch.where(steep, edge.to(x.dtype), (x - start) / safe)
 
 
 def gaussian(x: Tensor, c: Tensor, sigma: Tensor) -> Tensor:
@@ -35,15 +38,15 @@ def bell(x: Tensor, a: Tensor, b: Tensor, c: Tensor) -> Tensor:
 
 def triangular(x: Tensor, a: Tensor, b: Tensor, c: Tensor) -> Tensor:
     """Triangle with feet ``a``, ``c`` and peak ``b`` (``a <= b <= c``)."""
-    rise = _safe_div(x - a, b - a)
-    fall = _safe_div(c - x, c - b)
+    rise = _ramp(x, a, b)
+    fall = _ramp(x, c, b)
     return torch.clamp(torch.minimum(rise, fall), 0.0, 1.0)
 
 
 def trapezoidal(x: Tensor, a: Tensor, b: Tensor, c: Tensor, d: Tensor) -> Tensor:
     """Trapezoid with feet ``a``, ``d`` and shoulders ``b``, ``c`` (``a <= b <= c <= d``)."""
-    rise = _safe_div(x - a, b - a)
-    fall = _safe_div(d - x, d - c)
+    rise = _ramp(x, a, b)
+    fall = _ramp(x, d, c)
     return torch.clamp(torch.minimum(rise, fall), 0.0, 1.0)
 
 

@@ -61,7 +61,9 @@ class MLP(Function):
         self.output = output
         low, high = (float(v) for v in output_range)
         if not low < high:
-            raise ValueError(f"output_range must be (low, high) with low < high, got {output_range}")
+            raise ValueError(
+                f"output_range must be (low, high) with low < high, got {output_range}"
+            )
         self.output_range = (low, high)
         sizes = (in_features, *hidden, out_features)
         self.layers = nn.ModuleList(

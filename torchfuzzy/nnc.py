@@ -39,9 +39,104 @@ NNC_MODES: dict[str, str] = {
 
 
 def squared_distances(a: Tensor, b: Tensor) -> Tensor:
-    """``|a_i - b_j|^2`` as ``(N, M)``, by explicit differences (exact, used for the radius test
-    by both the fast path and the reference so that they decide identically)."""
-    return (a[:, None, :] - b[None, :, :]).square().sum(-1)
+    """``|a_i - b_j|^2`` as ``(N, M)``, by explicit differences: exact, and adding the squares in
+    the same order as a plain per-sample loop does, so both decide the radius test alike."""
+    # One (N, M) pass per feature: far faster than reducing an (N, M, D) tensor over its last,
+    # short dimension.
+    total = (a[:, None, 0] - b[None, :, 0]).square()
+    for d in range(1, a.shape[1]):
+        total += (a[:, None, d] - b[None, :, d]).square()
+    return total
+
+
+def nearest_exact(x: Tensor, centers: Tensor) -> tuple[Tensor, Tensor]:
+    """Exact nearest centre: ``(min |x_i - c_j|^2, argmin_j)`` with first-index ties, as
+    :func:`squared_distances` would give, at the cost of one matrix product.
+
+    The product form ``|x|^2 + |c|^2 - 2 x·c`` errs by at most ``delta``; a row whose two
+    smallest product distances lie within ``2 delta`` of each other is recomputed exactly
+    (rare), and the winner's distance is always recomputed exactly.
+    """
+    x_sq = x.square().sum(1)  # (C,)
+    c_sq = centers.square().sum(1)  # (M,)
+    d2 = torch.addmm(x_sq[:, None] + c_sq[None, :], x, centers.T, alpha=-2.0)  # (C, M)
+    best, index = d2.min(1)
+    if centers.shape[0] > 1:
+        d2.scatter_(1, index[:, None], torch.inf)
+        second = d2.amin(1)  # amin: no indices, several times faster than min
+    else:
+        second = torch.full_like(best, torch.inf)
+    eps = torch.finfo(x.dtype).eps
+    delta = 8.0 * (x.shape[1] + 2) * eps * (x_sq + c_sq.max())
+    squares = (x - centers[index]).square()  # (C, D), summed in feature order
+    exact = squares[:, 0].clone()
+    for d in range(1, x.shape[1]):
+        exact += squares[:, d]
+    ambiguous = (second - best <= 2.0 * delta).nonzero().squeeze(1)
+    if ambiguous.numel():
+        exact_rows, index_rows = squared_distances(x[ambiguous], centers).min(1)
+        exact[ambiguous], index[ambiguous] = exact_rows, index_rows
+    return exact, index
+
+
+def nearest_within_grid(
+    x: Tensor, centers: Tensor, radius: float, max_cells: int = 1 << 22
+) -> tuple[Tensor, Tensor] | None:
+    """Exact nearest centre among those within ``radius``, through a uniform grid.
+
+    NNC's learning nodes lie more than ``radius`` apart, so a grid of cells of side (just over)
+    ``radius`` holds a handful of them per cell, and every node within ``radius`` of ``x`` lies in
+    the ``3^D`` cells around ``x``'s own: each sample is compared with those few nodes instead
+    of all ``M``.  Rows with no node nearby get distance ``inf``; a returned distance above
+    ``radius`` is not necessarily the global minimum (NNC never needs it then).  Ties go to
+    the lowest node index, as in a plain loop.  Returns ``None`` when the grid would be too
+    large (many dimensions or a huge spread); the caller then uses :func:`nearest_exact`.
+    """
+    n_dim = x.shape[1]
+    if 3**n_dim > 729:
+        return None
+    side = radius * (1.0 + 1e-5)  # a hair over the radius: rounding cannot skip a cell
+    low = torch.minimum(x.amin(0), centers.amin(0))
+    cell_x = ((x - low) / side).floor().long() + 1  # +1: neighbours at offset -1 stay >= 0
+    cell_c = ((centers - low) / side).floor().long() + 1
+    size = torch.maximum(cell_x.amax(0), cell_c.amax(0)) + 2  # (D,)
+    if float(size.double().prod()) > max_cells:
+        return None
+    strides = torch.ones_like(size)
+    strides[:-1] = size.flip(0).cumprod(0).flip(0)[1:]
+    n_cells = int(size.prod())
+    key_c = (cell_c * strides).sum(1)  # (M,)
+    order = key_c.argsort(stable=True)  # node indices, ascending within each cell
+    per_cell = torch.bincount(key_c, minlength=n_cells)
+    start = per_cell.cumsum(0) - per_cell
+    rank = torch.arange(len(order), device=x.device) - start[key_c[order]]
+    m = centers.shape[0]
+    # empty slots point at a sentinel node far beyond any sample (distance inf)
+    table = torch.full((n_cells, int(per_cell.max())), m, dtype=torch.long, device=x.device)
+    table[key_c[order], rank] = order
+    # per-feature columns, plus a sentinel node at infinity for the empty slots
+    columns = torch.cat([centers, centers.new_full((1, n_dim), torch.inf)]).T.contiguous()
+    offsets = torch.cartesian_prod(*[torch.tensor([-1, 0, 1], device=x.device)] * n_dim)
+    offsets = offsets.reshape(-1, n_dim)  # (3^D, D)
+    neighbours = (cell_x * strides).sum(1)[:, None] + (offsets * strides).sum(1)  # (C, 3^D)
+    # index_select: several times faster than advanced indexing for these gathers
+    candidates = table.index_select(0, neighbours.flatten()).view(x.shape[0], -1)  # (C, 3^D K)
+    flat = candidates.flatten()
+    d2 = None
+    for d in range(n_dim):  # in place, squares added in feature order (no fused multiply-add)
+        diff = columns[d].index_select(0, flat).view_as(candidates).sub_(x[:, None, d])
+        d2 = diff.square_() if d2 is None else d2.add_(diff.square_())
+    best, position = d2.min(1)
+    index = candidates.gather(1, position[:, None]).squeeze(1)
+    # exact ties between two nodes go to the lower index, as in a plain loop (rare: recheck)
+    d2.scatter_(1, position[:, None], torch.inf)
+    tied = (d2.amin(1) == best) & torch.isfinite(best)
+    if bool(tied.any()):
+        rows = tied.nonzero().squeeze(1)
+        d2_rows = d2[rows].scatter_(1, position[rows, None], best[rows, None])
+        hits = torch.where(d2_rows == best[rows, None], candidates[rows], m)
+        index[rows] = hits.amin(1)
+    return best, index.clamp_max(m - 1)
 
 
 @register_rule_model("NNC")
@@ -70,7 +165,7 @@ class NNC(Function):
         sigma: smoothing ``σ`` of the learned nodes.
         mode: ``"mean"``, ``"first"``, ``"wta"`` or ``"max"``.
         bias: added to the total activation (0 reproduces eq 2.11 exactly).
-        chunk_size: samples per vectorised step of ``partial_fit``.
+        chunk_size: the most samples per vectorised step of ``partial_fit``.
 
     Shape:
         ``(*, in_features)`` → ``(*, out_features)``
@@ -97,7 +192,7 @@ class NNC(Function):
         sigma: float,
         mode: str = "mean",
         bias: float = 0.0,
-        chunk_size: int = 2048,
+        chunk_size: int = 16384,
         device=None,
         dtype=None,
     ) -> None:
@@ -146,17 +241,26 @@ class NNC(Function):
         """Learn ``x (*, in_features)``, ``y (*, out_features)`` in one pass, in order, on top of
         the nodes already there; returns ``self``."""
         x, y = check_samples(x, y, self.in_features, self.out_features, self.dtype, self.device)
-        for start in range(0, x.shape[0], self.chunk_size):
-            self._learn_chunk(x[start : start + self.chunk_size], y[start : start + self.chunk_size])
+        # Chunks start small and grow while few samples of a chunk are far from every node:
+        # the sequential leader search costs O(uncovered^2) per chunk, the rest O(chunk).
+        start, size = 0, min(256, self.chunk_size)
+        while start < x.shape[0]:
+            uncovered = self._learn_chunk(x[start : start + size], y[start : start + size])
+            start += size
+            size = min(self.chunk_size, max(64, 256 * size // max(uncovered, 1)))
         return self
 
-    def _learn_chunk(self, x: Tensor, y: Tensor) -> None:
+    def _learn_chunk(self, x: Tensor, y: Tensor) -> int:
+        """Learn one chunk exactly as the per-sample loop would; returns how many of its samples
+        were farther than the radius from every existing node."""
         n = x.shape[0]
         r2 = self.radius**2
         inf = x.new_tensor(torch.inf)
         learning = (~self.fixed).nonzero().squeeze(1)  # indices of nodes that take samples
         if learning.numel():
-            d_old, j_old = squared_distances(x, self.centers[learning]).min(1)  # (C,)
+            centers = self.centers[learning]
+            found = nearest_within_grid(x, centers, self.radius)
+            d_old, j_old = found if found is not None else nearest_exact(x, centers)  # (C,)
             j_old = learning[j_old]
         else:
             d_old, j_old = inf.expand(n), torch.zeros(n, dtype=torch.long, device=x.device)
@@ -198,8 +302,10 @@ class NNC(Function):
         self.fixed = torch.cat([self.fixed, self.fixed.new_zeros(n_new)])
         assigned, targets = node[~is_leader], y[~is_leader]
         if not assigned.numel():
-            return
-        added = torch.zeros_like(self.counts).index_add_(0, assigned, torch.ones_like(assigned, dtype=x.dtype))
+            return candidates.numel()
+        added = torch.zeros_like(self.counts).index_add_(
+            0, assigned, torch.ones_like(assigned, dtype=x.dtype)
+        )
         if self.mode in ("mean", "wta"):
             sums = torch.zeros_like(self.values).index_add_(0, assigned, targets)
             total = self.counts + added
@@ -210,6 +316,7 @@ class NNC(Function):
             index = assigned[:, None].expand(-1, self.out_features)
             self.values = self.values.scatter_reduce(0, index, targets, "amax", include_self=True)
         self.counts = self.counts + added
+        return candidates.numel()
 
     @torch.no_grad()
     def add_nodes(self, centers: Tensor, values: Tensor, sigma: float | None = None) -> NNC:

@@ -125,7 +125,9 @@ class RBF(Function):
         ridge = check_positive(ridge, "ridge", allow_zero=True)
         width_scale = check_positive(width_scale, "width_scale")
         if x.shape[0] < self.n_centers:
-            raise ValueError(f"fit needs at least n_centers={self.n_centers} samples, got {x.shape[0]}")
+            raise ValueError(
+                f"fit needs at least n_centers={self.n_centers} samples, got {x.shape[0]}"
+            )
         centers, labels = kmeans(x, self.n_centers, generator)
         d2 = (x - centers[labels]).square().sum(1)  # (N,)
         sums = x.new_zeros(self.n_centers).index_add_(0, labels, d2)

@@ -101,10 +101,42 @@ def ffn_reference(x: Tensor, centers: Tensor, sigmas: Tensor, consequents: Tenso
     return num / den
 
 
-def rbf_reference(x: Tensor, centers: Tensor, widths: Tensor, weight: Tensor, bias: Tensor) -> Tensor:
+def rbf_reference(
+    x: Tensor, centers: Tensor, widths: Tensor, weight: Tensor, bias: Tensor
+) -> Tensor:
     """Eq 2.7 and 2.9 with a loop over the hidden units."""
     out = bias.expand(x.shape[0], -1).clone()
     for j in range(centers.shape[0]):
         g = torch.exp(-(x - centers[j]).square().sum(1, keepdim=True) / (2 * widths[j] ** 2))
         out = out + g * weight[:, j]
     return out
+
+
+def nnc_fit_per_sample(
+    x: Tensor, y: Tensor, radius: float, mode: str = "mean"
+) -> tuple[Tensor, Tensor, Tensor]:
+    """The straightforward implementation of NNC training: one sample at a time, the nearest
+    node found with one vectorised distance computation per sample.  Same results as
+    :func:`nnc_fit_reference`; this is the baseline ``benchmarks/nnc.py`` times against."""
+    n, d = x.shape
+    centers = x.new_empty(n, d)
+    sums = y.new_empty(n, y.shape[1])
+    counts = x.new_zeros(n)
+    m = 0
+    r2 = radius**2
+    for i in range(n):
+        xi, yi = x[i], y[i]
+        if m:
+            d2 = (centers[:m] - xi).square().sum(1)
+            j = int(d2.argmin())
+            if float(d2[j]) <= r2:
+                counts[j] += 1
+                if mode in ("mean", "wta"):
+                    sums[j] += yi
+                elif mode == "max":
+                    sums[j] = torch.maximum(sums[j], yi)
+                continue
+        centers[m], sums[m], counts[m] = xi, yi, 1
+        m += 1
+    values = sums[:m] / counts[:m, None] if mode in ("mean", "wta") else sums[:m]
+    return centers[:m].clone(), values.clone(), counts[:m].clone()

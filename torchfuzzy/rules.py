@@ -115,6 +115,8 @@ class RuleSyntaxError(ValueError):
     """Bad rule text; the message names the line, column and offending token."""
 
     def __init__(self, message: str, line_no: int, column: int, line: str) -> None:
+        while column < len(line) and line[column] == " ":
+            column += 1
         token = line[column:].split(" ")[0] if column < len(line) else "<end of line>"
         super().__init__(
             f"line {line_no}, column {column + 1}: {message} (at {token!r})\n  {line}\n  "
@@ -136,7 +138,9 @@ _NUM = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?|[-+]?inf|nan"
 _NAME = r"[A-Za-z_][\w.()\-\[\]]*?"
 _ABOUT = re.compile(rf"about\s+(?P<c>{_NUM})\s*\(±\s*(?P<w>{_NUM})\)$")
 _MF = re.compile(r"(?P<mf>[A-Za-z_]\w*)\((?P<args>[^)]*)\)$")
-_CLAUSE = re.compile(r"(?P<input>\S+)\s+is\s+(?:(?!about\s)(?P<label>[A-Za-z_]\w*)\s+)?(?P<term>.+)$")
+_CLAUSE = re.compile(
+    r"(?P<input>\S+)\s+is\s+(?:(?!about\s)(?P<label>[A-Za-z_]\w*)\s+)?(?P<term>.+)$"
+)
 _ATTR = re.compile(rf"\s*\((?P<key>[A-Za-z_]\w*)(?:\s+(?P<value>{_NUM}))?\)\s*$")
 
 
@@ -226,6 +230,13 @@ def parse_rules_text(text: str) -> ParsedRules:
                     if not eq:
                         raise RuleSyntaxError("expected param=value", line_no, arg_col, line)
                     params[key.strip()] = _number(value, line_no, arg_col + len(key) + 1, line)
+            elif term.startswith("about "):
+                rest = term[len("about ") :].lstrip()
+                rest_col = term_col + len(term) - len(rest)
+                center = rest.split(" ")[0]
+                if not re.fullmatch(_NUM, center):
+                    raise RuleSyntaxError("expected a number", line_no, rest_col, line)
+                raise RuleSyntaxError("expected '(±W)'", line_no, rest_col + len(center) + 1, line)
             else:
                 raise RuleSyntaxError(
                     "expected 'about C (±W)' or 'mf(param=value, …)'", line_no, term_col, line
@@ -287,12 +298,17 @@ def names(given: Sequence[str] | None, count: int, stem: str, argument: str) -> 
         raise ValueError(f"{argument} must be {count} distinct names, got {given}")
     for n in given:
         if not n or any(ch.isspace() for ch in n) or "," in n:
-            raise ValueError(f"{argument} entries must be non-empty words without commas, got {n!r}")
+            raise ValueError(
+                f"{argument} entries must be non-empty words without commas, got {n!r}"
+            )
     return given
 
 
 def linguistic_labels(
-    centers: Tensor, labels: int | Sequence[str], low: Tensor | None = None, high: Tensor | None = None
+    centers: Tensor,
+    labels: int | Sequence[str],
+    low: Tensor | None = None,
+    high: Tensor | None = None,
 ) -> list[list[str]]:
     """Name each term after the nearest of ``k`` labels spread evenly over its input's range.
 
@@ -335,7 +351,7 @@ def about_rules(
     attributes: Sequence[dict[str, float | bool]] | None = None,
     firing: Sequence[float] | None = None,
 ) -> list[Rule]:
-    """Rules with ``about c (±w)`` terms from ``(R, D)`` centres and widths and ``(R, O)`` values."""
+    """Rules with ``about c (±w)`` terms from ``(R, D)`` centres and widths, ``(R, O)`` values."""
     c, w, v = (t.detach().double().cpu().tolist() for t in (centers, widths, values))
     label_rows = linguistic_labels(centers, labels) if labels is not None else None
     rules = []

@@ -25,7 +25,9 @@ def make_mlp_sigmoid(dtype):
 def make_rbf(dtype):
     torch.manual_seed(0)
     x, y = _data(60)
-    return RBF(3, 6, 2, dtype=dtype).fit(x.to(dtype), y.to(dtype), generator=torch.Generator().manual_seed(1))
+    return RBF(3, 6, 2, dtype=dtype).fit(
+        x.to(dtype), y.to(dtype), generator=torch.Generator().manual_seed(1)
+    )
 
 
 def make_ffn(dtype):
@@ -41,7 +43,9 @@ def make_nnc(mode, bias=0.0):
         x, y = _data(200, seed=3)
         nnc = NNC(3, 2, radius=0.4, sigma=0.5, mode=mode, bias=bias, dtype=dtype)
         nnc.fit(x.to(dtype), y.to(dtype))
-        return nnc.add_nodes(torch.zeros(1, 3, dtype=dtype), torch.zeros(1, 2, dtype=dtype), sigma=0.2)
+        return nnc.add_nodes(
+            torch.zeros(1, 3, dtype=dtype), torch.zeros(1, 2, dtype=dtype), sigma=0.2
+        )
 
     return make
 

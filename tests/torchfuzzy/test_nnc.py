@@ -16,8 +16,16 @@ def _data(n, d=3, o=2, seed=0, dtype=torch.float64):
 @pytest.mark.parametrize("chunk_size", [1, 37, 4096])
 def test_fit_matches_per_sample_reference(mode, chunk_size):
     x, y = _data(1500, seed=1)
-    nnc = NNC(3, 2, radius=0.35, sigma=0.4, mode=mode, bias=0.05, chunk_size=chunk_size,
-              dtype=torch.float64).fit(x, y)
+    nnc = NNC(
+        3,
+        2,
+        radius=0.35,
+        sigma=0.4,
+        mode=mode,
+        bias=0.05,
+        chunk_size=chunk_size,
+        dtype=torch.float64,
+    ).fit(x, y)
     centers, values, counts = nnc_fit_reference(x, y, 0.35, mode)
     assert nnc.n_nodes == centers.shape[0] > 50
     torch.testing.assert_close(nnc.centers, centers, rtol=0, atol=0)
@@ -40,7 +48,9 @@ def test_partial_fit_continues_in_order_and_skips_fixed_nodes():
     sums = list(v0 * n0[:, None]) + [torch.zeros(2, dtype=torch.float64)] * 10
     counts = n0.tolist() + [1.0] * 10
     learning = [True] * len(c0) + [False] * 10
-    centers, values, counts = nnc_fit_reference(x[300:], y[300:], 0.3, "mean", centers, sums, counts, learning)
+    centers, values, counts = nnc_fit_reference(
+        x[300:], y[300:], 0.3, "mean", centers, sums, counts, learning
+    )
     torch.testing.assert_close(nnc.centers, centers, rtol=0, atol=0)
     torch.testing.assert_close(nnc.counts, counts, rtol=0, atol=0)
     torch.testing.assert_close(nnc.values, values, rtol=1e-9, atol=1e-9)
@@ -127,4 +137,40 @@ def test_errors():
     with pytest.raises(ValueError, match="radius must be finite and > 0"):
         NNC(3, 1, radius=0.0, sigma=0.3)
     with pytest.raises(ValueError, match="sigma must be finite and > 0"):
-        nnc.fit(torch.zeros(5, 3), torch.zeros(5, 1)).add_nodes(torch.zeros(1, 3), torch.zeros(1, 1), sigma=-1)
+        nnc.fit(torch.zeros(5, 3), torch.zeros(5, 1)).add_nodes(
+            torch.zeros(1, 3), torch.zeros(1, 1), sigma=-1
+        )
+
+
+@pytest.mark.parametrize("mode", ["mean", "max"])
+def test_lattice_data_with_exact_ties_matches_reference(mode):
+    # samples on a lattice put many of them at bit-identical distances from two nodes
+    g = torch.Generator().manual_seed(8)
+    x = torch.randint(-8, 9, (2000, 3), generator=g).double() * 0.25
+    y = torch.randn(2000, 1, generator=g, dtype=torch.float64)
+    nnc = NNC(3, 1, radius=0.5, sigma=0.5, mode=mode, dtype=torch.float64).fit(x, y)
+    centers, values, counts = nnc_fit_reference(x, y, 0.5, mode)
+    torch.testing.assert_close(nnc.centers, centers, rtol=0, atol=0)
+    torch.testing.assert_close(nnc.counts, counts, rtol=0, atol=0)
+    torch.testing.assert_close(nnc.values, values, rtol=1e-9, atol=1e-9)
+
+
+def test_many_dimensions_use_the_matrix_product_path_exactly():
+    x, y = _data(800, d=8, o=1, seed=9)
+    nnc = NNC(8, 1, radius=1.2, sigma=1.0, dtype=torch.float64).fit(x, y)
+    centers, values, counts = nnc_fit_reference(x, y, 1.2)
+    assert nnc.n_nodes == centers.shape[0] > 20
+    torch.testing.assert_close(nnc.centers, centers, rtol=0, atol=0)
+    torch.testing.assert_close(nnc.counts, counts, rtol=0, atol=0)
+    torch.testing.assert_close(nnc.values, values, rtol=1e-9, atol=1e-9)
+
+
+def test_per_sample_baseline_agrees_with_reference():
+    from torchfuzzy.reference import nnc_fit_per_sample
+
+    x, y = _data(600, seed=10)
+    for mode in NNC_MODES:
+        fast = nnc_fit_per_sample(x, y, 0.3, mode)
+        slow = nnc_fit_reference(x, y, 0.3, mode)
+        for a, b in zip(fast, slow):
+            torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-12)

@@ -1,0 +1,46 @@
+"""Smoke tests: the demo and the benchmarks run in their --quick form (cleanrl style)."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _run(*argv):
+    done = subprocess.run(
+        [sys.executable, *argv], cwd=ROOT, capture_output=True, text=True, timeout=600
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    return done.stdout
+
+
+def test_demo_writes_curves_rules_and_summary(tmp_path):
+    out = _run(
+        "train/demo.py",
+        "--quick",
+        "--logdir",
+        str(tmp_path / "run"),
+        "--summary-json",
+        str(tmp_path / "s.json"),
+    )
+    assert "# torchfuzzy GaussianFFN inputs=x1,x2 outputs=y" in out
+    assert "R1: IF x1 is" in out and "# torchfuzzy NNC" in out
+    summary = json.loads((tmp_path / "s.json").read_text())
+    assert summary["ffn_rmse_test"] < 0.3 and summary["nnc_nodes"] > 10
+    events = EventAccumulator(str(tmp_path / "run")).Reload()
+    tags = events.Tags()["scalars"]
+    for tag in ("ffn/rmse_train", "ffn/rmse_test", "nnc/rmse_train", "nnc/rmse_test"):
+        assert tag in tags
+    assert len(events.Scalars("ffn/rmse_test")) == 40
+    assert (tmp_path / "run" / "ffn.pt").exists() and (tmp_path / "run" / "summary.txt").exists()
+
+
+def test_benchmarks_print_the_json_convention():
+    for name in ("nnc", "ffn"):
+        last = _run(f"benchmarks/{name}.py", "--quick", "--repeats", "1").strip().splitlines()[-1]
+        result = json.loads(last)
+        assert result["benchmark"] == name and result["ratio"] > 0 and result["device"] == "cpu"
