@@ -16,8 +16,8 @@ from torchfuzzy.rules import (
     about_rules,
     about_tensors,
     format_rules,
+    io_names,
     mean_firing,
-    names,
     prune,
     register_rule_model,
     round_trip_digits,
@@ -170,8 +170,7 @@ class GaussianFFN(Function):
             self.centers,
             self.sigmas,
             self.consequents,
-            names(input_names, self.in_features, "x", "input_names"),
-            names(output_names, self.out_features, "y", "output_names"),
+            *io_names(self, input_names, output_names),
             labels,
             firing=firing,
         )
@@ -190,9 +189,10 @@ class GaussianFFN(Function):
 
         A term ``x1 is about c (±w)`` means ``exp(-((x1 - c) / w)^2)``.
         """
+        inputs, outputs = io_names(self, input_names, output_names)
         settings = {
-            "inputs": names(input_names, self.in_features, "x", "input_names"),
-            "outputs": names(output_names, self.out_features, "y", "output_names"),
+            "inputs": inputs,
+            "outputs": outputs,
         }
         rules = self.rules(input_names, output_names, labels, x, min_firing)
         return format_rules(

@@ -23,7 +23,7 @@ from torchfuzzy.rules import (
     about_rules,
     about_tensors,
     format_rules,
-    names,
+    io_names,
     prune,
     register_rule_model,
     round_trip_digits,
@@ -49,6 +49,16 @@ def squared_distances(a: Tensor, b: Tensor) -> Tensor:
     return total
 
 
+def paired_squared_distances(a: Tensor, b: Tensor) -> Tensor:
+    """``|a_i - b_i|^2`` as ``(N,)``, squares added in feature order like
+    :func:`squared_distances`."""
+    squares = (a - b).square()  # (N, D)
+    total = squares[:, 0].clone()
+    for d in range(1, a.shape[1]):
+        total += squares[:, d]
+    return total
+
+
 def nearest_exact(x: Tensor, centers: Tensor) -> tuple[Tensor, Tensor]:
     """Exact nearest centre: ``(min |x_i - c_j|^2, argmin_j)`` with first-index ties, as
     :func:`squared_distances` would give, at the cost of one matrix product.
@@ -68,10 +78,7 @@ def nearest_exact(x: Tensor, centers: Tensor) -> tuple[Tensor, Tensor]:
         second = torch.full_like(best, torch.inf)
     eps = torch.finfo(x.dtype).eps
     delta = 8.0 * (x.shape[1] + 2) * eps * (x_sq + c_sq.max())
-    squares = (x - centers[index]).square()  # (C, D), summed in feature order
-    exact = squares[:, 0].clone()
-    for d in range(1, x.shape[1]):
-        exact += squares[:, d]
+    exact = paired_squared_distances(x, centers[index])
     ambiguous = (second - best <= 2.0 * delta).nonzero().squeeze(1)
     if ambiguous.numel():
         exact_rows, index_rows = squared_distances(x[ambiguous], centers).min(1)
@@ -111,7 +118,7 @@ def nearest_within_grid(
     start = per_cell.cumsum(0) - per_cell
     rank = torch.arange(len(order), device=x.device) - start[key_c[order]]
     m = centers.shape[0]
-    # empty slots point at a sentinel node far beyond any sample (distance inf)
+    # empty slots point at index m: a sentinel node at infinity (see `columns`)
     table = torch.full((n_cells, int(per_cell.max())), m, dtype=torch.long, device=x.device)
     table[key_c[order], rank] = order
     # per-feature columns, plus a sentinel node at infinity for the empty slots
@@ -411,8 +418,7 @@ class NNC(Function):
             self.centers,
             self.sigmas[:, None].expand(-1, self.in_features),
             self.values,
-            names(input_names, self.in_features, "x", "input_names"),
-            names(output_names, self.out_features, "y", "output_names"),
+            *io_names(self, input_names, output_names),
             labels,
             attributes,
             firing,
@@ -430,9 +436,10 @@ class NNC(Function):
     ) -> str:
         """Nodes as rules: a term ``x1 is about c (±s)`` contributes ``exp(-(x1 - c)^2 / s^2)``
         to the node's activation; ``(count B)`` is the node's sample count."""
+        inputs, outputs = io_names(self, input_names, output_names)
         settings = {
-            "inputs": names(input_names, self.in_features, "x", "input_names"),
-            "outputs": names(output_names, self.out_features, "y", "output_names"),
+            "inputs": inputs,
+            "outputs": outputs,
             "mode": self.mode,
             "radius": repr(self.radius),
             "sigma": repr(self.sigma),

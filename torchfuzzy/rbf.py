@@ -16,7 +16,7 @@ from torchfuzzy.rules import (
     about_rules,
     about_tensors,
     format_rules,
-    names,
+    io_names,
     prune,
     register_rule_model,
     round_trip_digits,
@@ -161,8 +161,7 @@ class RBF(Function):
             self.centers,
             self.widths[:, None].expand(-1, self.in_features),
             self.weight.T,
-            names(input_names, self.in_features, "x", "input_names"),
-            names(output_names, self.out_features, "y", "output_names"),
+            *io_names(self, input_names, output_names),
             labels,
             firing=firing,
         )
@@ -179,9 +178,9 @@ class RBF(Function):
     ) -> str:
         """Rules as text: a term ``x1 is about c (±w)`` is ``exp(-(x1 - c)^2 / (2 w^2))`` (one
         ``w`` per unit); the output is the weighted *sum* of the rules plus the ``BIAS`` line."""
-        outputs = names(output_names, self.out_features, "y", "output_names")
+        inputs, outputs = io_names(self, input_names, output_names)
         settings = {
-            "inputs": names(input_names, self.in_features, "x", "input_names"),
+            "inputs": inputs,
             "outputs": outputs,
         }
         rules = self.rules(input_names, output_names, labels, x, min_firing)

@@ -304,6 +304,16 @@ def names(given: Sequence[str] | None, count: int, stem: str, argument: str) -> 
     return given
 
 
+def io_names(
+    module, input_names: Sequence[str] | None, output_names: Sequence[str] | None
+) -> tuple[list[str], list[str]]:
+    """A module's input and output names: the user's, checked, or ``x1 …``, ``y1 …``."""
+    return (
+        names(input_names, module.in_features, "x", "input_names"),
+        names(output_names, module.out_features, "y", "output_names"),
+    )
+
+
 def linguistic_labels(
     centers: Tensor,
     labels: int | Sequence[str],

@@ -13,6 +13,17 @@ def _wave(n=400, seed=0, dtype=torch.float64):
     return x, (2 * x).sin().sum(1, keepdim=True)
 
 
+def _train_mse(model, x, y, steps, lr):
+    """Full-batch Adam on the mean squared error; returns the last loss."""
+    opt = torch.optim.Adam(model.parameters(), lr=lr)
+    for _ in range(steps):
+        opt.zero_grad()
+        loss = torch.mean((model(x) - y) ** 2)
+        loss.backward()
+        opt.step()
+    return loss.item()
+
+
 def test_ffn_matches_rule_loop_reference():
     torch.manual_seed(0)
     ffn = GaussianFFN(3, 7, 2, dtype=torch.float64)
@@ -48,13 +59,8 @@ def test_ffn_initialize_then_backprop_learns(method):
     ffn.initialize(x, y, method=method, generator=torch.Generator().manual_seed(0))
     start = torch.mean((ffn(x) - y) ** 2).item()
     assert start < torch.var(y).item()  # least-squares consequents beat the mean
-    opt = torch.optim.Adam(ffn.parameters(), lr=0.02)
-    for _ in range(150):
-        opt.zero_grad()
-        loss = torch.mean((ffn(x) - y) ** 2)
-        loss.backward()
-        opt.step()
-    assert loss.item() < 0.5 * start and loss.item() < 0.01
+    loss = _train_mse(ffn, x, y, steps=150, lr=0.02)
+    assert loss < 0.5 * start and loss < 0.01
 
 
 def test_rbf_fit_uses_eq_2_8_widths_and_least_squares():
@@ -87,14 +93,8 @@ def test_rbf_matches_unit_loop_and_fits_a_smooth_function():
     torch.testing.assert_close(rbf(x), expected)
     assert (rbf(x) - y).abs().mean() < 0.02
     # still trainable end to end
-    opt = torch.optim.Adam(rbf.parameters(), lr=1e-3)
     before = torch.mean((rbf(x) - y) ** 2).item()
-    for _ in range(50):
-        opt.zero_grad()
-        loss = torch.mean((rbf(x) - y) ** 2)
-        loss.backward()
-        opt.step()
-    assert loss.item() < before
+    assert _train_mse(rbf, x, y, steps=50, lr=1e-3) < before
 
 
 def test_mlp_sigmoid_is_eq_2_5_and_output_range_is_respected():
@@ -123,13 +123,7 @@ def test_mlp_learns_xor():
     x = torch.tensor([[0.0, 0.0], [0.0, 1.0], [1.0, 0.0], [1.0, 1.0]])
     y = torch.tensor([[0.0], [1.0], [1.0], [0.0]])
     net = MLP(2, (4,), 1, slope=2.0)
-    opt = torch.optim.Adam(net.parameters(), lr=0.05)
-    for _ in range(800):
-        opt.zero_grad()
-        loss = torch.mean((net(x) - y) ** 2)
-        loss.backward()
-        opt.step()
-    assert loss.item() < 0.01
+    assert _train_mse(net, x, y, steps=800, lr=0.05) < 0.01
 
 
 def test_model_argument_errors():
