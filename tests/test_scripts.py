@@ -40,7 +40,47 @@ def test_demo_writes_curves_rules_and_summary(tmp_path):
 
 
 def test_benchmarks_print_the_json_convention():
-    for name in ("nnc", "ffn"):
+    for name in ("nnc", "ffn", "anfis"):
         last = _run(f"benchmarks/{name}.py", "--quick", "--repeats", "1").strip().splitlines()[-1]
         result = json.loads(last)
         assert result["benchmark"] == name and result["ratio"] > 0 and result["device"] == "cpu"
+
+
+def test_anfis_mackey_glass_reaches_jangs_checking_error(tmp_path):
+    """The full 500-epoch run (a few seconds): Jang's initial terms, his data files."""
+    out = _run(
+        "train/anfis_benchmarks.py",
+        "--example",
+        "mackey-glass",
+        "--logdir",
+        str(tmp_path / "run"),
+        "--summary-json",
+        str(tmp_path / "s.json"),
+    )
+    summary = json.loads((tmp_path / "s.json").read_text())
+    assert summary["epochs"] == 500
+    assert summary["check_rmse"] <= 0.0017
+    assert {"train_rmse", "check_rmse", "ndei", "seconds"} <= set(summary)
+    assert "mackey-glass" in out and "paper" in out
+    events = EventAccumulator(str(tmp_path / "run")).Reload()
+    assert len(events.Scalars("mackey-glass/rmse_check")) == 501
+    assert (
+        (tmp_path / "run" / "mackey-glass.rules.txt").read_text().startswith("# torchfuzzy ANFIS")
+    )
+
+
+def test_anfis_three_input_and_sinc(tmp_path):
+    for example in ("three-input", "sinc"):
+        _run(
+            "train/anfis_benchmarks.py",
+            "--example",
+            example,
+            "--logdir",
+            str(tmp_path / example),
+            "--summary-json",
+            str(tmp_path / f"{example}.json"),
+        )
+    three = json.loads((tmp_path / "three-input.json").read_text())
+    assert three["check_ape"] <= 1.5 and three["epochs"] == 200
+    sinc = json.loads((tmp_path / "sinc.json").read_text())
+    assert sinc["train_rmse"] < 0.05

@@ -5,9 +5,11 @@ Every model is a :class:`Function` (an ``nn.Module`` mapping ``(*, in_features)`
 :func:`from_rules_text` rebuilds them.
 """
 
-from torchfuzzy import clustering, membership
+from torchfuzzy import clustering, datasets, membership
 from torchfuzzy._validation import NotFittedError
+from torchfuzzy.anfis import ANFIS
 from torchfuzzy.ffn import GaussianFFN
+from torchfuzzy.fis import FIS
 from torchfuzzy.function import Function
 from torchfuzzy.mlp import MLP
 from torchfuzzy.nnc import NNC, NNC_MODES
@@ -17,6 +19,8 @@ from torchfuzzy.rules import Antecedent, Rule, RuleSyntaxError, from_rules_text
 __version__ = "0.1.0"
 
 __all__ = [
+    "ANFIS",
+    "FIS",
     "Antecedent",
     "Function",
     "GaussianFFN",
@@ -29,6 +33,7 @@ __all__ = [
     "RuleSyntaxError",
     "__version__",
     "clustering",
+    "datasets",
     "from_rules_text",
     "membership",
 ]

@@ -11,6 +11,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor
 
 from torchfuzzy._validation import choose
@@ -55,24 +56,59 @@ def sigmoid(x: Tensor, a: Tensor, c: Tensor) -> Tensor:
     return torch.sigmoid(a * (x - c))
 
 
+def _tiny(x: Tensor) -> float:
+    return torch.finfo(x.dtype).tiny
+
+
+def log_gaussian(x: Tensor, c: Tensor, sigma: Tensor) -> Tensor:
+    return -0.5 * ((x - c) / sigma) ** 2
+
+
+def log_bell(x: Tensor, a: Tensor, b: Tensor, c: Tensor) -> Tensor:
+    """``-log(1 + |z|^(2b)) = -softplus(2b log|z|)``: finite however far ``x`` lies from ``c``;
+    ``|z|`` is floored at the dtype's smallest normal so the gradient at ``x == c`` is 0."""
+    z = ((x - c) / a).abs().clamp_min(_tiny(x))
+    return -F.softplus(2.0 * b * torch.log(z))
+
+
+def log_sigmoid(x: Tensor, a: Tensor, c: Tensor) -> Tensor:
+    return F.logsigmoid(a * (x - c))
+
+
+def _log_of(fn: Callable[..., Tensor]) -> Callable[..., Tensor]:
+    """Log of a membership function with compact support: exact zeros become the log of the
+    dtype's smallest normal (about -708 in float64, -87 in float32), so a rule outside every
+    support keeps a finite, ordered log firing strength instead of ``-inf``."""
+
+    def log_fn(x: Tensor, *params: Tensor) -> Tensor:
+        return torch.log(fn(x, *params).clamp_min(_tiny(x)))
+
+    return log_fn
+
+
 @dataclass(frozen=True)
 class MembershipKind:
-    """A membership function and the names of its parameters, in call order."""
+    """A membership function, its log (for firing strengths that would underflow), the names
+    of its parameters in call order, and which parameter locates the term."""
 
     fn: Callable[..., Tensor]
     params: tuple[str, ...]
     center: str  # the parameter that locates the term (for labels and sorting)
+    log_fn: Callable[..., Tensor]
+    ordered: bool = False  # parameters must be non-decreasing (feet and peaks)
 
     def __call__(self, x: Tensor, *params: Tensor) -> Tensor:
         return self.fn(x, *params)
 
 
 MEMBERSHIPS: dict[str, MembershipKind] = {
-    "gaussian": MembershipKind(gaussian, ("c", "sigma"), "c"),
-    "bell": MembershipKind(bell, ("a", "b", "c"), "c"),
-    "triangular": MembershipKind(triangular, ("a", "b", "c"), "b"),
-    "trapezoidal": MembershipKind(trapezoidal, ("a", "b", "c", "d"), "b"),
-    "sigmoid": MembershipKind(sigmoid, ("a", "c"), "c"),
+    "gaussian": MembershipKind(gaussian, ("c", "sigma"), "c", log_gaussian),
+    "bell": MembershipKind(bell, ("a", "b", "c"), "c", log_bell),
+    "triangular": MembershipKind(triangular, ("a", "b", "c"), "b", _log_of(triangular), True),
+    "trapezoidal": MembershipKind(
+        trapezoidal, ("a", "b", "c", "d"), "b", _log_of(trapezoidal), True
+    ),
+    "sigmoid": MembershipKind(sigmoid, ("a", "c"), "c", log_sigmoid),
 }
 
 

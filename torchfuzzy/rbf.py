@@ -25,15 +25,25 @@ from torchfuzzy.rules import (
 
 def least_squares(features: Tensor, targets: Tensor, ridge: float = 0.0) -> Tensor:
     """Solve ``min ||features @ W - targets||^2 + ridge ||W||^2`` in float64 on the data's
-    device; returns ``W`` with ``features``' dtype."""
+    device; returns ``W`` with ``features``' dtype.
+
+    Columns are scaled to unit norm before the solve (and the solution scaled back), so
+    features of very different magnitudes (inputs in metres next to inputs in millimetres)
+    do not ruin the conditioning.
+    """
     a, b = features.double(), targets.double()
+    scale = a.norm(dim=0).clamp_min(torch.finfo(a.dtype).tiny)  # (K,)
     if ridge > 0:
-        eye = torch.eye(a.shape[1], dtype=a.dtype, device=a.device)
-        a = torch.cat([a, ridge**0.5 * eye])
+        # the penalty is on W itself: ridge ||W||^2 = ridge ||diag(1/scale) (scale W)||^2
+        penalty = torch.diag(ridge**0.5 / scale)
+        a_scaled = torch.cat([a / scale, penalty])
         b = torch.cat([b, b.new_zeros(a.shape[1], b.shape[1])])
+    else:
+        a_scaled = a / scale
     # gelsd (SVD) handles rank-deficient designs but exists on the CPU only
     driver = "gelsd" if a.device.type == "cpu" else None
-    return torch.linalg.lstsq(a, b, driver=driver).solution.to(features.dtype)
+    solution = torch.linalg.lstsq(a_scaled, b, driver=driver).solution / scale[:, None]
+    return solution.to(features.dtype)
 
 
 @register_rule_model("RBF")

@@ -140,3 +140,78 @@ def nnc_fit_per_sample(
         m += 1
     values = sums[:m] / counts[:m, None] if mode in ("mean", "wta") else sums[:m]
     return centers[:m].clone(), values.clone(), counts[:m].clone()
+
+
+def anfis_reference(
+    x: Tensor,
+    kind: str,
+    params: dict[str, Tensor],
+    term_index: Tensor,
+    constants: Tensor,
+    coefficients: Tensor | None = None,
+    t_norm: str = "product",
+) -> tuple[Tensor, Tensor]:
+    """ANFIS forward pass one rule at a time (Jang 1993, Fig 2.25 read literally).
+
+    ``params`` maps each membership parameter name to a ``(D, T)`` tensor; ``term_index`` is
+    ``(R, D)``; ``constants`` ``(R, O)``, ``coefficients`` ``(R, O, D)`` or None (order 0).
+    Returns the output ``(N, O)`` and the normalised firing strengths ``(N, R)``.
+    """
+    from torchfuzzy.membership import MEMBERSHIPS
+
+    mf = MEMBERSHIPS[kind]
+    firing = []
+    for rule in term_index.tolist():  # layers 1 and 2, rule by rule
+        w = torch.ones_like(x[:, 0])
+        for d, t in enumerate(rule):
+            args = [params[name][d, t] for name in mf.params]
+            if mf.ordered:
+                args = sorted(args, key=float)
+            mu = mf(x[:, d], *args)
+            w = w * mu if t_norm == "product" else torch.minimum(w, mu)
+        firing.append(w)
+    total = sum(firing)
+    normalised = [w / total for w in firing]  # layer 3
+    out = torch.zeros(x.shape[0], constants.shape[1], dtype=x.dtype)
+    for r, wbar in enumerate(normalised):  # layers 4 and 5
+        f = constants[r].expand(x.shape[0], -1)
+        if coefficients is not None:
+            f = f + x @ coefficients[r].T
+        out = out + wbar[:, None] * f
+    return out, torch.stack(normalised, 1)
+
+
+def anfis_hybrid_epoch_reference(
+    x: Tensor,
+    y: Tensor,
+    kind: str,
+    params: dict[str, Tensor],
+    term_index: Tensor,
+    step_size: float,
+) -> tuple[dict[str, Tensor], Tensor, Tensor, float]:
+    """One epoch of Jang's hybrid learning (first order) written plainly: normalised firing
+    strengths rule by rule, the least-squares design matrix column block by column block,
+    ``lstsq``, then one normalised gradient step on the premises through the per-rule
+    forward pass.  Returns the updated premises, the coefficients ``(R, O, D)``, the
+    constants ``(R, O)`` and the epoch's mean squared error (before the premise step)."""
+    n, d = x.shape
+    r_count, o = term_index.shape[0], y.shape[1]
+    with torch.no_grad():
+        zeros = torch.zeros(r_count, o, dtype=x.dtype)
+        _, normalised = anfis_reference(x, kind, params, term_index, zeros, None)
+        blocks = []
+        for r in range(r_count):
+            for k in range(d):
+                blocks.append(normalised[:, r] * x[:, k])
+            blocks.append(normalised[:, r])
+        design = torch.stack(blocks, 1)  # (N, R·(D+1))
+        theta = torch.linalg.lstsq(design, y).solution.reshape(r_count, d + 1, o)
+        coefficients = theta[:, :d].permute(0, 2, 1).contiguous()
+        constants = theta[:, d].contiguous()
+    leaves = {k: v.detach().clone().requires_grad_(True) for k, v in params.items()}
+    out, _ = anfis_reference(x, kind, leaves, term_index, constants, coefficients)
+    loss = (out - y).square().mean()
+    grads = torch.autograd.grad(loss, list(leaves.values()))
+    norm = torch.sqrt(sum(g.square().sum() for g in grads))
+    updated = {k: (v - step_size * g / norm).detach() for (k, v), g in zip(leaves.items(), grads)}
+    return updated, coefficients, constants, float(loss.detach())

@@ -2,7 +2,7 @@ import pytest
 import torch
 
 from tests.torchfuzzy.conformance import check_function
-from torchfuzzy import MLP, NNC, RBF, GaussianFFN
+from torchfuzzy import ANFIS, FIS, MLP, NNC, RBF, GaussianFFN
 
 
 def _data(n=24, d=3, seed=0):
@@ -50,6 +50,50 @@ def make_nnc(mode, bias=0.0):
     return make
 
 
+def make_anfis(membership, n_terms=2, rules="grid", n_rules=None, order=1, t_norm="product"):
+    def make(dtype):
+        torch.manual_seed(0)
+        x, y = _data(80, seed=4)
+        model = ANFIS(3, n_terms, 2, membership, rules, n_rules, t_norm, order, dtype=dtype)
+        return model.initialize(
+            x.to(dtype), y.to(dtype), generator=torch.Generator().manual_seed(2)
+        )
+
+    return make
+
+
+FIS_TEXT = """# torchfuzzy FIS type={type} inputs=a,b,c outputs=u,v and={and_}
+TERM a low: gaussian(c=-0.5, sigma=0.6)
+TERM a high: bell(a=0.7, b=2, c=0.5)
+TERM b low: sigmoid(a=-3, c=0)
+TERM b high: sigmoid(a=3, c=0)
+TERM c mid: gaussian(c=0, sigma=1)
+RANGE u: -2 2
+RANGE v: -1 1
+{outputs}
+IF a IS low AND b IS high THEN u IS neg, v IS pos
+IF a IS high OR c IS NOT mid THEN u IS pos
+IF b IS low THEN v IS neg WEIGHT 0.5
+"""
+MAMDANI_OUTPUTS = """TERM u neg: gaussian(c=-1, sigma=0.5)
+TERM u pos: gaussian(c=1, sigma=0.5)
+TERM v neg: gaussian(c=-0.5, sigma=0.3)
+TERM v pos: gaussian(c=0.5, sigma=0.3)"""
+SUGENO_OUTPUTS = """TERM u neg: -1
+TERM u pos: 0.5*a + -0.25*c + 1
+TERM v neg: -0.5
+TERM v pos: 2*b + 0.5"""
+
+
+def make_fis(kind):
+    def make(dtype):
+        outputs = MAMDANI_OUTPUTS if kind == "mamdani" else SUGENO_OUTPUTS
+        text = FIS_TEXT.format(type=kind, and_="product", outputs=outputs)
+        return FIS.from_text(text, dtype=dtype)
+
+    return make
+
+
 CASES = {
     "mlp": (make_mlp, True),
     "mlp-sigmoid": (make_mlp_sigmoid, True),
@@ -60,6 +104,18 @@ CASES = {
     "nnc-max": (make_nnc("max", bias=0.1), True),
     # winner-takes-all is piecewise: its gradient jumps where the winner changes
     "nnc-wta": (make_nnc("wta", bias=0.1), False),
+    "anfis-bell-grid": (make_anfis("bell"), True),
+    "anfis-gaussian-scatter-order0": (
+        make_anfis("gaussian", rules="scatter", n_rules=5, order=0),
+        True,
+    ),
+    "anfis-sigmoid-mixed-terms": (make_anfis("sigmoid", n_terms=(2, 3, 1)), True),
+    # piecewise-linear terms and the min T-norm have kinks: no gradcheck
+    "anfis-triangular-min": (make_anfis("triangular", (3, 2, 2), t_norm="min"), False),
+    "anfis-trapezoidal": (make_anfis("trapezoidal", 3), False),
+    "fis-sugeno": (make_fis("sugeno"), True),
+    # Mamdani: min implication and max aggregation are piecewise
+    "fis-mamdani": (make_fis("mamdani"), False),
 }
 
 
@@ -70,7 +126,7 @@ def test_conformance(name):
     check_function(make, x, differentiable)
 
 
-@pytest.mark.parametrize("name", ["mlp", "rbf", "ffn", "nnc-mean"])
+@pytest.mark.parametrize("name", ["mlp", "rbf", "ffn", "nnc-mean", "anfis-bell-grid"])
 def test_vmap_and_compile_free_paths(name):
     module = CASES[name][0](torch.float64)
     x, _ = _data(8, seed=9)
