@@ -40,7 +40,7 @@ def test_demo_writes_curves_rules_and_summary(tmp_path):
 
 
 def test_benchmarks_print_the_json_convention():
-    for name in ("nnc", "ffn", "anfis"):
+    for name in ("nnc", "ffn", "anfis", "sim"):
         last = _run(f"benchmarks/{name}.py", "--quick", "--repeats", "1").strip().splitlines()[-1]
         result = json.loads(last)
         assert result["benchmark"] == name and result["ratio"] > 0 and result["device"] == "cpu"
@@ -84,3 +84,24 @@ def test_anfis_three_input_and_sinc(tmp_path):
     assert three["check_ape"] <= 1.5 and three["epochs"] == 200
     sinc = json.loads((tmp_path / "sinc.json").read_text())
     assert sinc["train_rmse"] < 0.05
+
+
+def test_plan_script_reports_the_wall_map_and_draws_a_path(tmp_path):
+    _run(
+        "train/plan.py",
+        "--map",
+        "wall",
+        "--logdir",
+        str(tmp_path / "run"),
+        "--png",
+        str(tmp_path / "path.png"),
+        "--summary-json",
+        str(tmp_path / "s.json"),
+    )
+    summary = json.loads((tmp_path / "s.json").read_text())
+    assert summary["all_free_reach_goal"] is True
+    assert summary["free_states"] == summary["free_states_reaching_goal"] > 10_000
+    assert 5 <= summary["median_steps"] <= 30
+    assert (tmp_path / "path.png").read_bytes()[:4] == b"\x89PNG"
+    events = EventAccumulator(str(tmp_path / "run")).Reload()
+    assert "plan/optimal_path" in events.Tags()["images"]

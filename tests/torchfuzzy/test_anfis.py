@@ -148,7 +148,7 @@ def test_least_squares_step_is_optimal_for_the_premises():
     ridged = copy.deepcopy(model).fit_consequents(x, y, ridge=10.0)
     assert rmse(ridged(x), y) > best  # the penalty pulls away from the LSE optimum
     theta = ridged.consequent.get_theta()
-    assert float(theta.norm()) < float(model.consequent.get_theta().norm())
+    assert float(theta.detach().norm()) < float(model.consequent.get_theta().detach().norm())
 
 
 def test_hybrid_epoch_matches_the_reference():

@@ -1,0 +1,138 @@
+"""A Gymnasium vector environment over :class:`~arm_env.sim.ArmSim` (the ``[gym]`` extra).
+
+Observation (Table 1.1), per arm: the ``n`` joint angles, the x-y of every joint after the
+base and of the tip (``2n``), and the smoothed distance to the goal — ``3n + 1`` floats.
+Action: ``n`` joint-angle increments in ``[-max_step, max_step]``.  ``terminated`` when the
+tip reaches the goal cell, ``truncated`` after ``max_episode_steps`` control steps.
+
+Autoreset mode ``NEXT_STEP``: the step after an arm's episode ended resets that arm (its
+action is ignored, reward 0, neither terminated nor truncated).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+
+try:
+    import gymnasium
+    from gymnasium import spaces
+    from gymnasium.vector import AutoresetMode, VectorEnv
+except ImportError as err:  # pragma: no cover - exercised only without the extra
+    raise ImportError("arm_env.gym needs gymnasium: pip install 'torchfuzzy-control[gym]'") from err
+
+from arm_env.maps import GridMap
+from arm_env.sim import ArmSim
+
+
+class ArmVectorEnv(VectorEnv):
+    """``num_envs`` arms stepping together in one :class:`ArmSim` call.
+
+    Args:
+        num_envs: arms.
+        map: map name, path or :class:`GridMap` (ignored when ``sim`` is given).
+        max_episode_steps: the time limit (truncation).
+        sim: an existing simulator to use.
+        device: torch device of the simulation.
+    """
+
+    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": ["rgb_array"]}
+
+    def __init__(
+        self,
+        num_envs: int,
+        map: str | GridMap = "wall",
+        max_episode_steps: int = 50,
+        sim: ArmSim | None = None,
+        device=None,
+        render_mode: str | None = None,
+    ) -> None:
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
+            raise ValueError(f"num_envs must be a positive int, got {num_envs!r}")
+        if max_episode_steps < 1:
+            raise ValueError(f"max_episode_steps must be >= 1, got {max_episode_steps}")
+        self.sim = sim if sim is not None else ArmSim(map, device=device)
+        if self.sim.goal is None:
+            raise ValueError("the map has no goal cell; ArmVectorEnv needs one")
+        self.num_envs = num_envs
+        self.max_episode_steps = max_episode_steps
+        self.render_mode = render_mode
+        n = self.sim.n_joints
+        reach = float(sum(self.sim.params.lengths))
+        low = np.concatenate([np.full(n, -np.pi), np.full(2 * n, -reach), [0.0]]).astype(np.float32)
+        high = np.concatenate(
+            [np.full(n, np.pi), np.full(2 * n, reach), [self.sim.unreachable]]
+        ).astype(np.float32)
+        self.single_observation_space = spaces.Box(low, high, dtype=np.float32)
+        step = np.float32(self.sim.max_step)
+        self.single_action_space = spaces.Box(-step, step, shape=(n,), dtype=np.float32)
+        self.observation_space = gymnasium.vector.utils.batch_space(
+            self.single_observation_space, num_envs
+        )
+        self.action_space = gymnasium.vector.utils.batch_space(self.single_action_space, num_envs)
+        self._q = torch.zeros(num_envs, n, device=self.sim.device, dtype=self.sim.dtype)
+        self._elapsed = np.zeros(num_envs, dtype=np.int64)
+        self._needs_reset = np.zeros(num_envs, dtype=bool)
+        self._generator = torch.Generator()
+
+    def _observe(self, q: torch.Tensor) -> np.ndarray:
+        points = self.sim.forward_kinematics(q)[:, 1:].flatten(1)
+        distance = self.sim.distance(q)[:, None]
+        return torch.cat([q, points, distance], 1).cpu().numpy().astype(np.float32)
+
+    def _fresh(self, count: int) -> torch.Tensor:
+        state = self.sim.sample_free(count, generator=self._generator, outside_goal=True)
+        return state.to(self.sim.device)
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """New random collision-free start states (tip outside the goal) for every arm;
+        ``options={"q": states}`` sets them instead."""
+        super().reset(seed=seed)
+        if seed is not None:
+            self._generator.manual_seed(seed)
+        if options and "q" in options:
+            q = torch.as_tensor(options["q"], dtype=self.sim.dtype, device=self.sim.device)
+            self._q = self.sim.check_state(q).expand(self.num_envs, -1).clone()
+        else:
+            self._q = self._fresh(self.num_envs)
+        self._elapsed[:] = 0
+        self._needs_reset[:] = False
+        return self._observe(self._q), {}
+
+    def step(self, actions):
+        actions = np.asarray(actions, dtype=np.float32)
+        if actions.shape != self.action_space.shape:
+            raise ValueError(
+                f"actions must have shape {self.action_space.shape}, got {actions.shape}"
+            )
+        if not np.isfinite(actions).all():
+            raise ValueError("actions contain NaN or Inf")
+        dq = torch.from_numpy(actions).to(self.sim.device, self.sim.dtype)
+        result = self.sim.step(self._q, dq)
+        q = result.q
+        self._elapsed += 1
+        reward = result.reward.cpu().numpy().astype(np.float64)
+        terminated = result.reached.cpu().numpy()
+        truncated = (self._elapsed >= self.max_episode_steps) & ~terminated
+        restart = self._needs_reset
+        if restart.any():  # NEXT_STEP autoreset: these arms start a new episode now
+            mask = torch.from_numpy(restart).to(self.sim.device)
+            q = torch.where(mask[:, None], self._fresh(self.num_envs), q)
+            reward[restart], terminated[restart], truncated[restart] = 0.0, False, False
+            self._elapsed[restart] = 0
+        self._q = q
+        self._needs_reset = terminated | truncated
+        info = {
+            "blocked": result.blocked.cpu().numpy() & ~restart,
+            "distance": self.sim.distance(q).cpu().numpy(),
+        }
+        return self._observe(q), reward, terminated, truncated, info
+
+    def render(self):
+        from arm_env.render import render
+
+        return render(self.sim, self._q)

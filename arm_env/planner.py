@@ -1,0 +1,162 @@
+"""The exact joint-space planner: the physical-limit baseline (SPEC §5, §7; thesis ch. 3).
+
+Every joint angle is put on a grid of ``resolution`` spacing (default ``max_step``, wrapping
+around at ±π).  A move changes each joint by −1, 0 or +1 grid step and is allowed when the
+simulator's own sub-stepped collision rule lets the arm make it unblocked.  Moves are
+symmetric (the same sub-step configurations in reverse), so one breadth-first search from
+the goal states — free grid states with the tip in the goal cell — gives the optimal number
+of control steps from every grid state, and with it the exact discounted value
+``100 · γ^steps`` of §7.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from arm_env.sim import ArmSim, wrap_angle
+
+UNREACHED = -1
+
+
+@dataclass
+class Plan:
+    """The solved grid: ``steps`` ``(M,) * n`` int32 (−1 where the goal cannot be reached or
+    the grid state collides), with the grid's ``resolution`` and the build figures."""
+
+    sim: ArmSim
+    resolution: float
+    steps: Tensor
+    free: Tensor
+    moves: Tensor  # (K, n) the half set of moves; the other half are their negatives
+    allowed: Tensor  # (K, M, …, M) move k from a grid state is allowed (and its reverse)
+    goal: Tensor | None
+    build_seconds: float
+
+    @property
+    def points_per_joint(self) -> int:
+        return self.steps.shape[0]
+
+    @property
+    def memory_bytes(self) -> int:
+        tensors = (self.steps, self.free, self.allowed, self.moves)
+        return sum(t.numel() * t.element_size() for t in tensors)
+
+    def grid_index(self, q: Tensor) -> Tensor:
+        """``(..., n)`` states → ``(..., n)`` indices of the nearest grid state."""
+        q = self.sim.check_state(q)
+        m = self.points_per_joint
+        return torch.remainder(torch.round(wrap_angle(q) / self.resolution).long(), m)
+
+    def grid_state(self, index: Tensor) -> Tensor:
+        return wrap_angle(index.to(self.sim.dtype) * self.resolution)
+
+    def steps_to_goal(self, q: Tensor) -> Tensor:
+        """Optimal control steps from the nearest grid state, float, ``inf`` if the goal
+        cannot be reached from it (or it collides)."""
+        index = self.grid_index(q)
+        steps = self.steps[tuple(index.unbind(-1))]
+        return torch.where(steps >= 0, steps.to(self.sim.dtype), math.inf)
+
+    def value(self, q: Tensor, gamma: float = 0.97, goal_value: float = 100.0) -> Tensor:
+        """The exact discounted value ``goal_value · γ^steps`` (0 where unreachable)."""
+        steps = self.steps_to_goal(q)
+        return torch.where(torch.isfinite(steps), goal_value * gamma**steps, 0.0)
+
+    def path(self, q: Tensor) -> Tensor:
+        """An optimal path ``(steps + 1, n)`` of grid states from the grid state nearest
+        ``q`` (one state, shape ``(n,)``) to a goal state; a ``ValueError`` if unreachable."""
+        if q.dim() != 1:
+            raise ValueError(f"path takes one state of shape (n,), got {tuple(q.shape)}")
+        index = self.grid_index(q)
+        remaining = int(self.steps[tuple(index.tolist())])
+        if remaining < 0:
+            raise ValueError("the goal cannot be reached from this state's grid state")
+        m = self.points_per_joint
+        signed = torch.cat([self.moves, -self.moves])  # (2K, n)
+        route = [index]
+        while remaining > 0:  # one query, steps long
+            here = route[-1]
+            for k, move in enumerate(signed.tolist()):
+                after = torch.remainder(here + torch.tensor(move, device=here.device), m)
+                half, sign = k % len(self.moves), 1 if k < len(self.moves) else -1
+                origin = here if sign > 0 else after  # the allowed table is keyed by origin
+                if not bool(self.allowed[(half, *origin.tolist())]):
+                    continue
+                if int(self.steps[tuple(after.tolist())]) == remaining - 1:
+                    route.append(after)
+                    remaining -= 1
+                    break
+            else:  # cannot happen for a consistent table
+                raise RuntimeError("inconsistent plan: no neighbour one step closer")
+        return self.grid_state(torch.stack(route))
+
+
+def plan(
+    sim: ArmSim,
+    goal: tuple[int, int] | Tensor | None = None,
+    resolution: float | None = None,
+    chunk: int = 1 << 14,
+) -> Plan:
+    """Solve the grid exactly (see the module docstring).
+
+    Args:
+        sim: the simulator (its map, arm and collision rule).
+        goal: a ``(row, col)`` goal cell (default the map's).
+        resolution: grid spacing in radians, at most ``sim.max_step`` so that a move is one
+            control step; ``2π`` must be a whole multiple of it.
+        chunk: grid states checked per batch.
+    """
+    start = time.perf_counter()
+    resolution = float(sim.max_step if resolution is None else resolution)
+    if resolution > sim.max_step + 1e-12:
+        raise ValueError(
+            f"resolution {resolution} exceeds max_step {sim.max_step}: a move would not be "
+            "one control step"
+        )
+    m = round(2 * math.pi / resolution)
+    if m < 3 or abs(m * resolution - 2 * math.pi) > 1e-9:
+        raise ValueError(f"2π must be a whole multiple (≥ 3) of resolution, got {resolution}")
+    n = sim.n_joints
+    goal_cell = None if goal is None else torch.as_tensor(goal, device=sim.device).long()
+    axes = [torch.arange(m, device=sim.device)] * n
+    index = torch.cartesian_prod(*axes).reshape(-1, n)  # (S, n), last joint fastest
+    states = wrap_angle(index.to(sim.dtype) * resolution)
+    free = torch.cat([~sim.collides(part) for part in states.split(chunk)])
+    reached = torch.cat([sim.reached(part, goal_cell) for part in states.split(chunk)])
+    goal_states = free & reached
+
+    # half of the 3^n - 1 moves: those whose first non-zero component is +1
+    moves = [v for v in itertools.product((-1, 0, 1), repeat=n) if any(v)]
+    moves = torch.tensor([v for v in moves if next(x for x in v if x) > 0], device=sim.device)
+    allowed = torch.zeros(len(moves), states.shape[0], dtype=torch.bool, device=sim.device)
+    for k, move in enumerate(moves):  # 13 moves for 3 joints; each checks every state
+        dq = move.to(sim.dtype) * resolution
+        ok = [~sim.blocked(part, dq) for part in states.split(chunk)]
+        allowed[k] = torch.cat(ok) & free
+    shape = (m,) * n
+    allowed = allowed.reshape(len(moves), *shape)
+    free, goal_states = free.reshape(shape), goal_states.reshape(shape)
+
+    dims = tuple(range(n))
+    steps = torch.full(shape, UNREACHED, dtype=torch.int32, device=sim.device)
+    frontier = goal_states
+    distance = 0
+    while bool(frontier.any()):  # one sweep per step of distance
+        steps[frontier] = distance
+        grown = torch.zeros_like(frontier)
+        for k, move in enumerate(moves.tolist()):
+            # s ← s + move: allowed at s, frontier at s + move
+            grown |= allowed[k] & torch.roll(frontier, [-v for v in move], dims)
+            # s ← s - move: allowed at s - move (the reverse of that move), frontier there
+            grown |= torch.roll(allowed[k] & frontier, move, dims)
+        frontier = grown & free & (steps == UNREACHED)
+        distance += 1
+    return Plan(
+        sim, resolution, steps, free, moves, allowed, goal_cell, time.perf_counter() - start
+    )

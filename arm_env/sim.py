@@ -1,0 +1,338 @@
+"""The batched arm simulator (SPEC §5, thesis chapter 4, Table 1.1).
+
+An n-segment planar arm, its base at the origin of a grid-world, moves by joint-angle
+increments under Aristotelian dynamics (§4.2.3: no momentum, all joints start and stop
+together).  Every function takes states with any leading batch shape and runs as a handful
+of tensor operations: no Python loop over arms and no host synchronisation inside
+:meth:`ArmSim.step`, on CPU or CUDA.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from arm_env.collision import ObstacleIndex
+from arm_env.distance import bfs_distance, smooth_distance
+from arm_env.maps import GridMap, load_map
+
+
+def wrap_angle(q: Tensor) -> Tensor:
+    """Wrap angles into ``(-π, π]``."""
+    return math.pi - torch.remainder(math.pi - q, 2 * math.pi)
+
+
+@dataclass(frozen=True)
+class ArmParams:
+    """What defines an arm (the gymnax params shape); :class:`ArmSim` holds the tensors.
+
+    Attributes:
+        lengths: segment lengths, base first (cells).
+        max_step: the largest joint-angle change of one control step (radians).
+        substep_travel: no point of the arm moves farther than this (cells) between two
+            collision checks of a step.
+        effort_weight: weight of the step's effort in the reward.
+    """
+
+    lengths: tuple[float, ...] = (3.0, 3.0, 3.0)
+    max_step: float = math.pi / 20
+    substep_travel: float = 0.25
+    effort_weight: float = 0.1
+
+    @property
+    def n_joints(self) -> int:
+        return len(self.lengths)
+
+    @property
+    def substeps(self) -> int:
+        """Sub-steps per control step: a joint ``i`` turning by ``max_step`` moves a point at
+        most ``max_step · (lengths beyond joint i)``, so this many equal sub-steps keep every
+        point's travel per sub-step within ``substep_travel`` for any action."""
+        reach = sum(sum(self.lengths[i:]) for i in range(self.n_joints))
+        return max(1, math.ceil(self.max_step * reach / self.substep_travel - 1e-9))
+
+
+@dataclass
+class StepResult:
+    """What one control step reports (Table 1.1), every field with the batch's leading shape.
+
+    Attributes:
+        q: ``(..., n)`` joint angles after the step, wrapped to ``(-π, π]``.
+        points: ``(..., n + 1, 2)`` base, joints and tip.
+        blocked: ``(...)`` the arm stopped short at its last collision-free sub-step.
+        reached: ``(...)`` the tip lies in the goal cell.
+        distance: ``(...)`` smoothed obstacle-aware distance of the tip to the goal (cells).
+        effort: ``(...)`` ``Σ |Δq|`` actually executed.
+        reward: ``(...)`` ``-(distance + effort_weight · effort)``.
+    """
+
+    q: Tensor
+    points: Tensor
+    blocked: Tensor
+    reached: Tensor
+    distance: Tensor
+    effort: Tensor
+    reward: Tensor
+
+
+class ArmSim:
+    r"""An n-segment arm in a grid-world with obstacles, batched over any number of arms.
+
+    Args:
+        map: a :class:`~arm_env.maps.GridMap`, a shipped map's name or a map file's path.
+        lengths: segment lengths (cells), base first.
+        max_step: largest joint-angle increment per control step.
+        device, dtype: where and in what precision states live.
+        effort_weight: weight of a step's effort in its reward.
+        collision: how obstacles are enumerated for the exact segment test (see
+            :mod:`arm_env.collision`): ``"auto"``, ``"rectangles"`` or ``"window"``.
+
+    States ``q`` are ``(..., n)`` relative joint angles (``q1`` from the +x axis, ``q_i``
+    relative to segment ``i-1``); goals, where given, are ``(..., 2)`` integer ``(row, col)``
+    cells, one per arm (default: the map's goal).
+
+    Example:
+        >>> sim = ArmSim("wall")
+        >>> q = sim.sample_free(4, generator=torch.Generator().manual_seed(0))
+        >>> result = sim.step(q, torch.full_like(q, 0.1))
+        >>> result.q.shape, result.blocked.shape
+        (torch.Size([4, 3]), torch.Size([4]))
+    """
+
+    def __init__(
+        self,
+        map: GridMap | str = "wall",
+        lengths: Sequence[float] = (3.0, 3.0, 3.0),
+        max_step: float = math.pi / 20,
+        device=None,
+        dtype: torch.dtype = torch.float32,
+        effort_weight: float = 0.1,
+        collision: str = "auto",
+    ) -> None:
+        lengths = tuple(float(v) for v in lengths)
+        if not lengths or any(not (v > 0 and math.isfinite(v)) for v in lengths):
+            raise ValueError(f"lengths must be positive and finite, got {lengths}")
+        if not (0 < max_step <= math.pi):
+            raise ValueError(f"max_step must lie in (0, π], got {max_step}")
+        if not dtype.is_floating_point:
+            raise TypeError(f"dtype must be a floating-point dtype, got {dtype}")
+        self.map = load_map(map) if not isinstance(map, GridMap) else map
+        self.params = ArmParams(lengths, float(max_step), effort_weight=float(effort_weight))
+        self.device = torch.device(device) if device is not None else torch.device("cpu")
+        self.dtype = dtype
+        self.height, self.width = self.map.height, self.map.width
+        self.occupancy = self.map.occupancy.to(self.device)
+        self.lengths = torch.tensor(lengths, device=self.device, dtype=dtype)
+        self.unreachable = float(self.height * self.width)  # beyond any real distance
+        self.obstacles = ObstacleIndex(
+            self.map.occupancy, max(lengths), collision, self.device, dtype
+        )
+        self._goal_table: Tensor | None = None
+        if self.map.goal is not None:
+            self.goal = torch.tensor(self.map.goal, device=self.device)
+            self.goal_field = bfs_distance(self.occupancy, self.map.goal).to(dtype)
+        else:
+            self.goal, self.goal_field = None, None
+
+    @property
+    def n_joints(self) -> int:
+        return self.params.n_joints
+
+    @property
+    def max_step(self) -> float:
+        return self.params.max_step
+
+    @property
+    def substeps(self) -> int:
+        return self.params.substeps
+
+    def goal_table(self) -> Tensor:
+        """``(H·W, H, W)`` distance fields for every goal cell (built on first use)."""
+        if self._goal_table is None:
+            cells = self.height * self.width
+            if cells > 4096:
+                raise ValueError(
+                    f"per-arm goals need a distance field per cell; a {self.height}×{self.width}"
+                    " map is too large for that table (at most 4096 cells)"
+                )
+            goals = torch.cartesian_prod(
+                torch.arange(self.height, device=self.device),
+                torch.arange(self.width, device=self.device),
+            )
+            self._goal_table = bfs_distance(self.occupancy, goals).to(self.dtype)
+        return self._goal_table
+
+    # ------------------------------------------------------------------ checks
+    def check_state(self, q: Tensor, name: str = "q") -> Tensor:
+        if not isinstance(q, Tensor):
+            raise TypeError(f"{name} must be a torch.Tensor, got {type(q).__name__}")
+        if not q.is_floating_point():
+            raise TypeError(f"{name} must be a floating-point tensor, got dtype {q.dtype}")
+        if q.dim() == 0 or q.shape[-1] != self.n_joints:
+            raise ValueError(
+                f"{name} must have last dimension {self.n_joints} (joints), got shape "
+                f"{tuple(q.shape)}"
+            )
+        if q.device != self.device:
+            raise ValueError(f"{name} is on {q.device} but the simulator is on {self.device}")
+        return q.to(self.dtype)
+
+    def _goal_index(self, goal: Tensor | None, batch_shape: torch.Size) -> Tensor | None:
+        """None for the map's goal, else each arm's index into :meth:`goal_table`."""
+        if goal is None:
+            if self.goal is None:
+                raise ValueError(f"map {self.map.name!r} has no goal; pass goal=(row, col) cells")
+            return None
+        if not isinstance(goal, Tensor) or goal.is_floating_point() or goal.shape[-1:] != (2,):
+            raise ValueError("goal must be an integer tensor of (row, col) cells, shape (..., 2)")
+        goal = goal.to(self.device).long()
+        goal = goal.expand(*batch_shape, 2)
+        return goal[..., 0] * self.width + goal[..., 1]
+
+    # ------------------------------------------------------------------ geometry
+    def forward_kinematics(self, q: Tensor) -> Tensor:
+        """``(..., n)`` joint angles → ``(..., n + 1, 2)`` points, base first, tip last."""
+        q = self.check_state(q)
+        return self._points(q)
+
+    def _points(self, q: Tensor) -> Tensor:
+        phi = q.cumsum(-1)  # absolute segment angles
+        steps = torch.stack([phi.cos(), phi.sin()], -1) * self.lengths[:, None]  # (..., n, 2)
+        base = steps.new_zeros(*steps.shape[:-2], 1, 2)
+        return torch.cat([base, steps.cumsum(-2)], -2)
+
+    def collides(self, q: Tensor) -> Tensor:
+        """``(..., n)`` → ``(...)``: does any segment touch an obstacle cell (closed squares)
+        or touch or leave the map edge?  Self-collision is ignored."""
+        return self._collides(self._points(self.check_state(q)))
+
+    def _collides(self, points: Tensor) -> Tensor:
+        h, w = self.height, self.width
+        off_map = (points[..., 0].abs() >= w / 2) | (points[..., 1].abs() >= h / 2)
+        on_obstacle = self.obstacles.hits(points[..., :-1, :], points[..., 1:, :])  # (..., n)
+        return off_map.any(-1) | on_obstacle.any(-1)
+
+    # ------------------------------------------------------------------ goal
+    def distance(self, q: Tensor, goal: Tensor | None = None) -> Tensor:
+        """Smoothed obstacle-aware distance (cells) from the tip to the goal, ``(...)``;
+        ``self.unreachable`` (H·W) where the goal cannot be reached."""
+        q = self.check_state(q)
+        return self._distance(self._points(q)[..., -1, :], goal)
+
+    def _distance(self, tip: Tensor, goal: Tensor | None) -> Tensor:
+        index = self._goal_index(goal, tip.shape[:-1])
+        field = self.goal_field if index is None else self.goal_table()
+        value = smooth_distance(field, tip, index, self.unreachable)
+        return torch.where(torch.isfinite(value), value, self.unreachable)
+
+    def reached(self, q: Tensor, goal: Tensor | None = None) -> Tensor:
+        """``(...)``: is the tip inside the goal cell (closed square)?"""
+        q = self.check_state(q)
+        return self._reached(self._points(q)[..., -1, :], goal)
+
+    def _reached(self, tip: Tensor, goal: Tensor | None) -> Tensor:
+        if goal is None:
+            if self.goal is None:
+                raise ValueError(f"map {self.map.name!r} has no goal; pass goal=(row, col) cells")
+            cell = self.goal.expand(*tip.shape[:-1], 2)
+        else:
+            self._goal_index(goal, tip.shape[:-1])  # validates
+            cell = goal.to(self.device).long().expand(*tip.shape[:-1], 2)
+        left = cell[..., 1].to(tip.dtype) - self.width / 2
+        top = self.height / 2 - cell[..., 0].to(tip.dtype)
+        x, y = tip[..., 0], tip[..., 1]
+        return (x >= left) & (x <= left + 1) & (y <= top) & (y >= top - 1)
+
+    # ------------------------------------------------------------------ dynamics
+    def step(self, q: Tensor, dq: Tensor, goal: Tensor | None = None) -> StepResult:
+        """One control step: clip ``dq`` to ``±max_step``, move all joints together in
+        :attr:`substeps` equal sub-steps, and stop at the last collision-free one.
+
+        No host synchronisation: the sub-step count is fixed by the arm, not by the data.
+        """
+        q, dq = self._check_action(q, dq)
+        reached_q, blocked = self._sweep(q, dq)
+        effort = (reached_q - q).abs().sum(-1)
+        new_q = wrap_angle(reached_q)
+        points = self._points(new_q)
+        tip = points[..., -1, :]
+        distance = self._distance(tip, goal)
+        reward = -(distance + self.params.effort_weight * effort)
+        return StepResult(
+            new_q, points, blocked, self._reached(tip, goal), distance, effort, reward
+        )
+
+    def blocked(self, q: Tensor, dq: Tensor) -> Tensor:
+        """``(...)``: would the step from ``q`` by ``dq`` stop short (the collision rule of
+        :meth:`step` alone, for planners)?"""
+        return self._sweep(*self._check_action(q, dq))[1]
+
+    def _check_action(self, q: Tensor, dq: Tensor) -> tuple[Tensor, Tensor]:
+        q = self.check_state(q)
+        dq = self.check_state(dq, "dq")
+        if dq.shape != q.shape:
+            try:
+                q, dq = torch.broadcast_tensors(q, dq)
+            except RuntimeError:
+                raise ValueError(
+                    f"dq of shape {tuple(dq.shape)} does not broadcast with q of shape "
+                    f"{tuple(q.shape)}"
+                ) from None
+        return q, dq.clamp(-self.max_step, self.max_step)
+
+    def _sweep(self, q: Tensor, dq: Tensor) -> tuple[Tensor, Tensor]:
+        """The configuration at the last collision-free sub-step and whether it stopped
+        short.  The start and every sub-step are checked in groups of sub-steps sized to keep
+        the working set near 2^15 arm configurations."""
+        count = self.substeps
+        fractions = torch.arange(count + 1, device=q.device, dtype=q.dtype) / count
+        batch = max(1, q[..., 0].numel())
+        group = max(1, (1 << 15) // batch)
+        hits = []
+        for start in range(0, count + 1, group):  # a fixed number of groups: no loop over arms
+            f = fractions[start : start + group]
+            candidates = q[..., None, :] + dq[..., None, :] * f[:, None]  # (..., g, n)
+            hits.append(self._collides(self._points(candidates)))
+        hit = torch.cat(hits, -1)  # (..., count + 1); index 0 is the start
+        first_hit = torch.where(hit.any(-1), hit.long().argmax(-1), count + 1)
+        last_free = (first_hit - 1).clamp_min(0)  # a colliding start stays where it is
+        return q + dq * fractions[last_free][..., None], first_hit <= count
+
+    def sample_free(
+        self,
+        n: int,
+        generator: torch.Generator | None = None,
+        outside_goal: bool = False,
+        goal: Tensor | None = None,
+    ) -> Tensor:
+        """``(n, joints)`` states drawn uniformly from the collision-free configurations
+        (rejection sampling), optionally with the tip outside the goal cell."""
+        if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+            raise ValueError(f"n must be a non-negative int, got {n!r}")
+        kept, total, tries = [], 0, 0
+        while total < n:
+            tries += 1
+            if tries > 1000:
+                raise RuntimeError("could not find collision-free states (is the map full?)")
+            batch = max(2 * (n - total), 64)
+            q = torch.rand(batch, self.n_joints, generator=generator, dtype=self.dtype) * 2 - 1
+            q = wrap_angle(q.to(self.device) * math.pi)
+            points = self._points(q)
+            ok = ~self._collides(points)
+            if outside_goal:
+                ok &= ~self._reached(points[..., -1, :], None if goal is None else goal)
+            q = q[ok]
+            kept.append(q)
+            total += q.shape[0]
+        return torch.cat(kept)[:n]
+
+    def __repr__(self) -> str:
+        return (
+            f"ArmSim(map={self.map.name!r}, {self.height}×{self.width}, lengths="
+            f"{self.params.lengths}, max_step={self.max_step:.4f}, substeps={self.substeps}, "
+            f"device={self.device})"
+        )

@@ -1,0 +1,83 @@
+import itertools
+import math
+from collections import deque
+
+import pytest
+import torch
+
+from arm_env import ArmSim, from_text, wrap_angle
+from arm_env.planner import plan
+
+SMALL_MAP = "........\n...#....\n.G.#....\n........\n......##\n........\n........\n........\n"
+
+
+def _reference_steps(sim, resolution):
+    """Plain BFS over the grid with one simulator call per state and move."""
+    m = round(2 * math.pi / resolution)
+    n = sim.n_joints
+    states = list(itertools.product(range(m), repeat=n))
+    angle = lambda s: wrap_angle(torch.tensor(s, dtype=sim.dtype) * resolution)  # noqa: E731
+    free = {s: not bool(sim.collides(angle(s))) for s in states}
+    goal = [s for s in states if free[s] and bool(sim.reached(angle(s)))]
+    moves = [v for v in itertools.product((-1, 0, 1), repeat=n) if any(v)]
+    steps = dict.fromkeys(goal, 0)
+    queue = deque(goal)
+    while queue:
+        s = queue.popleft()
+        for v in moves:
+            t = tuple((a + b) % m for a, b in zip(s, v))
+            if t in steps or not free[t]:
+                continue
+            # the move from t back to s, with the simulator's own sub-stepped rule
+            if bool(sim.blocked(angle(t), -torch.tensor(v, dtype=sim.dtype) * resolution)):
+                continue
+            steps[t] = steps[s] + 1
+            queue.append(t)
+    return {s: steps.get(s, -1) for s in states}, free
+
+
+def test_planner_matches_a_plain_bfs():
+    sim = ArmSim(
+        from_text(SMALL_MAP), lengths=(1.5, 1.2), max_step=math.pi / 8, dtype=torch.float64
+    )
+    solved = plan(sim)
+    expected, free = _reference_steps(sim, math.pi / 8)
+    for s, value in expected.items():
+        assert int(solved.steps[s]) == value, s
+        assert bool(solved.free[s]) == free[s]
+    assert any(v > 2 for v in expected.values())
+
+
+def test_wall_plan_every_free_state_reaches_the_goal_and_paths_execute():
+    sim = ArmSim("wall")
+    solved = plan(sim)
+    assert solved.points_per_joint == 40 and solved.steps.shape == (40, 40, 40)
+    reachable = solved.steps >= 0
+    assert bool((solved.free <= reachable).all())  # the spec's claim about the wall map
+    assert solved.memory_bytes < 4 * 2**20
+    g = torch.Generator().manual_seed(0)
+    starts = sim.sample_free(8, g, outside_goal=True)
+    steps = solved.steps_to_goal(starts)
+    assert bool(torch.isfinite(steps).all()) and bool((steps >= 1).all())
+    values = solved.value(starts)
+    torch.testing.assert_close(values, 100 * 0.97**steps)
+    for start, count in zip(starts, steps.tolist()):
+        path = solved.path(start)
+        assert len(path) == count + 1
+        state = path[0]
+        for nxt in path[1:]:  # executing the plan on the simulator reaches the goal
+            result = sim.step(state, wrap_angle(nxt - state))
+            assert not bool(result.blocked)
+            state = result.q
+        assert bool(sim.reached(state))
+
+
+def test_planner_errors():
+    sim = ArmSim("wall")
+    with pytest.raises(ValueError, match="exceeds max_step"):
+        plan(sim, resolution=0.5)
+    with pytest.raises(ValueError, match="whole multiple"):
+        plan(sim, resolution=0.15)
+    solved = plan(ArmSim(from_text(SMALL_MAP), lengths=(1.5, 1.2), max_step=math.pi / 4))
+    with pytest.raises(ValueError, match="one state"):
+        solved.path(torch.zeros(3, 2))

@@ -1,0 +1,70 @@
+"""The exact planner on a map: build figures, steps-to-goal statistics, and a picture of an
+optimal path from a random start (SPEC §5 "exact planner", §7 exact values).
+
+    python train/plan.py [--map wall] [--seed 0] [--png PATH] [--logdir DIR] [--summary-json PATH]
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import finish_run, parse, start_run  # noqa: E402
+
+from arm_env import ArmSim  # noqa: E402
+from arm_env.planner import plan  # noqa: E402
+from arm_env.render import log_image, render, save_png  # noqa: E402
+
+
+@dataclass
+class Args:
+    map: str = field(default="wall", metadata={"help": "shipped map name or map file path"})
+    quick: bool = field(default=False, metadata={"help": "kept for the common interface"})
+    device: str = field(default="cpu", metadata={"help": "torch device"})
+    seed: int = field(default=0, metadata={"help": "random seed (the pictured start)"})
+    logdir: str = field(default="", metadata={"help": "TensorBoard folder"})
+    summary_json: str = field(default="", metadata={"help": "write the final figures here"})
+    png: str = field(default="", metadata={"help": "PNG of an optimal path (default in logdir)"})
+    gamma: float = field(default=0.97, metadata={"help": "discount per control step"})
+
+
+def main() -> None:
+    args = parse(Args, __doc__.splitlines()[0])
+    writer, logdir = start_run("plan", args)
+    sim = ArmSim(args.map, device=args.device)
+    solved = plan(sim)
+    steps, free = solved.steps, solved.free
+    reachable = steps >= 0
+    finite = steps[reachable].float()
+    writer.add_histogram("plan/steps_to_goal", finite.cpu(), 0)
+
+    g = torch.Generator().manual_seed(args.seed)
+    start = sim.sample_free(1, g, outside_goal=True)[0]
+    path = solved.path(start)
+    picture = render(sim, q=path[-1], trajectory=path)
+    png = save_png(picture, args.png or logdir / "optimal_path.png")
+    log_image(writer, "plan/optimal_path", picture)
+    summary = {
+        "map": args.map,
+        "points_per_joint": solved.points_per_joint,
+        "grid_states": int(steps.numel()),
+        "free_states": int(free.sum()),
+        "free_states_reaching_goal": int((free & reachable).sum()),
+        "all_free_reach_goal": bool((free <= reachable).all()),
+        "median_steps": float(finite.median()),
+        "max_steps": int(finite.max()),
+        "mean_value": float((100 * args.gamma**finite).mean()),
+        "build_seconds": solved.build_seconds,
+        "memory_mb": solved.memory_bytes / 2**20,
+        "pictured_path_steps": len(path) - 1,
+        "png": str(png),
+    }
+    finish_run(writer, logdir, summary, args.summary_json or None)
+
+
+if __name__ == "__main__":
+    main()
