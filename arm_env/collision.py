@@ -91,21 +91,13 @@ class ObstacleIndex:
     def _hits_rectangles(self, p0: Tensor, p1: Tensor) -> Tensor:
         if self.rectangles.shape[0] == 0:
             return torch.zeros(p0.shape[:-1], dtype=torch.bool, device=p0.device)
-        x0, y0 = p0[..., 0:1], p0[..., 1:2]  # (..., 1) against (R,)
-        x1, y1 = p1[..., 0:1], p1[..., 1:2]
-        bx0, by0, bx1, by1 = self.rectangles.to(p0.dtype).unbind(-1)
-        overlap = (
-            (torch.maximum(x0, x1) >= bx0)
-            & (torch.minimum(x0, x1) <= bx1)
-            & (torch.maximum(y0, y1) >= by0)
-            & (torch.minimum(y0, y1) <= by1)
-        )
-        dx, dy = x1 - x0, y1 - y0
-        along_y0, along_y1 = dx * (by0 - y0), dx * (by1 - y0)
-        along_x0, along_x1 = dy * (bx0 - x0), dy * (bx1 - x0)
-        s_low = torch.minimum(along_y0, along_y1) - torch.maximum(along_x0, along_x1)
-        s_high = torch.maximum(along_y0, along_y1) - torch.minimum(along_x0, along_x1)
-        return (overlap & (s_low <= 0) & (s_high >= 0)).any(-1)
+        return self._hits_rectangles_each(p0, p1).any(0)
+
+    def _rectangle_columns(self, like: Tensor) -> list[Tensor]:
+        """``x0, y0, x1, y1`` of the rectangles, each ``(R, 1, …, 1)`` against ``like``'s
+        shape: rectangles lead, so the broadcast ops run over long contiguous rows."""
+        shape = (-1,) + (1,) * like.dim()
+        return [c.reshape(shape) for c in self.rectangles.to(like.dtype).unbind(-1)]
 
     def _hits_window(self, p0: Tensor, p1: Tensor) -> Tensor:
         h, w, k = self.height, self.width, self.window
@@ -137,6 +129,41 @@ class ObstacleIndex:
         col_index = torch.where(col_ok, cols.clamp(-k, w + k - 1) + k, 0)
         blocked = self.padded[row_index[..., :, None] + col_index[..., None, :]]
         return (straddles & blocked).flatten(-2).any(-1)
+
+    def clearance(self, p0: Tensor, p1: Tensor) -> Tensor:
+        """``(..., 2)`` segment ends → ``(...)`` a lower bound on the distance from each
+        segment to the obstacles: the distance from its bounding box to the nearest
+        rectangle (``rectangles``), 0 for the ``window`` method (which knows only the cells
+        near a segment)."""
+        if self.method != "rectangles" or self.rectangles.shape[0] == 0:
+            if self.method == "rectangles":
+                return torch.full(p0.shape[:-1], math.inf, dtype=p0.dtype, device=p0.device)
+            return torch.zeros(p0.shape[:-1], dtype=p0.dtype, device=p0.device)
+        x0, y0, x1, y1 = p0[..., 0], p0[..., 1], p1[..., 0], p1[..., 1]
+        bx0, by0, bx1, by1 = self._rectangle_columns(x0)
+        # the distance between the segment's bounding box and each rectangle: a lower
+        # bound on the segment's distance (0 when they overlap), cheap to compute
+        gap_x = torch.maximum(bx0 - torch.maximum(x0, x1), torch.minimum(x0, x1) - bx1)
+        gap_y = torch.maximum(by0 - torch.maximum(y0, y1), torch.minimum(y0, y1) - by1)
+        gap = torch.hypot(gap_x.clamp_min(0), gap_y.clamp_min(0))  # (R, ...)
+        return gap.amin(0)
+
+    def _hits_rectangles_each(self, p0: Tensor, p1: Tensor) -> Tensor:
+        """``(R, ...)``: which rectangles each segment meets."""
+        x0, y0, x1, y1 = p0[..., 0], p0[..., 1], p1[..., 0], p1[..., 1]
+        bx0, by0, bx1, by1 = self._rectangle_columns(x0)
+        overlap = (
+            (torch.maximum(x0, x1) >= bx0)
+            & (torch.minimum(x0, x1) <= bx1)
+            & (torch.maximum(y0, y1) >= by0)
+            & (torch.minimum(y0, y1) <= by1)
+        )
+        dx, dy = x1 - x0, y1 - y0
+        along_y0, along_y1 = dx * (by0 - y0), dx * (by1 - y0)
+        along_x0, along_x1 = dy * (bx0 - x0), dy * (bx1 - x0)
+        s_low = torch.minimum(along_y0, along_y1) - torch.maximum(along_x0, along_x1)
+        s_high = torch.maximum(along_y0, along_y1) - torch.minimum(along_x0, along_x1)
+        return overlap & (s_low <= 0) & (s_high >= 0)
 
     def to(self, device) -> ObstacleIndex:
         self.rectangles = self.rectangles.to(device)

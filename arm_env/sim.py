@@ -302,6 +302,73 @@ class ArmSim:
         last_free = (first_hit - 1).clamp_min(0)  # a colliding start stays where it is
         return q + dq * fractions[last_free][..., None], first_hit <= count
 
+    def move(self, q: Tensor, dq: Tensor, lookahead: int = 8) -> tuple[Tensor, Tensor]:
+        """One continuous motion by ``dq`` of any size (not clipped to ``max_step``), all
+        joints starting and stopping together, stopping at the last collision-free sub-step.
+
+        The sub-steps follow the rule of :meth:`step` — equal sub-steps with at most
+        ``substep_travel`` of travel for any point — but provably free ones are skipped:
+        where the arm is ``c`` away from every obstacle and the map edge, no sub-step that
+        moves any point by less than ``c`` can collide.  The result is the same as checking
+        every sub-step.  Unlike :meth:`step` this loops until every arm is done (a host
+        synchronisation per round); it is for exploration, not for control loops.
+
+        Returns:
+            the new ``q`` (wrapped) and ``blocked``, with ``q``'s leading shape.
+        """
+        q, dq = self.check_state(q), self.check_state(dq, "dq")
+        q, dq = torch.broadcast_tensors(q, dq)
+        shape = q.shape
+        q, dq = q.reshape(-1, self.n_joints), dq.reshape(-1, self.n_joints)
+        reach = self.lengths.flip(0).cumsum(0).flip(0)  # lengths beyond each joint
+        travel = (dq.abs() * reach).sum(-1)  # bound on any point's displacement
+        count = torch.ceil(travel / self.params.substep_travel).clamp_min(1)
+        margin = 64 * torch.finfo(self.dtype).eps * max(self.height, self.width)
+        done_at = torch.zeros_like(count)  # the last sub-step known to be free
+        points = self._points(q)
+        blocked = self._collides(points)
+        clear = self._clearance(points)
+        active = (~blocked & (travel > 0)).nonzero().squeeze(-1)
+        while active.numel():  # rounds of checks, each on the arms still moving
+            per_step = travel[active] / count[active]
+            # the first sub-step not proven free from the last checked configuration
+            ahead = torch.ceil((clear[active] - margin).clamp_min(0) / per_step).clamp_min(1)
+            nxt = done_at[active] + ahead
+            finished = nxt > count[active]
+            done_at[active[finished]] = count[active[finished]]
+            active, nxt = active[~finished], nxt[~finished]
+            if not active.numel():
+                break
+            # check a few sub-steps from there at once (near obstacles the proven-free
+            # range is short, and one round per sub-step would cost many rounds)
+            span = torch.arange(lookahead, device=q.device, dtype=q.dtype)
+            steps = torch.minimum(nxt[:, None] + span, count[active, None])  # (A, L)
+            candidate = (
+                q[active, None] + dq[active, None] * (steps / count[active, None])[..., None]
+            )
+            points = self._points(candidate)  # (A, L, n + 1, 2)
+            hits = self._collides(points)  # (A, L)
+            hit = hits.any(-1)
+            first = hits.long().argmax(-1)
+            blocked[active[hit]] = True
+            # every sub-step before the first hit was proven free
+            done_at[active[hit]] = steps[hit, first[hit]] - 1
+            moving = ~hit
+            active = active[moving]
+            done_at[active] = steps[moving, -1]
+            clear[active] = self._clearance(points[moving, -1])
+            active = active[done_at[active] < count[active]]
+        final = q + dq * (done_at / count)[:, None]
+        return wrap_angle(final).reshape(shape), blocked.reshape(shape[:-1])
+
+    def _clearance(self, points: Tensor) -> Tensor:
+        """A lower bound on the distance from the arm to every obstacle and the map edge."""
+        edge = torch.minimum(
+            self.width / 2 - points[..., 0].abs(), self.height / 2 - points[..., 1].abs()
+        ).amin(-1)
+        obstacle = self.obstacles.clearance(points[..., :-1, :], points[..., 1:, :]).amin(-1)
+        return torch.minimum(edge, obstacle).clamp_min(0)
+
     def sample_free(
         self,
         n: int,

@@ -40,7 +40,7 @@ def test_demo_writes_curves_rules_and_summary(tmp_path):
 
 
 def test_benchmarks_print_the_json_convention():
-    for name in ("nnc", "ffn", "anfis", "sim"):
+    for name in ("nnc", "ffn", "anfis", "sim", "explore"):
         last = _run(f"benchmarks/{name}.py", "--quick", "--repeats", "1").strip().splitlines()[-1]
         result = json.loads(last)
         assert result["benchmark"] == name and result["ratio"] > 0 and result["device"] == "cpu"
@@ -105,3 +105,40 @@ def test_plan_script_reports_the_wall_map_and_draws_a_path(tmp_path):
     assert (tmp_path / "path.png").read_bytes()[:4] == b"\x89PNG"
     events = EventAccumulator(str(tmp_path / "run")).Reload()
     assert "plan/optimal_path" in events.Tags()["images"]
+
+
+def test_explore_quick_run_writes_summary_dataset_and_pictures(tmp_path):
+    _run(
+        "train/explore.py",
+        "--quick",
+        "--logdir",
+        str(tmp_path / "run"),
+        "--summary-json",
+        str(tmp_path / "s.json"),
+    )
+    summary = json.loads((tmp_path / "s.json").read_text())
+    for key in ("starts", "reached_fraction", "mean_final_distance", "seconds"):
+        assert key in summary
+    assert summary["starts"] == 24 and summary["reached_fraction"] >= 0.75
+    assert summary["solutions_per_second"] > 0 and summary["solution_consistency_std"] >= 0
+    assert (tmp_path / "run" / "exploration.pt").exists()
+    assert (tmp_path / "run" / "solutions.png").read_bytes()[:4] == b"\x89PNG"
+    events = EventAccumulator(str(tmp_path / "run")).Reload()
+    assert {"ga/best_fitness", "ga/mean_fitness"} <= set(events.Tags()["scalars"])
+    assert "explore/final_distance" in events.Tags()["histograms"]
+    assert "explore/solutions" in events.Tags()["images"]
+
+
+def test_local_explore_quick_run(tmp_path):
+    _run(
+        "train/explore.py",
+        "--quick",
+        "--local",
+        "--logdir",
+        str(tmp_path / "run"),
+        "--summary-json",
+        str(tmp_path / "s.json"),
+    )
+    summary = json.loads((tmp_path / "s.json").read_text())
+    assert summary["kind"] == "local" and summary["map"] == "open"
+    assert summary["reached_fraction"] >= 0.75

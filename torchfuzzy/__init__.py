@@ -11,6 +11,7 @@ from torchfuzzy.anfis import ANFIS
 from torchfuzzy.ffn import GaussianFFN
 from torchfuzzy.fis import FIS
 from torchfuzzy.function import Function
+from torchfuzzy.ga import GAResult, GeneticAlgorithm
 from torchfuzzy.mlp import MLP
 from torchfuzzy.nnc import NNC, NNC_MODES
 from torchfuzzy.rbf import RBF
@@ -21,6 +22,8 @@ __version__ = "0.1.0"
 __all__ = [
     "ANFIS",
     "FIS",
+    "GAResult",
+    "GeneticAlgorithm",
     "Antecedent",
     "Function",
     "GaussianFFN",

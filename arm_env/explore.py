@@ -1,0 +1,341 @@
+"""Exploration by action evolution (thesis chapter 7, §8.1.2; SPEC §6): the GA finds action
+sequences that bring the tip to the goal, for many start states at once; fracturing cuts
+them into control steps; datasets keep the result with its provenance.
+
+- :func:`effort`: eq 7.1, ``Σ_{i,j} (n + 1 - i) · j · |g_ij|`` (joint ``i`` from the base,
+  action ``j`` in the sequence; ``n + 1 - i`` is the thesis's ``4 - i`` for three joints).
+- :func:`execute`: the actions one after another, each one continuous motion under the
+  simulator's collision rule (:meth:`ArmSim.move`).
+- :func:`explore_global`: 9-gene chromosomes (3 actions × 3 joints in ``[-π, π]``), fitness
+  eq 7.2 ``1 / (effort + 8 · dist²)`` with the smoothed obstacle-aware distance after the
+  sequence.
+- :func:`explore_local`: one action on an obstacle-free map towards a target point,
+  Euclidean distance, the same effort weighting (more on joints nearer the base).
+- :func:`fracture`: each action cut into equal control steps of at most ``max_step`` per
+  joint (all joints starting and stopping together), executed with :meth:`ArmSim.step`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import torch
+from torch import Tensor
+
+from arm_env.sim import ArmSim, wrap_angle
+from torchfuzzy.ga import GAResult, GeneticAlgorithm
+
+DISTANCE_WEIGHT = 8.0  # eq 7.2
+
+
+def effort(genes: Tensor, n_joints: int) -> Tensor:
+    """Eq 7.1 for chromosomes ``(..., actions · n_joints)`` (action-major) → ``(...)``."""
+    actions = genes.shape[-1] // n_joints
+    g = genes.reshape(*genes.shape[:-1], actions, n_joints).abs()
+    joint_weight = torch.arange(n_joints, 0, -1, device=genes.device, dtype=genes.dtype)
+    action_weight = torch.arange(1, actions + 1, device=genes.device, dtype=genes.dtype)
+    return (g * joint_weight * action_weight[:, None]).sum((-1, -2))
+
+
+def execute(sim: ArmSim, q0: Tensor, actions: Tensor) -> tuple[Tensor, Tensor]:
+    """Run ``actions`` ``(..., A, n)`` from ``q0`` ``(..., n)`` one after another; returns the
+    state after each action ``(..., A, n)`` and whether each was blocked ``(..., A)``."""
+    states, blocked = [], []
+    q = q0.expand(*actions.shape[:-2], q0.shape[-1])
+    for a in range(actions.shape[-2]):
+        q, stopped = sim.move(q, actions[..., a, :])
+        states.append(q)
+        blocked.append(stopped)
+    return torch.stack(states, -2), torch.stack(blocked, -1)
+
+
+def fitness_value(effort_value: Tensor, distance: Tensor) -> Tensor:
+    """Eq 7.2: ``1 / (effort + 8 · dist²)``."""
+    return 1.0 / (effort_value + DISTANCE_WEIGHT * distance.square()).clamp_min(1e-12)
+
+
+@dataclass
+class Solutions:
+    """GA solutions for a batch of start states.
+
+    Attributes:
+        starts: ``(P, n)`` start states.
+        actions: ``(P, A, n)`` the best action sequence of each start.
+        fitness: ``(P,)`` its fitness (eq 7.2).
+        states: ``(P, A, n)`` the state after each action.
+        distance: ``(P,)`` distance to the goal after the sequence.
+        reached: ``(P,)`` the tip ends in the goal cell.
+        generations: ``(P,)`` GA generations spent (all trials).
+        targets: ``(P, 2)`` target points (local exploration) or None.
+    """
+
+    starts: Tensor
+    actions: Tensor
+    fitness: Tensor
+    states: Tensor
+    distance: Tensor
+    reached: Tensor
+    generations: Tensor
+    targets: Tensor | None = None
+    history: dict[str, Tensor] = field(default_factory=dict)
+    trial_actions: Tensor | None = None  # (trials, P, A, n), for solution consistency
+
+
+def default_ga(sim: ArmSim, actions: int = 3, **overrides) -> GeneticAlgorithm:
+    """Table 7.1's GA for ``actions`` actions of the simulator's joints, genes in [-π, π]."""
+    settings = {"genes": actions * sim.n_joints, "device": sim.device, "dtype": sim.dtype}
+    settings.update(overrides)
+    return GeneticAlgorithm(**settings)
+
+
+def explore_global(
+    sim: ArmSim,
+    starts: Tensor,
+    ga: GeneticAlgorithm | None = None,
+    generator: torch.Generator | None = None,
+    actions: int = 3,
+    callback=None,
+) -> Solutions:
+    """Evolve an action sequence from every start state to the map's goal (eq 7.1, 7.2)."""
+    starts = sim.check_state(starts).reshape(-1, sim.n_joints)
+    ga = ga or default_ga(sim, actions)
+    if ga.genes != actions * sim.n_joints:
+        raise ValueError(f"the GA must have {actions * sim.n_joints} genes, got {ga.genes}")
+    n = sim.n_joints
+
+    def fitness(chromosomes: Tensor, index: Tensor) -> Tensor:
+        p, m, _ = chromosomes.shape
+        plan = chromosomes.reshape(p * m, actions, n)
+        start = starts[index].repeat_interleave(m, 0)
+        final, _ = execute(sim, start, plan)
+        distance = sim.distance(final[:, -1])
+        return fitness_value(effort(chromosomes, n), distance.reshape(p, m))
+
+    result = ga.run(fitness, starts.shape[0], generator, callback=callback)
+    return _solutions(sim, starts, result, actions, None)
+
+
+def explore_local(
+    sim: ArmSim,
+    starts: Tensor,
+    targets: Tensor,
+    ga: GeneticAlgorithm | None = None,
+    generator: torch.Generator | None = None,
+    callback=None,
+) -> Solutions:
+    """One action from each start towards a target point ``(P, 2)`` (§8.1.2): Euclidean
+    distance, eq 7.1 effort for a single action, fitness eq 7.2."""
+    starts = sim.check_state(starts).reshape(-1, sim.n_joints)
+    if targets.shape != (starts.shape[0], 2):
+        raise ValueError(
+            f"targets must have shape ({starts.shape[0]}, 2), got {tuple(targets.shape)}"
+        )
+    targets = targets.to(sim.device, sim.dtype)
+    ga = ga or default_ga(sim, 1)
+    n = sim.n_joints
+
+    def fitness(chromosomes: Tensor, index: Tensor) -> Tensor:
+        p, m, _ = chromosomes.shape
+        start = starts[index].repeat_interleave(m, 0)
+        final, _ = sim.move(start, chromosomes.reshape(p * m, n))
+        tip = sim.forward_kinematics(final)[:, -1]
+        distance = (tip - targets[index].repeat_interleave(m, 0)).norm(dim=-1)
+        return fitness_value(effort(chromosomes, n), distance.reshape(p, m))
+
+    result = ga.run(fitness, starts.shape[0], generator, callback=callback)
+    return _solutions(sim, starts, result, 1, targets)
+
+
+def _solutions(sim, starts, result: GAResult, actions: int, targets) -> Solutions:
+    n = sim.n_joints
+    best = result.best.reshape(-1, actions, n)
+    states, _ = execute(sim, starts, best)
+    final = states[:, -1]
+    if targets is None:
+        distance, reached = sim.distance(final), sim.reached(final)
+    else:
+        tip = sim.forward_kinematics(final)[:, -1]
+        distance = (tip - targets).norm(dim=-1)
+        reached = distance <= 0.5
+    trial_actions = result.trial_best.reshape(result.trial_best.shape[0], -1, actions, n)
+    return Solutions(
+        starts,
+        best,
+        result.fitness,
+        states,
+        distance,
+        reached,
+        result.generations,
+        targets,
+        result.history,
+        trial_actions,
+    )
+
+
+@dataclass
+class Fractured:
+    """Every solution's actions as control steps (§7.2.3), flattened over paths.
+
+    Attributes:
+        path: ``(T,)`` which solution each step belongs to.
+        index: ``(T,)`` the step's position in its path (0 first).
+        state, action, next_state: ``(T, n)``; ``action`` is the commanded step.
+        distance, next_distance: ``(T,)`` distance to the goal before and after the step.
+        blocked: ``(T,)`` the step stopped short.
+        reached: ``(T,)`` the tip is in the goal cell after the step.
+        lengths: ``(P,)`` steps per path.
+    """
+
+    path: Tensor
+    index: Tensor
+    state: Tensor
+    action: Tensor
+    next_state: Tensor
+    distance: Tensor
+    next_distance: Tensor
+    blocked: Tensor
+    reached: Tensor
+    lengths: Tensor
+
+    def paths(self) -> list[Tensor]:
+        """Each path's state sequence ``(steps + 1, n)``."""
+        out = []
+        for p in range(self.lengths.shape[0]):
+            mine = self.path == p
+            out.append(torch.cat([self.state[mine][:1], self.next_state[mine]]))
+        return out
+
+
+def fracture(sim: ArmSim, starts: Tensor, actions: Tensor, goal: Tensor | None = None) -> Fractured:
+    """Cut every action ``(P, A, n)`` into ``k = ⌈max_j |g_j| / max_step⌉`` equal control
+    steps and execute them with :meth:`ArmSim.step` from ``starts`` ``(P, n)``.
+
+    All paths advance together, one control step per round; a path whose current action has
+    fewer steps idles (its rows are dropped), so the result holds only real steps.
+    """
+    starts = sim.check_state(starts)
+    p, a, n = actions.shape
+    steps = torch.ceil(actions.abs().amax(-1) / sim.max_step * (1 - 1e-6)).clamp_min(1).long()
+    rows = []
+    q = starts
+    distance = sim.distance(q, goal)
+    position = torch.zeros(p, dtype=torch.long, device=q.device)
+    for j in range(a):
+        count = steps[:, j]
+        delta = actions[:, j] / count[:, None]
+        for k in range(int(count.max())):  # rounds; paths with fewer steps idle
+            live = k < count
+            result = sim.step(q, torch.where(live[:, None], delta, 0.0), goal)
+            rows.append(
+                (
+                    live,
+                    position.clone(),
+                    q,
+                    delta,
+                    result.q,
+                    distance,
+                    result.distance,
+                    result.blocked,
+                    result.reached,
+                )
+            )
+            q = torch.where(live[:, None], result.q, q)
+            distance = torch.where(live, result.distance, distance)
+            position += live.long()
+    live, index, state, action, nxt, dist, next_dist, blocked, reached = (
+        torch.stack(t, 0) for t in zip(*rows)
+    )  # each (rounds, P, …)
+    path = torch.arange(p, device=q.device).expand(live.shape)
+    order = live.T.nonzero()  # path-major: (path, round)
+    pick = (order[:, 1], order[:, 0])
+    return Fractured(
+        path[pick],
+        index[pick],
+        state[pick],
+        action[pick],
+        nxt[pick],
+        dist[pick],
+        next_dist[pick],
+        blocked[pick],
+        reached[pick],
+        live.sum(0),
+    )
+
+
+# ---------------------------------------------------------------------- datasets
+@dataclass
+class Provenance:
+    """Where an exploration dataset came from."""
+
+    map_text: str
+    map_name: str
+    lengths: tuple[float, ...]
+    max_step: float
+    ga: dict
+    seed: int
+    kind: str  # "global" or "local"
+    versions: dict[str, str]
+
+
+def _versions() -> dict[str, str]:
+    import torchfuzzy
+
+    return {"torchfuzzy": str(torchfuzzy.__version__), "torch": str(torch.__version__)}
+
+
+def save_dataset(
+    path: str | Path, sim: ArmSim, solutions: Solutions, ga: GeneticAlgorithm, seed: int, kind: str
+) -> Path:
+    """Save solutions and their fractured steps with provenance, one file per run."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    provenance = Provenance(
+        sim.map.to_text(),
+        sim.map.name,
+        tuple(sim.params.lengths),
+        sim.max_step,
+        ga.settings(),
+        int(seed),
+        kind,
+        _versions(),
+    )
+    fractured = fracture(sim, solutions.starts, solutions.actions)
+    tensors = {k: v.cpu() for k, v in asdict(solutions).items() if isinstance(v, Tensor)}
+    tensors["fractured"] = {k: v.cpu() for k, v in asdict(fractured).items()}
+    torch.save(
+        {"format": "arm_env.exploration/1", "provenance": asdict(provenance), **tensors}, path
+    )
+    return path
+
+
+def load_dataset(path: str | Path, sim: ArmSim | None = None) -> dict:
+    """Reload a dataset; with ``sim``, refuse one made on another map or arm."""
+    path = Path(path)
+    data = torch.load(path, weights_only=True)
+    if not isinstance(data, dict) or data.get("format") != "arm_env.exploration/1":
+        raise ValueError(f"{path} is not an arm_env exploration dataset")
+    if sim is not None:
+        prov = data["provenance"]
+        if prov["map_text"] != sim.map.to_text():
+            raise ValueError(
+                f"{path} was explored on map {prov['map_name']!r}, not on {sim.map.name!r} "
+                "(the maps differ)"
+            )
+        if tuple(prov["lengths"]) != tuple(sim.params.lengths) or not math.isclose(
+            prov["max_step"], sim.max_step
+        ):
+            raise ValueError(
+                f"{path} was explored with lengths {tuple(prov['lengths'])}, "
+                f"max_step {prov['max_step']}; "
+                f"this arm has {tuple(sim.params.lengths)}, {sim.max_step}"
+            )
+    return data
+
+
+def consistency(solutions_runs: list[Tensor]) -> float:
+    """Solution consistency (§7.5): the standard deviation of each gene over repeated runs
+    for the same start, averaged over genes and starts (radians); runs ``(P, genes)``."""
+    stacked = torch.stack([s.reshape(s.shape[0], -1) for s in solutions_runs])  # (R, P, G)
+    return float(wrap_angle(stacked - stacked[:1]).std(0).mean())

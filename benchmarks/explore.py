@@ -1,0 +1,71 @@
+"""Global exploration on `wall`: solutions per second for 256 start states explored in one
+batched GA run, against the same GA run one start at a time in a loop.
+
+python benchmarks/explore.py [--quick] [--device cpu|cuda] [--starts 256] [--loop-starts 8]
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _harness import parse_args, report, sync  # noqa: E402
+
+from arm_env import ArmSim  # noqa: E402
+from arm_env.explore import default_ga, explore_global  # noqa: E402
+
+
+def main() -> None:
+    args = parse_args(
+        __doc__.splitlines()[0],
+        starts=(int, 256, "start states explored in the batched run"),
+        loop_starts=(int, 8, "of those, how many the one-at-a-time loop explores"),
+        trials=(int, 1, "GA trials (Table 7.1 has 5; the ratio does not depend on it)"),
+    )
+    starts_n, loop_n = (16, 2) if args.quick else (args.starts, args.loop_starts)
+    sim = ArmSim("wall", device=args.device)
+    starts = sim.sample_free(starts_n, torch.Generator().manual_seed(0), outside_goal=True)
+    ga = default_ga(sim, trials=args.trials, max_generations=40 if args.quick else 300)
+
+    def timed(fn):
+        sync(args.device)
+        begin = time.perf_counter()
+        result = fn()
+        sync(args.device)
+        return time.perf_counter() - begin, result
+
+    # one batched run over every start, then the same GA start by start
+    t_batch, batched = timed(
+        lambda: explore_global(sim, starts, ga, torch.Generator().manual_seed(1))
+    )
+    t_loop, looped = timed(
+        lambda: [
+            explore_global(sim, starts[i : i + 1], ga, torch.Generator().manual_seed(2 + i))
+            for i in range(loop_n)
+        ]
+    )
+    per_solution_batch = t_batch / starts_n
+    per_solution_loop = t_loop / loop_n
+    report(
+        "explore",
+        per_solution_loop,
+        per_solution_batch,
+        f"the same GA (trials={args.trials}) run one start at a time in a Python loop "
+        f"({loop_n} starts timed), seconds per solution",
+        args.device,
+        starts=starts_n,
+        solutions_per_second=1 / per_solution_batch,
+        baseline_solutions_per_second=1 / per_solution_loop,
+        reached_fraction=float(batched.reached.float().mean()),
+        loop_reached_fraction=float(torch.cat([r.reached for r in looped]).float().mean()),
+        batched_seconds=t_batch,
+        loop_seconds=t_loop,
+    )
+
+
+if __name__ == "__main__":
+    main()
