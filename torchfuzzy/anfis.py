@@ -32,13 +32,12 @@ from torchfuzzy.rules import (
     Antecedent,
     ParsedRules,
     Rule,
-    format_rules,
+    RuleText,
     io_names,
     linguistic_labels,
     mean_firing,
     prune,
     register_rule_model,
-    round_trip_digits,
 )
 
 # log of a T-norm over the inputs: product → sum of logs, min → min of logs
@@ -338,7 +337,7 @@ class SumLayer(nn.Module):
 
 
 @register_rule_model("ANFIS")
-class ANFIS(Function):
+class ANFIS(RuleText, Function):
     r"""First- or zero-order Sugeno fuzzy model in Jang's five-layer network (Fig 2.25):
 
     .. math::
@@ -600,7 +599,11 @@ class ANFIS(Function):
     ) -> list[Rule]:
         """One :class:`Rule` per rule: its membership function on each input (with the
         term's label) and its consequent equation; with data ``x``, each rule's mean
-        normalised firing strength, and pruning below ``min_firing``."""
+        normalised firing strength, and pruning below ``min_firing``.
+
+        Printed as ``R1: IF x1 is low bell(a=0.44, b=2, c=0.43) AND … THEN
+        y = 0.21*x1 + … + 0.03``.
+        """
         inputs, outputs = io_names(self, input_names, output_names)
         names = self._term_labels(labels)
         params = [p.detach().double().cpu() for p in self.membership.stacked()]
@@ -637,29 +640,12 @@ class ANFIS(Function):
             result.append(rule)
         return prune(result, min_firing)
 
-    def rules_text(
-        self,
-        input_names: Sequence[str] | None = None,
-        output_names: Sequence[str] | None = None,
-        labels: int | Sequence[str] | None = None,
-        precision: int | None = None,
-        x: Tensor | None = None,
-        min_firing: float = 0.0,
-    ) -> str:
-        """The rule base as text, e.g. ``R1: IF x1 is low bell(a=0.44, b=2, c=0.43) AND …
-        THEN y = 0.21*x1 + … + 0.03``; ``from_rules_text`` rebuilds the model from it."""
-        inputs, outputs = io_names(self, input_names, output_names)
-        settings = {
-            "inputs": inputs,
-            "outputs": outputs,
+    def rule_settings(self) -> dict[str, object]:
+        return {
             "membership": self.membership.kind_name,
             "t_norm": self.rule_layer.t_norm_name,
             "order": self.order,
         }
-        rules = self.rules(input_names, output_names, labels, x, min_firing)
-        return format_rules(
-            "ANFIS", settings, rules, digits=round_trip_digits(self.dtype), precision=precision
-        )
 
     @classmethod
     def from_parsed_rules(cls, parsed: ParsedRules) -> ANFIS:

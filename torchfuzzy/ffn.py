@@ -13,21 +13,20 @@ from torchfuzzy.clustering import fuzzy_c_means, kmeans, subtractive_clustering
 from torchfuzzy.function import Function
 from torchfuzzy.rules import (
     ParsedRules,
+    RuleText,
     about_rules,
     about_tensors,
-    format_rules,
     io_names,
     mean_firing,
     prune,
     register_rule_model,
-    round_trip_digits,
 )
 
 INIT_METHODS = ("kmeans", "fcm", "subtractive", "samples")
 
 
 @register_rule_model("GaussianFFN")
-class GaussianFFN(Function):
+class GaussianFFN(RuleText, Function):
     r"""Fuzzy system with centre-average defuzzification, product inference, singleton
     fuzzifier and Gaussian membership (eq 2.10):
 
@@ -160,7 +159,10 @@ class GaussianFFN(Function):
         min_firing: float = 0.0,
     ):
         """One rule per row of the parameters; with data ``x`` each rule's mean normalised
-        firing strength is measured and rules below ``min_firing`` are pruned."""
+        firing strength is measured and rules below ``min_firing`` are pruned.
+
+        A term ``x1 is about c (±w)`` means ``exp(-((x1 - c) / w)^2)``.
+        """
         firing = (
             mean_firing(self.normalised_firing(x).reshape(-1, self.n_rules))
             if x is not None
@@ -175,33 +177,6 @@ class GaussianFFN(Function):
             firing=firing,
         )
         return prune(rules, min_firing)
-
-    def rules_text(
-        self,
-        input_names: Sequence[str] | None = None,
-        output_names: Sequence[str] | None = None,
-        labels: int | Sequence[str] | None = None,
-        precision: int | None = None,
-        x: Tensor | None = None,
-        min_firing: float = 0.0,
-    ) -> str:
-        """The rule base as text; ``from_rules_text`` rebuilds the module from it.
-
-        A term ``x1 is about c (±w)`` means ``exp(-((x1 - c) / w)^2)``.
-        """
-        inputs, outputs = io_names(self, input_names, output_names)
-        settings = {
-            "inputs": inputs,
-            "outputs": outputs,
-        }
-        rules = self.rules(input_names, output_names, labels, x, min_firing)
-        return format_rules(
-            "GaussianFFN",
-            settings,
-            rules,
-            digits=round_trip_digits(self.dtype),
-            precision=precision,
-        )
 
     @classmethod
     def from_parsed_rules(cls, parsed: ParsedRules) -> GaussianFFN:

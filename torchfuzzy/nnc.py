@@ -20,13 +20,12 @@ from torchfuzzy._validation import (
 from torchfuzzy.function import Function
 from torchfuzzy.rules import (
     ParsedRules,
+    RuleText,
     about_rules,
     about_tensors,
-    format_rules,
     io_names,
     prune,
     register_rule_model,
-    round_trip_digits,
 )
 
 # How a node's value learns from the samples assigned to it, and how nodes are combined.
@@ -147,7 +146,7 @@ def nearest_within_grid(
 
 
 @register_rule_model("NNC")
-class NNC(Function):
+class NNC(RuleText, Function):
     r"""Single-pass nearest-neighbourhood clustering function (eq 2.11):
 
     .. math::
@@ -399,7 +398,11 @@ class NNC(Function):
         min_firing: float = 0.0,
     ):
         """One rule per node; with data ``x`` each node's mean normalised activation is
-        measured and nodes below ``min_firing`` are pruned."""
+        measured and nodes below ``min_firing`` are pruned.
+
+        A term ``x1 is about c (±s)`` contributes ``exp(-(x1 - c)^2 / s^2)`` to the
+        node's activation; ``(count B)`` is the node's sample count.
+        """
         if self.n_nodes == 0:
             raise NotFittedError("NNC has no nodes yet; call fit(x, y) first")
         firing = None
@@ -425,30 +428,13 @@ class NNC(Function):
         )
         return prune(rules, min_firing)
 
-    def rules_text(
-        self,
-        input_names: Sequence[str] | None = None,
-        output_names: Sequence[str] | None = None,
-        labels: int | Sequence[str] | None = None,
-        precision: int | None = None,
-        x: Tensor | None = None,
-        min_firing: float = 0.0,
-    ) -> str:
-        """Nodes as rules: a term ``x1 is about c (±s)`` contributes ``exp(-(x1 - c)^2 / s^2)``
-        to the node's activation; ``(count B)`` is the node's sample count."""
-        inputs, outputs = io_names(self, input_names, output_names)
-        settings = {
-            "inputs": inputs,
-            "outputs": outputs,
+    def rule_settings(self) -> dict[str, object]:
+        return {
             "mode": self.mode,
             "radius": repr(self.radius),
             "sigma": repr(self.sigma),
             "bias": repr(self.bias),
         }
-        rules = self.rules(input_names, output_names, labels, x, min_firing)
-        return format_rules(
-            "NNC", settings, rules, digits=round_trip_digits(self.dtype), precision=precision
-        )
 
     @classmethod
     def from_parsed_rules(cls, parsed: ParsedRules) -> NNC:

@@ -13,13 +13,12 @@ from torchfuzzy.clustering import kmeans
 from torchfuzzy.function import Function
 from torchfuzzy.rules import (
     ParsedRules,
+    RuleText,
     about_rules,
     about_tensors,
-    format_rules,
     io_names,
     prune,
     register_rule_model,
-    round_trip_digits,
 )
 
 
@@ -47,7 +46,7 @@ def least_squares(features: Tensor, targets: Tensor, ridge: float = 0.0) -> Tens
 
 
 @register_rule_model("RBF")
-class RBF(Function):
+class RBF(RuleText, Function):
     r"""Gaussian RBF network :math:`y_k = \sum_j w_{kj} g_j(x) + w_{k0}` with
     :math:`g_j(x) = \exp(-|x - w_j|^2 / (2\sigma_j^2))` (eq 2.7, 2.9).
 
@@ -162,7 +161,11 @@ class RBF(Function):
         min_firing: float = 0.0,
     ):
         """One rule per hidden unit (its centre, width and output weights); with data ``x``
-        the mean activation of each unit is measured and units below ``min_firing`` pruned."""
+        the mean activation of each unit is measured and units below ``min_firing`` pruned.
+
+        A term ``x1 is about c (±w)`` is ``exp(-(x1 - c)^2 / (2 w^2))`` (one ``w`` per
+        unit); the output is the weighted *sum* of the rules plus the ``BIAS`` line.
+        """
         firing = None
         if x is not None:
             x = self.check_input(x)
@@ -177,27 +180,8 @@ class RBF(Function):
         )
         return prune(rules, min_firing)
 
-    def rules_text(
-        self,
-        input_names: Sequence[str] | None = None,
-        output_names: Sequence[str] | None = None,
-        labels: int | Sequence[str] | None = None,
-        precision: int | None = None,
-        x: Tensor | None = None,
-        min_firing: float = 0.0,
-    ) -> str:
-        """Rules as text: a term ``x1 is about c (±w)`` is ``exp(-(x1 - c)^2 / (2 w^2))`` (one
-        ``w`` per unit); the output is the weighted *sum* of the rules plus the ``BIAS`` line."""
-        inputs, outputs = io_names(self, input_names, output_names)
-        settings = {
-            "inputs": inputs,
-            "outputs": outputs,
-        }
-        rules = self.rules(input_names, output_names, labels, x, min_firing)
-        bias = {"BIAS": dict(zip(outputs, self.bias.detach().double().tolist()))}
-        return format_rules(
-            "RBF", settings, rules, bias, digits=round_trip_digits(self.dtype), precision=precision
-        )
+    def rule_extra(self, outputs: list[str]) -> dict[str, dict[str, float]]:
+        return {"BIAS": dict(zip(outputs, self.bias.detach().double().tolist()))}
 
     @classmethod
     def from_parsed_rules(cls, parsed: ParsedRules) -> RBF:

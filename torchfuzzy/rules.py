@@ -266,6 +266,51 @@ def parse_rules_text(text: str) -> ParsedRules:
     return ParsedRules(kind, settings, rules, extra)
 
 
+class RuleText:
+    """Mixin for interpretable modules: :meth:`rules_text` prints ``self.rules(...)`` under
+    the ``# torchfuzzy <kind> inputs=… outputs=… <settings>`` header that
+    :func:`from_rules_text` reads back.  A model defines ``rules()`` and, where it needs them,
+    :meth:`rule_settings` (extra header settings) and :meth:`rule_extra` (lines after the
+    rules); its ``rules()`` docstring says what a term means for that model."""
+
+    rule_kind: str  # set by @register_rule_model
+
+    def rule_settings(self) -> dict[str, object]:
+        return {}
+
+    def rule_extra(self, outputs: list[str]) -> dict[str, dict[str, float]] | None:
+        return None
+
+    def rules_text(
+        self,
+        input_names: Sequence[str] | None = None,
+        output_names: Sequence[str] | None = None,
+        labels: int | Sequence[str] | None = None,
+        precision: int | None = None,
+        x: Tensor | None = None,
+        min_firing: float = 0.0,
+    ) -> str:
+        """The rule base as text; ``from_rules_text`` rebuilds an equivalent module from it.
+
+        Args:
+            input_names, output_names: names to print (default ``x1 …``, ``y1 …``).
+            labels: name each term after the nearest of this many labels (or these names).
+            precision: decimals to print (default: enough digits to round-trip exactly).
+            x, min_firing: measure each rule's mean firing on ``x`` and drop weaker rules.
+        """
+        inputs, outputs = io_names(self, input_names, output_names)
+        settings = {"inputs": inputs, "outputs": outputs, **self.rule_settings()}
+        rules = self.rules(input_names, output_names, labels, x, min_firing)
+        return format_rules(
+            self.rule_kind,
+            settings,
+            rules,
+            self.rule_extra(outputs),
+            digits=round_trip_digits(self.dtype),
+            precision=precision,
+        )
+
+
 RULE_MODELS: dict[str, Callable[[ParsedRules], torch.nn.Module]] = {}
 
 
@@ -274,6 +319,7 @@ def register_rule_model(kind: str):
 
     def wrap(cls):
         RULE_MODELS[kind] = cls.from_parsed_rules
+        cls.rule_kind = kind  # the header name, inherited by subclasses
         return cls
 
     return wrap
