@@ -54,6 +54,12 @@ def obstacle_rectangles(occupancy: Tensor) -> Tensor:
     return torch.tensor(boxes, dtype=torch.float64).reshape(-1, 4)
 
 
+def _coordinates(p0: Tensor, p1: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """``x0, y0, x1, y1`` as contiguous tensors: elementwise ops on strided views of the
+    ``(..., 2)`` points run several times slower."""
+    return tuple(c.contiguous() for c in (p0[..., 0], p0[..., 1], p1[..., 0], p1[..., 1]))
+
+
 class ObstacleIndex:
     """A map's obstacles prepared for batched segment tests.
 
@@ -91,18 +97,60 @@ class ObstacleIndex:
     def _hits_rectangles(self, p0: Tensor, p1: Tensor) -> Tensor:
         if self.rectangles.shape[0] == 0:
             return torch.zeros(p0.shape[:-1], dtype=torch.bool, device=p0.device)
-        return self._hits_rectangles_each(p0, p1).any(0)
+        return self._rectangle_tests(p0, p1, with_gaps=False)[0].any(0)
 
     def _rectangle_columns(self, like: Tensor) -> list[Tensor]:
-        """``x0, y0, x1, y1`` of the rectangles, each ``(R, 1, …, 1)`` against ``like``'s
-        shape: rectangles lead, so the broadcast ops run over long contiguous rows."""
+        """Centres and half sizes ``cx, cy, ex, ey`` of the rectangles, each ``(R, 1, …, 1)``
+        against ``like``'s shape: rectangles lead, so the broadcast ops run over long
+        contiguous rows."""
         shape = (-1,) + (1,) * like.dim()
-        return [c.reshape(shape) for c in self.rectangles.to(like.dtype).unbind(-1)]
+        boxes = self.rectangles.to(like.dtype)
+        centre = (boxes[:, :2] + boxes[:, 2:]) / 2
+        half = (boxes[:, 2:] - boxes[:, :2]) / 2
+        return [c.reshape(shape) for c in (*centre.unbind(-1), *half.unbind(-1))]
+
+    def _rectangle_tests(self, p0: Tensor, p1: Tensor, with_gaps: bool):
+        """``meets`` ``(R, ...)`` — segment against every rectangle, the separating-axis
+        test in centre form — and, with ``with_gaps``, the squared distance between each
+        segment's bounding box and each rectangle ``(R, ...)`` (0 where they overlap)."""
+        x0, y0, x1, y1 = _coordinates(p0, p1)
+        cx, cy, ex, ey = self._rectangle_columns(x0)
+        dx, dy = x1 - x0, y1 - y0
+        ax, ay = dx.abs(), dy.abs()
+        ux = cx - (x0 + x1) / 2  # rectangle centre relative to the segment's midpoint
+        uy = cy - (y0 + y1) / 2
+        gap_x = ux.abs() - (ex + ax / 2)  # > 0: apart along x
+        gap_y = uy.abs() - (ey + ay / 2)
+        overlap = (gap_x <= 0) & (gap_y <= 0)
+        # s = d × (centre - midpoint); over the corners s spans ± (|dx| ey + |dy| ex)
+        s = dx * uy - dy * ux
+        meets = overlap & (s.abs() <= ax * ey + ay * ex)
+        if not with_gaps:
+            return meets, None
+        gap2 = gap_x.clamp_min(0).square() + gap_y.clamp_min(0).square()
+        return meets, gap2
+
+    def clearance(self, p0: Tensor, p1: Tensor) -> Tensor:
+        """``(..., 2)`` segment ends → ``(...)`` a lower bound on the distance from each
+        segment to the obstacles: the distance from its bounding box to the nearest
+        rectangle (``rectangles``), 0 for the ``window`` method (which knows only the cells
+        near a segment)."""
+        return self.hits_and_clearance(p0, p1)[1]
+
+    def hits_and_clearance(self, p0: Tensor, p1: Tensor) -> tuple[Tensor, Tensor]:
+        """Per segment, :meth:`hits` and :meth:`clearance` at once, sharing the work."""
+        if self.method != "rectangles":
+            return self.hits(p0, p1), p0.new_zeros(p0.shape[:-1])
+        if self.rectangles.shape[0] == 0:
+            nothing = torch.zeros(p0.shape[:-1], dtype=torch.bool, device=p0.device)
+            return nothing, p0.new_full(p0.shape[:-1], math.inf)
+        meets, gap2 = self._rectangle_tests(p0, p1, with_gaps=True)
+        clearance = torch.where(meets, 0.0, gap2).amin(0).sqrt()
+        return meets.any(0), clearance
 
     def _hits_window(self, p0: Tensor, p1: Tensor) -> Tensor:
         h, w, k = self.height, self.width, self.window
-        x0, y0 = p0[..., 0:1], p0[..., 1:2]  # (..., 1)
-        x1, y1 = p1[..., 0:1], p1[..., 1:2]
+        x0, y0, x1, y1 = (c[..., None] for c in _coordinates(p0, p1))  # (..., 1)
         # the window starts at the column whose right edge is at or left of min x (a touch
         # counts), and at the row whose bottom edge is at or above max y
         col0 = torch.ceil(torch.minimum(x0, x1) + w / 2).long() - 1
@@ -129,41 +177,6 @@ class ObstacleIndex:
         col_index = torch.where(col_ok, cols.clamp(-k, w + k - 1) + k, 0)
         blocked = self.padded[row_index[..., :, None] + col_index[..., None, :]]
         return (straddles & blocked).flatten(-2).any(-1)
-
-    def clearance(self, p0: Tensor, p1: Tensor) -> Tensor:
-        """``(..., 2)`` segment ends → ``(...)`` a lower bound on the distance from each
-        segment to the obstacles: the distance from its bounding box to the nearest
-        rectangle (``rectangles``), 0 for the ``window`` method (which knows only the cells
-        near a segment)."""
-        if self.method != "rectangles" or self.rectangles.shape[0] == 0:
-            if self.method == "rectangles":
-                return torch.full(p0.shape[:-1], math.inf, dtype=p0.dtype, device=p0.device)
-            return torch.zeros(p0.shape[:-1], dtype=p0.dtype, device=p0.device)
-        x0, y0, x1, y1 = p0[..., 0], p0[..., 1], p1[..., 0], p1[..., 1]
-        bx0, by0, bx1, by1 = self._rectangle_columns(x0)
-        # the distance between the segment's bounding box and each rectangle: a lower
-        # bound on the segment's distance (0 when they overlap), cheap to compute
-        gap_x = torch.maximum(bx0 - torch.maximum(x0, x1), torch.minimum(x0, x1) - bx1)
-        gap_y = torch.maximum(by0 - torch.maximum(y0, y1), torch.minimum(y0, y1) - by1)
-        gap = torch.hypot(gap_x.clamp_min(0), gap_y.clamp_min(0))  # (R, ...)
-        return gap.amin(0)
-
-    def _hits_rectangles_each(self, p0: Tensor, p1: Tensor) -> Tensor:
-        """``(R, ...)``: which rectangles each segment meets."""
-        x0, y0, x1, y1 = p0[..., 0], p0[..., 1], p1[..., 0], p1[..., 1]
-        bx0, by0, bx1, by1 = self._rectangle_columns(x0)
-        overlap = (
-            (torch.maximum(x0, x1) >= bx0)
-            & (torch.minimum(x0, x1) <= bx1)
-            & (torch.maximum(y0, y1) >= by0)
-            & (torch.minimum(y0, y1) <= by1)
-        )
-        dx, dy = x1 - x0, y1 - y0
-        along_y0, along_y1 = dx * (by0 - y0), dx * (by1 - y0)
-        along_x0, along_x1 = dy * (bx0 - x0), dy * (bx1 - x0)
-        s_low = torch.minimum(along_y0, along_y1) - torch.maximum(along_x0, along_x1)
-        s_high = torch.maximum(along_y0, along_y1) - torch.minimum(along_x0, along_x1)
-        return overlap & (s_low <= 0) & (s_high >= 0)
 
     def to(self, device) -> ObstacleIndex:
         self.rectangles = self.rectangles.to(device)

@@ -212,7 +212,8 @@ class ArmSim:
 
     def _collides(self, points: Tensor) -> Tensor:
         h, w = self.height, self.width
-        off_map = (points[..., 0].abs() >= w / 2) | (points[..., 1].abs() >= h / 2)
+        xs, ys = points[..., 0].contiguous(), points[..., 1].contiguous()
+        off_map = (xs.abs() >= w / 2) | (ys.abs() >= h / 2)
         on_obstacle = self.obstacles.hits(points[..., :-1, :], points[..., 1:, :])  # (..., n)
         return off_map.any(-1) | on_obstacle.any(-1)
 
@@ -302,7 +303,7 @@ class ArmSim:
         last_free = (first_hit - 1).clamp_min(0)  # a colliding start stays where it is
         return q + dq * fractions[last_free][..., None], first_hit <= count
 
-    def move(self, q: Tensor, dq: Tensor, lookahead: int = 8) -> tuple[Tensor, Tensor]:
+    def move(self, q: Tensor, dq: Tensor, work: int = 1 << 13) -> tuple[Tensor, Tensor]:
         """One continuous motion by ``dq`` of any size (not clipped to ``max_step``), all
         joints starting and stopping together, stopping at the last collision-free sub-step.
 
@@ -310,8 +311,13 @@ class ArmSim:
         ``substep_travel`` of travel for any point — but provably free ones are skipped:
         where the arm is ``c`` away from every obstacle and the map edge, no sub-step that
         moves any point by less than ``c`` can collide.  The result is the same as checking
-        every sub-step.  Unlike :meth:`step` this loops until every arm is done (a host
-        synchronisation per round); it is for exploration, not for control loops.
+        every sub-step (tested).  Unlike :meth:`step` this loops in rounds until every arm
+        is done (a host synchronisation per round); it is for exploration, not for control.
+
+        Each round checks, for every arm still moving, a chain of up to ``L`` sub-steps
+        spaced by the jump its clearance allowed last (consecutive sub-steps near an
+        obstacle), with ``L`` chosen so that a round checks about ``work`` configurations:
+        few arms left means long chains and few rounds.
 
         Returns:
             the new ``q`` (wrapped) and ``blocked``, with ``q``'s leading shape.
@@ -323,51 +329,78 @@ class ArmSim:
         reach = self.lengths.flip(0).cumsum(0).flip(0)  # lengths beyond each joint
         travel = (dq.abs() * reach).sum(-1)  # bound on any point's displacement
         count = torch.ceil(travel / self.params.substep_travel).clamp_min(1)
+        # bound on how far each segment's points move: joint j turning by δ_j moves a
+        # point of segment k (k ≥ j) by at most |δ_j| · (L_j + … + L_k)
+        spans = torch.triu(
+            self.lengths.cumsum(0)[None, :]
+            - self.lengths.cumsum(0)[:, None]
+            + self.lengths[:, None]
+        )
+        segment_step = (dq.abs() @ spans) / count[:, None]  # (N, n) per sub-step
         margin = 64 * torch.finfo(self.dtype).eps * max(self.height, self.width)
-        done_at = torch.zeros_like(count)  # the last sub-step known to be free
-        points = self._points(q)
-        blocked = self._collides(points)
-        clear = self._clearance(points)
+        done_at = torch.zeros_like(count)  # the last sub-step checked (or proven) free
+        blocked, clear = self._collides_and_clearance(self._points(q))  # clear: (N, n)
         active = (~blocked & (travel > 0)).nonzero().squeeze(-1)
-        while active.numel():  # rounds of checks, each on the arms still moving
-            per_step = travel[active] / count[active]
-            # the first sub-step not proven free from the last checked configuration
-            ahead = torch.ceil((clear[active] - margin).clamp_min(0) / per_step).clamp_min(1)
-            nxt = done_at[active] + ahead
-            finished = nxt > count[active]
-            done_at[active[finished]] = count[active[finished]]
-            active, nxt = active[~finished], nxt[~finished]
-            if not active.numel():
-                break
-            # check a few sub-steps from there at once (near obstacles the proven-free
-            # range is short, and one round per sub-step would cost many rounds)
-            span = torch.arange(lookahead, device=q.device, dtype=q.dtype)
-            steps = torch.minimum(nxt[:, None] + span, count[active, None])  # (A, L)
-            candidate = (
-                q[active, None] + dq[active, None] * (steps / count[active, None])[..., None]
-            )
-            points = self._points(candidate)  # (A, L, n + 1, 2)
-            hits = self._collides(points)  # (A, L)
-            hit = hits.any(-1)
-            first = hits.long().argmax(-1)
-            blocked[active[hit]] = True
-            # every sub-step before the first hit was proven free
-            done_at[active[hit]] = steps[hit, first[hit]] - 1
-            moving = ~hit
-            active = active[moving]
-            done_at[active] = steps[moving, -1]
-            clear[active] = self._clearance(points[moving, -1])
-            active = active[done_at[active] < count[active]]
+
+        def jump(clearance: Tensor, step: Tensor) -> Tensor:
+            """Sub-steps from a free configuration to the first one it does not prove free:
+            every segment must stay closer than its clearance to where it was."""
+            room = (clearance - margin).clamp_min(0) / step
+            room = torch.where(step > 0, room, torch.inf).amin(-1)
+            return torch.ceil(room).clamp_min(1)
+
+        # the moving arms' state, compacted as arms finish; results go back by index
+        idx = active
+        qa, dqa, ca, sa, cla, da = (t[idx] for t in (q, dq, count, segment_step, clear, done_at))
+        while idx.numel():  # rounds, each on the arms still moving
+            nxt = da + jump(cla, sa)  # the first sub-step not proven free
+            finished = nxt > ca  # the rest of the motion is proven free
+            if bool(finished.any()):
+                done_at[idx[finished]] = ca[finished]
+                keep = ~finished
+                idx, qa, dqa, ca, sa, cla, da, nxt = (
+                    t[keep] for t in (idx, qa, dqa, ca, sa, cla, da, nxt)
+                )
+                if not idx.numel():
+                    break
+            # check it and the sub-steps after it in one round: one when many arms are
+            # moving (the round is compute-bound), up to 64 when few are left (it is
+            # overhead-bound), never more than the longest remaining motion needs
+            needed = int((ca - nxt).max()) + 1
+            length = max(1, min(64, work // idx.numel(), needed))
+            span = torch.arange(length, device=q.device, dtype=q.dtype)
+            chain = torch.minimum(nxt[:, None] + span, ca[:, None])  # (A, L)
+            candidate = qa[:, None] + dqa[:, None] * (chain / ca[:, None])[..., None]
+            hits, clearance = self._collides_and_clearance(self._points(candidate))
+            # consecutive sub-steps: the round stops at the first hit or at its last one
+            stop = hits.clone()
+            stop[:, -1] = True
+            first = stop.long().argmax(-1)
+            rows = torch.arange(idx.numel(), device=q.device)
+            hit = hits[rows, first]
+            reached = chain[rows, first]
+            da = torch.where(hit, reached - 1, reached)  # every sub-step before was free
+            cla = clearance[rows, first]
+            out = hit | (da >= ca)
+            if bool(out.any()):
+                done_at[idx[out]] = da[out]
+                blocked[idx[hit]] = True
+                keep = ~out
+                idx, qa, dqa, ca, sa, cla, da = (t[keep] for t in (idx, qa, dqa, ca, sa, cla, da))
         final = q + dq * (done_at / count)[:, None]
         return wrap_angle(final).reshape(shape), blocked.reshape(shape[:-1])
 
-    def _clearance(self, points: Tensor) -> Tensor:
-        """A lower bound on the distance from the arm to every obstacle and the map edge."""
-        edge = torch.minimum(
-            self.width / 2 - points[..., 0].abs(), self.height / 2 - points[..., 1].abs()
-        ).amin(-1)
-        obstacle = self.obstacles.clearance(points[..., :-1, :], points[..., 1:, :]).amin(-1)
-        return torch.minimum(edge, obstacle).clamp_min(0)
+    def _collides_and_clearance(self, points: Tensor) -> tuple[Tensor, Tensor]:
+        """The collision test of :meth:`collides` ``(...)`` and, per segment ``(..., n)``, a
+        lower bound on its distance to every obstacle and the map edge (0 when colliding)."""
+        h, w = self.height, self.width
+        xs, ys = points[..., 0].contiguous(), points[..., 1].contiguous()
+        edge = torch.minimum(w / 2 - xs.abs(), h / 2 - ys.abs())
+        hits, clearance = self.obstacles.hits_and_clearance(points[..., :-1, :], points[..., 1:, :])
+        collides = (edge <= 0).any(-1) | hits.any(-1)
+        segment_edge = torch.minimum(edge[..., :-1], edge[..., 1:])  # a segment's ends
+        clearance = torch.minimum(segment_edge, clearance).clamp_min(0)
+        return collides, torch.where(collides[..., None], 0.0, clearance)
 
     def sample_free(
         self,
