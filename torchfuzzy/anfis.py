@@ -24,7 +24,7 @@ import torch
 from torch import Tensor, nn
 
 from torchfuzzy._validation import check_samples, check_size, check_tensor, choose
-from torchfuzzy.clustering import fuzzy_c_means, kmeans, subtractive_clustering
+from torchfuzzy.clustering import place_rules
 from torchfuzzy.function import Function
 from torchfuzzy.membership import T_NORMS, get_membership
 from torchfuzzy.rbf import least_squares
@@ -45,7 +45,6 @@ LOG_T_NORMS: dict[str, Callable[[Tensor], Tensor]] = {
     "product": lambda log_mu: log_mu.sum(-1),
     "min": lambda log_mu: log_mu.amin(-1),
 }
-SCATTER_INIT = ("kmeans", "fcm", "subtractive", "samples")
 HALF_WIDTH = math.sqrt(2.0 * math.log(2.0))  # a Gaussian falls to 1/2 at c ± HALF_WIDTH·σ
 
 
@@ -468,34 +467,8 @@ class ANFIS(RuleText, Function):
                 )
             self.membership.spread(x.amin(0), x.amax(0))
         else:
-            method = method or "kmeans"
-            choose(method, dict.fromkeys(SCATTER_INIT), "initialisation method")
-            if x.shape[0] < self.n_rules:
-                raise ValueError(
-                    f"initialize needs at least n_rules={self.n_rules} samples, got {x.shape[0]}"
-                )
-            if method == "kmeans":
-                centers, _ = kmeans(x, self.n_rules, generator)
-            elif method == "fcm":
-                centers, _ = fuzzy_c_means(x, self.n_rules, generator=generator)
-            elif method == "subtractive":
-                centers = subtractive_clustering(x, n_centers=self.n_rules)
-                if centers.shape[0] < self.n_rules:
-                    raise ValueError(
-                        f"subtractive clustering found {centers.shape[0]} centres, fewer than "
-                        f"n_rules={self.n_rules}"
-                    )
-            else:
-                pick = torch.randperm(x.shape[0], generator=generator)[: self.n_rules]
-                centers = x[pick.to(x.device)]
-            nearest = torch.cdist(x, centers).argmin(1)
-            spread = x.std(0, unbiased=False).clamp_min(torch.finfo(x.dtype).eps)
-            sigmas = spread.expand(self.n_rules, -1).clone()
-            for r in range(self.n_rules):  # R iterations at initialisation only
-                members = x[nearest == r]
-                if members.shape[0] > 1:
-                    sigmas[r] = members.std(0, unbiased=False)
-            half = torch.maximum(sigmas, 0.1 * spread) * HALF_WIDTH
+            centers, spreads = place_rules(x, self.n_rules, method or "kmeans", generator)
+            half = spreads * HALF_WIDTH
             self.membership.place(centers, half)
         if y is not None:
             self.fit_consequents(x, targets)

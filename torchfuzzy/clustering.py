@@ -13,7 +13,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from torchfuzzy._validation import check_finite, check_positive, check_size, check_tensor
+from torchfuzzy._validation import check_finite, check_positive, check_size, check_tensor, choose
 
 
 def _check_data(x: Tensor, name: str = "x") -> Tensor:
@@ -141,3 +141,44 @@ def subtractive_clustering(
         potential = potential - p * torch.exp(-beta * d2)
         potential[best] = -torch.inf  # never picked twice, even when n_centers forces more
     return x[chosen].clone()
+
+
+PLACEMENTS = ("kmeans", "fcm", "subtractive", "samples")
+
+
+def place_rules(
+    x: Tensor, n_rules: int, method: str = "kmeans", generator: torch.Generator | None = None
+) -> tuple[Tensor, Tensor]:
+    """Rule centres on data and each rule's per-input spread, for initialising rule bases.
+
+    ``method``: ``"kmeans"``, ``"fcm"`` (fuzzy c-means), ``"subtractive"`` or ``"samples"``
+    (random distinct samples).  A rule's spread is the standard deviation of the samples
+    nearest to it, at least a tenth of the input's overall spread (so no rule starts as a
+    spike).  Returns centres and spreads, both ``(n_rules, D)``.
+    """
+    choose(method, dict.fromkeys(PLACEMENTS), "initialisation method")
+    x = _check_data(x)
+    if x.shape[0] < n_rules:
+        raise ValueError(f"initialize needs at least n_rules={n_rules} samples, got {x.shape[0]}")
+    if method == "kmeans":
+        centers, _ = kmeans(x, n_rules, generator)
+    elif method == "fcm":
+        centers, _ = fuzzy_c_means(x, n_rules, generator=generator)
+    elif method == "subtractive":
+        centers = subtractive_clustering(x, n_centers=n_rules)
+        if centers.shape[0] < n_rules:
+            raise ValueError(
+                f"subtractive clustering found {centers.shape[0]} centres, fewer than "
+                f"n_rules={n_rules}"
+            )
+    else:
+        pick = torch.randperm(x.shape[0], generator=generator)[:n_rules]
+        centers = x[pick.to(x.device)]
+    nearest = torch.cdist(x, centers).argmin(1)  # (N,)
+    spread = x.std(0, unbiased=False).clamp_min(torch.finfo(x.dtype).eps)  # (D,)
+    spreads = spread.expand(n_rules, -1).clone()
+    for r in range(n_rules):  # R iterations at initialisation only
+        members = x[nearest == r]
+        if members.shape[0] > 1:
+            spreads[r] = members.std(0, unbiased=False)
+    return centers, torch.maximum(spreads, 0.1 * spread)

@@ -8,8 +8,8 @@ import torch
 from torch import Tensor, nn
 
 from torchfuzzy._positive import check_positive_tensor, positive, softplus_inverse
-from torchfuzzy._validation import check_samples, check_size, choose
-from torchfuzzy.clustering import fuzzy_c_means, kmeans, subtractive_clustering
+from torchfuzzy._validation import check_samples, check_size
+from torchfuzzy.clustering import PLACEMENTS, place_rules
 from torchfuzzy.function import Function
 from torchfuzzy.rules import (
     ParsedRules,
@@ -22,7 +22,7 @@ from torchfuzzy.rules import (
     register_rule_model,
 )
 
-INIT_METHODS = ("kmeans", "fcm", "subtractive", "samples")
+INIT_METHODS = PLACEMENTS
 
 
 @register_rule_model("GaussianFFN")
@@ -119,31 +119,11 @@ class GaussianFFN(RuleText, Function):
         Widths are each rule's per-input spread of its nearest samples (at least 1/10 of
         the input's overall spread, so no rule starts as a spike).
         """
-        choose(method, dict.fromkeys(INIT_METHODS), "initialisation method")
         targets = y if y is not None else x.new_zeros(x.shape[:-1] + (self.out_features,))
         x, targets = check_samples(x, targets, self.in_features, self.out_features, self.dtype)
-        if x.shape[0] < self.n_rules:
-            raise ValueError(
-                f"initialize needs at least n_rules={self.n_rules} samples, got {x.shape[0]}"
-            )
-        if method == "kmeans":
-            centers, _ = kmeans(x, self.n_rules, generator)
-        elif method == "fcm":
-            centers, _ = fuzzy_c_means(x, self.n_rules, generator=generator)
-        elif method == "subtractive":
-            centers = subtractive_clustering(x, n_centers=self.n_rules)
-        else:
-            pick = torch.randperm(x.shape[0], generator=generator)[: self.n_rules]
-            centers = x[pick.to(x.device)]
-        nearest = torch.cdist(x, centers).argmin(1)  # (N,)
-        spread = x.std(0, unbiased=False).clamp_min(torch.finfo(x.dtype).eps)  # (D,)
-        sigmas = spread.expand(self.n_rules, -1).clone()
-        for r in range(self.n_rules):  # R iterations at initialisation only
-            members = x[nearest == r]
-            if members.shape[0] > 1:
-                sigmas[r] = members.std(0, unbiased=False)
+        centers, spreads = place_rules(x, self.n_rules, method, generator)
         self.centers.copy_(centers)
-        self.sigmas = torch.maximum(sigmas, 0.1 * spread)
+        self.sigmas = spreads
         if y is not None:
             phi = self.firing_logits(x).softmax(-1).double()  # (N, R)
             solution = torch.linalg.lstsq(phi.cpu(), targets.double().cpu(), driver="gelsd")
