@@ -3,10 +3,9 @@ touching one is a collision).
 
 Both tests use the separating-axis theorem for a segment against a closed axis-aligned box:
 they meet iff their extents overlap on x and on y and the box's corners do not all lie
-strictly on one side of the segment's line.  With ``s(c) = d × (c − p0)``, ``d = p1 − p0``,
-the corners of ``[x0, x1] × [y0, y1]`` give ``s`` from
-``min(dx·y0, dx·y1) − max(dy·x0, dy·x1)`` to ``max(dx·y0, dx·y1) − min(dy·x0, dy·x1)``
-(plus the constant ``dy·p0x − dx·p0y``).
+strictly on one side of the segment's line.  With ``s(c) = d × (c − m)``, ``d = p1 − p0``
+and ``m`` the segment's midpoint, a box with centre ``c`` and half sizes ``(ex, ey)`` has
+its corners on both sides (or on the line) iff ``|s(c)| ≤ |dx|·ey + |dy|·ex``.
 
 Two ways to enumerate the boxes, chosen per map by :class:`ObstacleIndex`:
 
@@ -130,15 +129,11 @@ class ObstacleIndex:
         gap2 = gap_x.clamp_min(0).square() + gap_y.clamp_min(0).square()
         return meets, gap2
 
-    def clearance(self, p0: Tensor, p1: Tensor) -> Tensor:
-        """``(..., 2)`` segment ends → ``(...)`` a lower bound on the distance from each
-        segment to the obstacles: the distance from its bounding box to the nearest
-        rectangle (``rectangles``), 0 for the ``window`` method (which knows only the cells
-        near a segment)."""
-        return self.hits_and_clearance(p0, p1)[1]
-
     def hits_and_clearance(self, p0: Tensor, p1: Tensor) -> tuple[Tensor, Tensor]:
-        """Per segment, :meth:`hits` and :meth:`clearance` at once, sharing the work."""
+        """Per segment, :meth:`hits` and a lower bound on the distance to the obstacles,
+        sharing the work: the distance from the segment's bounding box to the nearest
+        rectangle (``rectangles``; 0 when touching), or 0 for the ``window`` method (which
+        knows only the cells near a segment)."""
         if self.method != "rectangles":
             return self.hits(p0, p1), p0.new_zeros(p0.shape[:-1])
         if self.rectangles.shape[0] == 0:
@@ -177,8 +172,3 @@ class ObstacleIndex:
         col_index = torch.where(col_ok, cols.clamp(-k, w + k - 1) + k, 0)
         blocked = self.padded[row_index[..., :, None] + col_index[..., None, :]]
         return (straddles & blocked).flatten(-2).any(-1)
-
-    def to(self, device) -> ObstacleIndex:
-        self.rectangles = self.rectangles.to(device)
-        self.padded = self.padded.to(device)
-        return self
