@@ -132,6 +132,8 @@ class ArmSim:
             self.map.occupancy, max(lengths), collision, self.device, dtype
         )
         self._goal_table: Tensor | None = None
+        # segment k stays within lengths[0] + … + lengths[k] of the base
+        self._edge_unreachable = self.lengths.cumsum(0) < min(self.height, self.width) / 2
         if self.map.goal is not None:
             self.goal = torch.tensor(self.map.goal, device=self.device)
             self.goal_field = bfs_distance(self.occupancy, self.map.goal).to(dtype)
@@ -399,6 +401,8 @@ class ArmSim:
         hits, clearance = self.obstacles.hits_and_clearance(points[..., :-1, :], points[..., 1:, :])
         collides = (edge <= 0).any(-1) | hits.any(-1)
         segment_edge = torch.minimum(edge[..., :-1], edge[..., 1:])  # a segment's ends
+        # a segment that cannot reach the edge from any configuration has no edge limit
+        segment_edge = torch.where(self._edge_unreachable, torch.inf, segment_edge)
         clearance = torch.minimum(segment_edge, clearance).clamp_min(0)
         return collides, torch.where(collides[..., None], 0.0, clearance)
 
