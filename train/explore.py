@@ -102,23 +102,13 @@ def main() -> None:
         parts.append(explore(starts[chunk], None if targets is None else targets[chunk], g))
     seconds = time.perf_counter() - begin
     bar.close()
-    reached = torch.cat([p.reached for p in parts])
-    distance = torch.cat([p.distance for p in parts])
-    generations = torch.cat([p.generations for p in parts]).float()
-    solutions = parts[0]
-    if len(parts) > 1:  # one Solutions for the dataset
-        for name in (
-            "starts",
-            "actions",
-            "fitness",
-            "states",
-            "distance",
-            "reached",
-            "generations",
-        ):
-            setattr(solutions, name, torch.cat([getattr(p, name) for p in parts]))
-        solutions.targets = None if targets is None else targets
-        solutions.trial_actions = torch.cat([p.trial_actions for p in parts], 1)
+    solutions = parts[0]  # the batches joined into one Solutions, for the dataset
+    for name in ("starts", "actions", "fitness", "states", "distance", "reached", "generations"):
+        setattr(solutions, name, torch.cat([getattr(p, name) for p in parts]))
+    solutions.targets = targets
+    solutions.trial_actions = torch.cat([p.trial_actions for p in parts], 1)
+    reached, distance = solutions.reached, solutions.distance
+    generations = solutions.generations.float()
     writer.add_histogram("explore/final_distance", distance.cpu(), 0)
 
     # solution consistency (§7.5): the same starts explored again with other seeds
