@@ -82,6 +82,11 @@ class ObstacleIndex:
             method = "rectangles" if rectangles.shape[0] <= self.window**2 else "window"
         self.method = method
         self.rectangles = rectangles.to(device=device, dtype=dtype or torch.float32)
+        # centres and half sizes as Python floats: the tests use them as scalars
+        self.boxes = [
+            ((x0 + x1) / 2, (y0 + y1) / 2, (x1 - x0) / 2, (y1 - y0) / 2)
+            for x0, y0, x1, y1 in rectangles.tolist()
+        ]
         k = self.window
         padded = torch.zeros(self.height + 2 * k, self.width + 2 * k, dtype=torch.bool)
         padded[k:-k, k:-k] = occupancy.cpu()
@@ -89,71 +94,51 @@ class ObstacleIndex:
 
     def hits(self, p0: Tensor, p1: Tensor) -> Tensor:
         """``(..., 2)`` segment ends → ``(...)``: does the segment touch an obstacle?"""
-        if self.method == "rectangles":
-            return self._hits_rectangles(p0, p1)
-        return self._hits_window(p0, p1)
+        return self.segment_tests(*_coordinates(p0, p1))[0]
 
-    def _hits_rectangles(self, p0: Tensor, p1: Tensor) -> Tensor:
-        if self.rectangles.shape[0] == 0:
-            return torch.zeros(p0.shape[:-1], dtype=torch.bool, device=p0.device)
-        return self._rectangle_tests(p0, p1, with_gaps=False)[0].any(0)
+    def segment_tests(
+        self, x0: Tensor, y0: Tensor, x1: Tensor, y1: Tensor, clearance: bool = False
+    ) -> tuple[Tensor, Tensor | None]:
+        """Segments given by their end coordinates (tensors of one shape, any shape) →
+        ``hits`` of that shape and, with ``clearance``, a lower bound on each segment's
+        distance to the obstacles: the distance from its bounding box to the nearest
+        rectangle (``rectangles``; 0 when touching), or 0 for the ``window`` method, which
+        knows only the cells near a segment.
 
-    def _rectangle_columns(self, like: Tensor) -> list[Tensor]:
-        """Centres and half sizes ``cx, cy, ex, ey`` of the rectangles, each ``(R, 1, …, 1)``
-        against ``like``'s shape: rectangles lead, so the broadcast ops run over long
-        contiguous rows."""
-        shape = (-1,) + (1,) * like.dim()
-        boxes = self.rectangles.to(like.dtype)
-        centre = (boxes[:, :2] + boxes[:, 2:]) / 2
-        half = (boxes[:, 2:] - boxes[:, :2]) / 2
-        return [c.reshape(shape) for c in (*centre.unbind(-1), *half.unbind(-1))]
-
-    def _rectangle_tests(self, p0: Tensor, p1: Tensor, with_gaps: bool):
-        """``meets`` ``(R, ...)`` — segment against every rectangle, the separating-axis
-        test in centre form — and, with ``with_gaps``, the squared distance between each
-        segment's bounding box and each rectangle ``(R, ...)`` (0 where they overlap)."""
-        x0, y0, x1, y1 = _coordinates(p0, p1)
-        cx, cy, ex, ey = self._rectangle_columns(x0)
+        Elementwise throughout, one rectangle at a time: under ``torch.compile`` the whole
+        test becomes one fused loop."""
+        if self.method == "window":
+            hits = self._hits_window(x0, y0, x1, y1)
+            return hits, (torch.zeros_like(x0) if clearance else None)
+        hits = torch.zeros_like(x0, dtype=torch.bool)
+        gap2 = torch.full_like(x0, math.inf) if clearance else None
         dx, dy = x1 - x0, y1 - y0
         ax, ay = dx.abs(), dy.abs()
-        ux = cx - (x0 + x1) / 2  # rectangle centre relative to the segment's midpoint
-        uy = cy - (y0 + y1) / 2
-        gap_x = ux.abs() - (ex + ax / 2)  # > 0: apart along x
-        gap_y = uy.abs() - (ey + ay / 2)
-        overlap = (gap_x <= 0) & (gap_y <= 0)
-        # s = d × (centre - midpoint); over the corners s spans ± (|dx| ey + |dy| ex)
-        s = dx * uy - dy * ux
-        meets = overlap & (s.abs() <= ax * ey + ay * ex)
-        if not with_gaps:
-            return meets, None
-        gap2 = gap_x.clamp_min(0).square() + gap_y.clamp_min(0).square()
-        return meets, gap2
+        mx, my = (x0 + x1) / 2, (y0 + y1) / 2
+        for cx, cy, ex, ey in self.boxes:  # centres and half sizes, Python floats
+            ux, uy = cx - mx, cy - my  # rectangle centre relative to the segment's midpoint
+            gap_x = ux.abs() - (ex + ax / 2)  # > 0: apart along x
+            gap_y = uy.abs() - (ey + ay / 2)
+            # s = d × (centre - midpoint); over the corners s spans ± (|dx| ey + |dy| ex)
+            meets = (gap_x <= 0) & (gap_y <= 0) & ((dx * uy - dy * ux).abs() <= ax * ey + ay * ex)
+            hits = hits | meets
+            if clearance:
+                apart = gap_x.clamp_min(0).square() + gap_y.clamp_min(0).square()
+                gap2 = torch.minimum(gap2, torch.where(meets, 0.0, apart))
+        return hits, (gap2.sqrt() if clearance else None)
 
-    def hits_and_clearance(self, p0: Tensor, p1: Tensor) -> tuple[Tensor, Tensor]:
-        """Per segment, :meth:`hits` and a lower bound on the distance to the obstacles,
-        sharing the work: the distance from the segment's bounding box to the nearest
-        rectangle (``rectangles``; 0 when touching), or 0 for the ``window`` method (which
-        knows only the cells near a segment)."""
-        if self.method != "rectangles":
-            return self.hits(p0, p1), p0.new_zeros(p0.shape[:-1])
-        if self.rectangles.shape[0] == 0:
-            nothing = torch.zeros(p0.shape[:-1], dtype=torch.bool, device=p0.device)
-            return nothing, p0.new_full(p0.shape[:-1], math.inf)
-        meets, gap2 = self._rectangle_tests(p0, p1, with_gaps=True)
-        clearance = torch.where(meets, 0.0, gap2).amin(0).sqrt()
-        return meets.any(0), clearance
-
-    def _hits_window(self, p0: Tensor, p1: Tensor) -> Tensor:
+    def _hits_window(self, x0: Tensor, y0: Tensor, x1: Tensor, y1: Tensor) -> Tensor:
         h, w, k = self.height, self.width, self.window
-        x0, y0, x1, y1 = (c[..., None] for c in _coordinates(p0, p1))  # (..., 1)
+        x0, y0, x1, y1 = (c[..., None] for c in (x0, y0, x1, y1))  # (..., 1)
+        device, dtype = x0.device, x0.dtype
         # the window starts at the column whose right edge is at or left of min x (a touch
         # counts), and at the row whose bottom edge is at or above max y
         col0 = torch.ceil(torch.minimum(x0, x1) + w / 2).long() - 1
         row0 = torch.ceil(h / 2 - torch.maximum(y0, y1)).long() - 1
-        offsets = torch.arange(k, device=p0.device)
+        offsets = torch.arange(k, device=device)
         cols, rows = col0 + offsets, row0 + offsets  # (..., K)
-        left = cols.to(p0.dtype) - w / 2  # column c spans x ∈ [left, left + 1]
-        bottom = h / 2 - rows.to(p0.dtype) - 1  # row r spans y ∈ [bottom, bottom + 1]
+        left = cols.to(dtype) - w / 2  # column c spans x ∈ [left, left + 1]
+        bottom = h / 2 - rows.to(dtype) - 1  # row r spans y ∈ [bottom, bottom + 1]
         col_ok = (torch.maximum(x0, x1) >= left) & (torch.minimum(x0, x1) <= left + 1)
         row_ok = (torch.maximum(y0, y1) >= bottom) & (torch.minimum(y0, y1) <= bottom + 1)
         # for a unit square s spans s(lower-left corner) + [lo, hi] with

@@ -21,6 +21,20 @@ from arm_env.distance import bfs_distance, smooth_distance
 from arm_env.maps import GridMap, load_map
 
 
+def _compiled(fn):
+    """``fn`` through ``torch.compile`` with dynamic sizes and the arm's and map's float
+    constants baked in (by default dynamo passes every Python float in as a tensor, which
+    costs a conversion per float per call)."""
+    compiled = torch.compile(fn, dynamic=True)
+    specialize_float = torch._dynamo.config.patch(specialize_float=True)  # reused: cheaper
+
+    def call(*args):
+        with specialize_float:
+            return compiled(*args)
+
+    return call
+
+
 def wrap_angle(q: Tensor) -> Tensor:
     """Wrap angles into ``(-π, π]``."""
     return math.pi - torch.remainder(math.pi - q, 2 * math.pi)
@@ -90,6 +104,11 @@ class ArmSim:
         effort_weight: weight of a step's effort in its reward.
         collision: how obstacles are enumerated for the exact segment test (see
             :mod:`arm_env.collision`): ``"auto"``, ``"rectangles"`` or ``"window"``.
+        compile: run each round of :meth:`move` through ``torch.compile`` (one fused
+            kernel instead of some sixty small ops: several times faster for large batches,
+            after a compilation of some seconds on first use).  The compiled kernel computes
+            the same test, with the compiler's own ``sin``/``cos``, which may differ from
+            eager mode's in the last bit.
 
     States ``q`` are ``(..., n)`` relative joint angles (``q1`` from the +x axis, ``q_i``
     relative to segment ``i-1``); goals, where given, are ``(..., 2)`` integer ``(row, col)``
@@ -112,6 +131,7 @@ class ArmSim:
         dtype: torch.dtype = torch.float32,
         effort_weight: float = 0.1,
         collision: str = "auto",
+        compile: bool = False,
     ) -> None:
         lengths = tuple(float(v) for v in lengths)
         if not lengths or any(not (v > 0 and math.isfinite(v)) for v in lengths):
@@ -132,8 +152,15 @@ class ArmSim:
             self.map.occupancy, max(lengths), collision, self.device, dtype
         )
         self._goal_table: Tensor | None = None
-        # segment k stays within lengths[0] + … + lengths[k] of the base
-        self._edge_unreachable = self.lengths.cumsum(0) < min(self.height, self.width) / 2
+        # segment k stays within lengths[0] + … + lengths[k] of the base: no edge limit
+        # for a segment that cannot reach the map's edge from any configuration
+        self._edge_reachable = [
+            sum(lengths[: k + 1]) >= min(self.height, self.width) / 2 for k in range(len(lengths))
+        ]
+        self.compiled = bool(compile)
+        self._round = _compiled(self._sweep_round) if compile else None
+        self._start = _compiled(self._sweep_start) if compile else None
+        self._end = _compiled(self._sweep_end) if compile else None
         if self.map.goal is not None:
             self.goal = torch.tensor(self.map.goal, device=self.device)
             self.goal_field = bfs_distance(self.occupancy, self.map.goal).to(dtype)
@@ -216,7 +243,9 @@ class ArmSim:
         h, w = self.height, self.width
         xs, ys = points[..., 0].contiguous(), points[..., 1].contiguous()
         off_map = (xs.abs() >= w / 2) | (ys.abs() >= h / 2)
-        on_obstacle = self.obstacles.hits(points[..., :-1, :], points[..., 1:, :])  # (..., n)
+        on_obstacle, _ = self.obstacles.segment_tests(
+            xs[..., :-1], ys[..., :-1], xs[..., 1:], ys[..., 1:]
+        )  # (..., n)
         return off_map.any(-1) | on_obstacle.any(-1)
 
     # ------------------------------------------------------------------ goal
@@ -309,102 +338,155 @@ class ArmSim:
         """One continuous motion by ``dq`` of any size (not clipped to ``max_step``), all
         joints starting and stopping together, stopping at the last collision-free sub-step.
 
-        The sub-steps follow the rule of :meth:`step` — equal sub-steps with at most
-        ``substep_travel`` of travel for any point — but provably free ones are skipped:
-        where the arm is ``c`` away from every obstacle and the map edge, no sub-step that
-        moves any point by less than ``c`` can collide.  The result is the same as checking
-        every sub-step (tested).  Unlike :meth:`step` this loops in rounds until every arm
-        is done (a host synchronisation per round); it is for exploration, not for control.
+        The sub-steps follow the rule of :meth:`step` — equal sub-steps, ``count`` of them,
+        with at most ``substep_travel`` of travel for any point — but not every one is
+        checked: a free sub-step whose segments are ``c_k`` away from every obstacle and
+        the map edge proves free every sub-step near enough that no point of segment ``k``
+        moves ``c_k`` (a ball around it, in sub-steps, on both sides).  The search keeps,
+        per arm, ``lo`` — every sub-step before it proven free — and ``hi``, the first
+        sub-step known to collide; each round checks a few sub-steps from ``lo`` on and
+        moves ``lo`` past the balls that join up with it.  The result is exactly that of
+        checking every sub-step (tested).  Unlike :meth:`step` this loops in rounds until
+        every arm is done (a host synchronisation per round); it is for exploration, not
+        for control.
 
-        Each round checks, for every arm still moving, a chain of up to ``L`` sub-steps
-        spaced by the jump its clearance allowed last (consecutive sub-steps near an
-        obstacle), with ``L`` chosen so that a round checks about ``work`` configurations:
-        few arms left means long chains and few rounds.
+        Each round checks ``k`` sub-steps per arm still moving, spaced by the size of the
+        last ball (consecutive ones near an obstacle), with ``k`` chosen so that a round
+        checks about ``work`` configurations: many arms moving means one sub-step each
+        (the round is compute-bound), few left means up to 64 (it is overhead-bound).
 
         Returns:
             the new ``q`` (wrapped) and ``blocked``, with ``q``'s leading shape.
         """
         q, dq = self.check_state(q), self.check_state(dq, "dq")
         q, dq = torch.broadcast_tensors(q, dq)
-        shape = q.shape
-        q, dq = q.reshape(-1, self.n_joints), dq.reshape(-1, self.n_joints)
+        shape, n = q.shape, self.n_joints
+        q, dq = q.reshape(-1, n), dq.reshape(-1, n)
+        first = max(1, min(64, work // max(1, q.shape[0])))
+        # fresh tensors in and out of the (compiled) parts: views would add guards
+        start = (self._start or self._sweep_start)(torch.cat([q, dq], -1), first)
+        state, count = start, start[2 * n]
+        exact = 2 / torch.finfo(self.dtype).eps  # integers up to this are exact
+        if q.numel() and not bool(count.max() <= exact):
+            raise ValueError(
+                f"dq is too large: a motion of more than {exact:.0f} sub-steps cannot be "
+                f"indexed in {self.dtype}"
+            )
+        hi = count + 1
+        idx = torch.arange(q.shape[0], device=q.device)  # the arms in state's columns
+        sweep_round = self._round or self._sweep_round
+        while idx.numel():
+            k = max(1, min(64, work // idx.numel()))
+            state, finished = sweep_round(state, k)
+            done = int(finished.sum())
+            # a finished arm's column is left as it is by later rounds, so columns are
+            # dropped only once a quarter of them are done: fewer, larger copies
+            if 4 * done >= idx.numel():
+                ended = finished.nonzero().squeeze(-1)
+                hi[idx[ended]] = state[3 * n + 2].index_select(0, ended)
+                keep = (~finished).nonzero().squeeze(-1)
+                idx, state = idx[keep], state.index_select(1, keep)
+        final, blocked = (self._end or self._sweep_end)(start, hi)
+        return final.reshape(shape), blocked.reshape(shape[:-1])
+
+    def _sweep_start(self, motion: Tensor, first: int) -> Tensor:
+        """The search state of :meth:`move` (see :meth:`_sweep_round`) for motions
+        ``motion`` ``(A, 2n)`` (``q`` then ``dq``), the first round checking ``first``
+        sub-steps each."""
+        q, dq = motion[:, : self.n_joints], motion[:, self.n_joints :]
         reach = self.lengths.flip(0).cumsum(0).flip(0)  # lengths beyond each joint
         travel = (dq.abs() * reach).sum(-1)  # bound on any point's displacement
         count = torch.ceil(travel / self.params.substep_travel).clamp_min(1)
-        # bound on how far each segment's points move: joint j turning by δ_j moves a
-        # point of segment k (k ≥ j) by at most |δ_j| · (L_j + … + L_k)
-        spans = torch.triu(
-            self.lengths.cumsum(0)[None, :]
-            - self.lengths.cumsum(0)[:, None]
-            + self.lengths[:, None]
+        # bound on how far segment k's points move per sub-step: segment i turns at
+        # ω_i = δ_1 + … + δ_i, so a point of segment k moves at most Σ_{i≤k} L_i |ω_i|
+        segment_step = (dq.cumsum(-1).abs() * self.lengths).cumsum(-1) / count[:, None]
+        return torch.cat(  # per arm, one column
+            [
+                q.T,
+                dq.T,
+                count[None],
+                segment_step.T,
+                torch.zeros_like(count)[None],  # lo: every sub-step before it is free
+                (count + 1)[None],  # hi: the first sub-step known to collide
+                torch.ceil(count / first)[None],  # spacing of the first round's samples
+            ]
         )
-        segment_step = (dq.abs() @ spans) / count[:, None]  # (N, n) per sub-step
-        margin = 64 * torch.finfo(self.dtype).eps * max(self.height, self.width)
-        done_at = torch.zeros_like(count)  # the last sub-step checked (or proven) free
-        blocked, clear = self._collides_and_clearance(self._points(q))  # clear: (N, n)
-        active = (~blocked & (travel > 0)).nonzero().squeeze(-1)
 
-        def jump(clearance: Tensor, step: Tensor) -> Tensor:
-            """Sub-steps from a free configuration to the first one it does not prove free:
-            every segment must stay closer than its clearance to where it was."""
-            room = (clearance - margin).clamp_min(0) / step
-            room = torch.where(step > 0, room, torch.inf).amin(-1)
-            return torch.ceil(room).clamp_min(1)
+    def _sweep_end(self, start: Tensor, hi: Tensor) -> tuple[Tensor, Tensor]:
+        """From the first state and the first colliding sub-steps ``hi``: the configuration
+        at the last free sub-step (wrapped) ``(A, n)`` and ``blocked``."""
+        n = self.n_joints
+        q, dq, count = start[:n], start[n : 2 * n], start[2 * n]
+        blocked = hi <= count
+        done_at = torch.where(blocked, (hi - 1).clamp_min(0), count)  # the last free sub-step
+        return wrap_angle(q + dq * (done_at / count)).T, blocked
 
-        # the moving arms' state, compacted as arms finish; results go back by index
-        idx = active
-        qa, dqa, ca, sa, cla, da = (t[idx] for t in (q, dq, count, segment_step, clear, done_at))
-        while idx.numel():  # rounds, each on the arms still moving
-            nxt = da + jump(cla, sa)  # the first sub-step not proven free
-            finished = nxt > ca  # the rest of the motion is proven free
-            if bool(finished.any()):
-                done_at[idx[finished]] = ca[finished]
-                keep = ~finished
-                idx, qa, dqa, ca, sa, cla, da, nxt = (
-                    t[keep] for t in (idx, qa, dqa, ca, sa, cla, da, nxt)
-                )
-                if not idx.numel():
-                    break
-            # check it and the sub-steps after it in one round: one when many arms are
-            # moving (the round is compute-bound), up to 64 when few are left (it is
-            # overhead-bound), never more than the longest remaining motion needs
-            needed = int((ca - nxt).max()) + 1
-            length = max(1, min(64, work // idx.numel(), needed))
-            span = torch.arange(length, device=q.device, dtype=q.dtype)
-            chain = torch.minimum(nxt[:, None] + span, ca[:, None])  # (A, L)
-            candidate = qa[:, None] + dqa[:, None] * (chain / ca[:, None])[..., None]
-            hits, clearance = self._collides_and_clearance(self._points(candidate))
-            # consecutive sub-steps: the round stops at the first hit or at its last one
-            stop = hits.clone()
-            stop[:, -1] = True
-            first = stop.long().argmax(-1)
-            rows = torch.arange(idx.numel(), device=q.device)
-            hit = hits[rows, first]
-            reached = chain[rows, first]
-            da = torch.where(hit, reached - 1, reached)  # every sub-step before was free
-            cla = clearance[rows, first]
-            out = hit | (da >= ca)
-            if bool(out.any()):
-                done_at[idx[out]] = da[out]
-                blocked[idx[hit]] = True
-                keep = ~out
-                idx, qa, dqa, ca, sa, cla, da = (t[keep] for t in (idx, qa, dqa, ca, sa, cla, da))
-        final = q + dq * (done_at / count)[:, None]
-        return wrap_angle(final).reshape(shape), blocked.reshape(shape[:-1])
+    def _sweep_round(self, state: Tensor, k: int) -> tuple[Tensor, Tensor]:
+        """One round of :meth:`move`'s search for arms in columns of ``state`` ``(3n + 4, A)``:
+        rows ``q`` (n), ``dq`` (n), ``count``, per-segment step bound (n), ``lo``, ``hi`` and
+        the sample spacing.  Checks sub-steps ``lo, lo + gap, …`` (``k`` of them, below
+        ``hi``) and returns the updated state and which arms are done."""
+        n = self.n_joints
+        q, dq, count = state[:n], state[n : 2 * n], state[2 * n]
+        step, lo, hi, gap = (
+            state[2 * n + 1 : 3 * n + 1],
+            state[3 * n + 1],
+            state[3 * n + 2],
+            state[-1],
+        )
+        end = torch.minimum(hi, count + 1)  # candidates: sub-steps lo … end - 1
+        i = torch.arange(k, device=state.device, dtype=state.dtype)[:, None]
+        s = torch.minimum(lo + i * gap, end - 1)  # (k, A)
+        hits, ball = self._probe(q, dq, count, step, s)
+        hi = torch.minimum(hi, torch.where(hits, s, math.inf).amin(0))
+        # s proves free s - ball + 1 … s + ball - 1.  Samples at most gap apart whose
+        # balls all reach half-way to their neighbours (ball ≥ reach) make one run from lo
+        # (sample 0 sits there), so lo moves to the end of that run: past the last sample
+        # with such a ball before the first without, or past the last sample.  Written
+        # without reading a neighbour's value, so that it compiles to a single pass
+        reach = torch.ceil((gap + 1) / 2)
+        good = ~hits & (ball >= reach)
+        run_end = torch.where(
+            i == 0,
+            torch.where(hits, lo, lo + ball),  # sample 0 at lo: its own ball
+            torch.minimum(lo + (i - 1) * gap, end - 1) + reach,  # past sample i - 1's ball
+        )
+        lo = torch.where(good, math.inf, run_end).amin(0)
+        lo = torch.minimum(lo, torch.where(good & (i == k - 1), s + ball, math.inf).amin(0))
+        # the next spacing: balls as small as the smallest seen still join
+        smallest = torch.where(hits, math.inf, ball).amin(0)
+        gap = torch.minimum((2 * smallest - 1).clamp_min(1), count)
+        state = torch.cat([state[: 3 * n + 1], lo[None], hi[None], gap[None]])
+        return state, (lo >= hi) | (lo > count)
 
-    def _collides_and_clearance(self, points: Tensor) -> tuple[Tensor, Tensor]:
-        """The collision test of :meth:`collides` ``(...)`` and, per segment ``(..., n)``, a
-        lower bound on its distance to every obstacle and the map edge (0 when colliding)."""
+    def _probe(
+        self, q: Tensor, dq: Tensor, count: Tensor, step: Tensor, s: Tensor
+    ) -> tuple[Tensor, Tensor]:
+        """Check sub-steps ``s`` ``(k, A)`` of the motions in columns ``q``, ``dq``, ``step``
+        ``(n, A)``, ``count`` ``(A,)``: ``hits`` and, where free, the ball — how many
+        sub-steps either way the clearances prove free (at least 1; 0 where it hits).
+
+        Elementwise, one segment at a time, in the operation order of :meth:`_points` and
+        :meth:`_collides` (so eager results match :meth:`collides` bit for bit)."""
         h, w = self.height, self.width
-        xs, ys = points[..., 0].contiguous(), points[..., 1].contiguous()
-        edge = torch.minimum(w / 2 - xs.abs(), h / 2 - ys.abs())
-        hits, clearance = self.obstacles.hits_and_clearance(points[..., :-1, :], points[..., 1:, :])
-        collides = (edge <= 0).any(-1) | hits.any(-1)
-        segment_edge = torch.minimum(edge[..., :-1], edge[..., 1:])  # a segment's ends
-        # a segment that cannot reach the edge from any configuration has no edge limit
-        segment_edge = torch.where(self._edge_unreachable, torch.inf, segment_edge)
-        clearance = torch.minimum(segment_edge, clearance).clamp_min(0)
-        return collides, torch.where(collides[..., None], 0.0, clearance)
+        margin = 64 * torch.finfo(self.dtype).eps * max(h, w)
+        f = s / count
+        zero = torch.zeros_like(f)
+        phi, x0, y0 = zero, zero, zero
+        edge0 = torch.minimum(w / 2 - x0.abs(), h / 2 - y0.abs())
+        hits, room = edge0 <= 0, torch.full_like(f, math.inf)
+        for j, length in enumerate(self.params.lengths):
+            phi = phi + (q[j] + dq[j] * f)
+            x1, y1 = x0 + phi.cos() * length, y0 + phi.sin() * length
+            edge1 = torch.minimum(w / 2 - x1.abs(), h / 2 - y1.abs())
+            meets, clearance = self.obstacles.segment_tests(x0, y0, x1, y1, clearance=True)
+            hits = hits | meets | (edge1 <= 0)
+            if self._edge_reachable[j]:
+                clearance = torch.minimum(clearance, torch.minimum(edge0, edge1))
+            segment_room = (clearance - margin).clamp_min(0) / step[j]
+            room = torch.minimum(room, torch.where(step[j] > 0, segment_room, math.inf))
+            x0, y0, edge0 = x1, y1, edge1
+        return hits, torch.where(hits, 0.0, torch.ceil(room).clamp_min(1))
 
     def sample_free(
         self,
