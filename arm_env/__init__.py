@@ -3,7 +3,7 @@
 rendering, an exact joint-space planner and a Gymnasium adapter."""
 
 from arm_env.collision import ObstacleIndex, obstacle_rectangles
-from arm_env.distance import UNREACHABLE, bfs_distance, smooth_distance
+from arm_env.distance import UNREACHABLE, bfs_distance, corner_table, smooth_distance
 from arm_env.maps import GridMap, MapFormatError, from_text, load_map, random_map, shipped_maps
 from arm_env.sim import ArmParams, ArmSim, StepResult, wrap_angle
 
@@ -16,6 +16,7 @@ __all__ = [
     "ObstacleIndex",
     "StepResult",
     "bfs_distance",
+    "corner_table",
     "from_text",
     "load_map",
     "random_map",

@@ -17,7 +17,7 @@ import torch
 from torch import Tensor
 
 from arm_env.collision import ObstacleIndex
-from arm_env.distance import bfs_distance, smooth_distance
+from arm_env.distance import bfs_distance, corner_table, smooth_distance
 from arm_env.maps import GridMap, load_map
 
 
@@ -122,6 +122,9 @@ class ArmSim:
         (torch.Size([4, 3]), torch.Size([4]))
     """
 
+    #: steps of :meth:`move`'s search per round (one compiled kernel, one host sync)
+    ROUND_STEPS = 8
+
     def __init__(
         self,
         map: GridMap | str = "wall",
@@ -152,6 +155,7 @@ class ArmSim:
             self.map.occupancy, max(lengths), collision, self.device, dtype
         )
         self._goal_table: Tensor | None = None
+        self._goal_table_corners: Tensor | None = None
         # segment k stays within lengths[0] + … + lengths[k] of the base: no edge limit
         # for a segment that cannot reach the map's edge from any configuration
         self._edge_reachable = [
@@ -160,12 +164,14 @@ class ArmSim:
         self.compiled = bool(compile)
         self._round = _compiled(self._sweep_round) if compile else None
         self._start = _compiled(self._sweep_start) if compile else None
-        self._end = _compiled(self._sweep_end) if compile else None
         if self.map.goal is not None:
             self.goal = torch.tensor(self.map.goal, device=self.device)
             self.goal_field = bfs_distance(self.occupancy, self.map.goal).to(dtype)
+            self._goal_corners = corner_table(self.goal_field)  # for smooth_distance
         else:
-            self.goal, self.goal_field = None, None
+            self.goal, self.goal_field, self._goal_corners = None, None, None
+        has_goal = self.goal is not None
+        self._goal_distance = _compiled(self._map_goal_distance) if compile and has_goal else None
 
     @property
     def n_joints(self) -> int:
@@ -253,12 +259,24 @@ class ArmSim:
         """Smoothed obstacle-aware distance (cells) from the tip to the goal, ``(...)``;
         ``self.unreachable`` (H·W) where the goal cannot be reached."""
         q = self.check_state(q)
+        if goal is None and self._goal_distance is not None:  # compiled, for the map's goal
+            fresh = q.reshape(-1, self.n_joints).clone()  # a view in would add guards
+            return self._goal_distance(fresh).reshape(q.shape[:-1])
         return self._distance(self._points(q)[..., -1, :], goal)
+
+    def _map_goal_distance(self, q: Tensor) -> Tensor:
+        return self._distance(self._points(q)[..., -1, :], None)
 
     def _distance(self, tip: Tensor, goal: Tensor | None) -> Tensor:
         index = self._goal_index(goal, tip.shape[:-1])
-        field = self.goal_field if index is None else self.goal_table()
-        value = smooth_distance(field, tip, index, self.unreachable)
+        if index is None:
+            field, table = self.goal_field, self._goal_corners
+        else:
+            field = self.goal_table()
+            if self._goal_table_corners is None:
+                self._goal_table_corners = corner_table(field)
+            table = self._goal_table_corners
+        value = smooth_distance(field, tip, index, self.unreachable, table)
         return torch.where(torch.isfinite(value), value, self.unreachable)
 
     def reached(self, q: Tensor, goal: Tensor | None = None) -> Tensor:
@@ -334,7 +352,7 @@ class ArmSim:
         last_free = (first_hit - 1).clamp_min(0)  # a colliding start stays where it is
         return q + dq * fractions[last_free][..., None], first_hit <= count
 
-    def move(self, q: Tensor, dq: Tensor, work: int = 1 << 13) -> tuple[Tensor, Tensor]:
+    def move(self, q: Tensor, dq: Tensor, work: int = 1 << 10) -> tuple[Tensor, Tensor]:
         """One continuous motion by ``dq`` of any size (not clipped to ``max_step``), all
         joints starting and stopping together, stopping at the last collision-free sub-step.
 
@@ -364,8 +382,9 @@ class ArmSim:
         q, dq = q.reshape(-1, n), dq.reshape(-1, n)
         first = max(1, min(64, work // max(1, q.shape[0])))
         # fresh tensors in and out of the (compiled) parts: views would add guards
-        start = (self._start or self._sweep_start)(torch.cat([q, dq], -1), first)
-        state, count = start, start[2 * n]
+        motion = torch.cat([q, dq], -1)
+        state = (self._start or self._sweep_start)(motion, first)
+        count = state[2 * n].clone()
         exact = 2 / torch.finfo(self.dtype).eps  # integers up to this are exact
         if q.numel() and not bool(count.max() <= exact):
             raise ValueError(
@@ -377,8 +396,8 @@ class ArmSim:
         sweep_round = self._round or self._sweep_round
         while idx.numel():
             k = max(1, min(64, work // idx.numel()))
-            state, finished = sweep_round(state, k)
-            done = int(finished.sum())
+            state, finished, done = sweep_round(state, k)
+            done = int(done)
             # a finished arm's column is left as it is by later rounds, so columns are
             # dropped only once a quarter of them are done: fewer, larger copies
             if 4 * done >= idx.numel():
@@ -386,46 +405,45 @@ class ArmSim:
                 hi[idx[ended]] = state[3 * n + 2].index_select(0, ended)
                 keep = (~finished).nonzero().squeeze(-1)
                 idx, state = idx[keep], state.index_select(1, keep)
-        final, blocked = (self._end or self._sweep_end)(start, hi)
+        final, blocked = self._sweep_end(motion, count, hi)  # a few ops: faster eager
         return final.reshape(shape), blocked.reshape(shape[:-1])
 
     def _sweep_start(self, motion: Tensor, first: int) -> Tensor:
         """The search state of :meth:`move` (see :meth:`_sweep_round`) for motions
         ``motion`` ``(A, 2n)`` (``q`` then ``dq``), the first round checking ``first``
-        sub-steps each."""
-        q, dq = motion[:, : self.n_joints], motion[:, self.n_joints :]
+        sub-steps each.  Joint by joint (no scans): one pass under ``torch.compile``."""
+        n = self.n_joints
+        q, dq = motion[:, :n], motion[:, n:]
         reach = self.lengths.flip(0).cumsum(0).flip(0)  # lengths beyond each joint
         travel = (dq.abs() * reach).sum(-1)  # bound on any point's displacement
         count = torch.ceil(travel / self.params.substep_travel).clamp_min(1)
         # bound on how far segment k's points move per sub-step: segment i turns at
         # ω_i = δ_1 + … + δ_i, so a point of segment k moves at most Σ_{i≤k} L_i |ω_i|
-        segment_step = (dq.cumsum(-1).abs() * self.lengths).cumsum(-1) / count[:, None]
-        return torch.cat(  # per arm, one column
-            [
-                q.T,
-                dq.T,
-                count[None],
-                segment_step.T,
-                torch.zeros_like(count)[None],  # lo: every sub-step before it is free
-                (count + 1)[None],  # hi: the first sub-step known to collide
-                torch.ceil(count / first)[None],  # spacing of the first round's samples
-            ]
-        )
+        omega, bound, steps = 0.0, 0.0, []
+        for j, length in enumerate(self.params.lengths):
+            omega = omega + dq[:, j]
+            bound = bound + omega.abs() * length
+            steps.append(bound / count)
+        rows = [q[:, j] for j in range(n)] + [dq[:, j] for j in range(n)] + [count, *steps]
+        lo, hi = torch.zeros_like(count), count + 1  # every sub-step before lo is free;
+        spacing = torch.ceil(count / first)  # hi: the first known to collide
+        return torch.stack([*rows, lo, hi, spacing])
 
-    def _sweep_end(self, start: Tensor, hi: Tensor) -> tuple[Tensor, Tensor]:
-        """From the first state and the first colliding sub-steps ``hi``: the configuration
-        at the last free sub-step (wrapped) ``(A, n)`` and ``blocked``."""
+    def _sweep_end(self, motion: Tensor, count: Tensor, hi: Tensor) -> tuple[Tensor, Tensor]:
+        """The configuration at the last free sub-step before ``hi`` (wrapped) ``(A, n)``
+        and ``blocked``."""
         n = self.n_joints
-        q, dq, count = start[:n], start[n : 2 * n], start[2 * n]
         blocked = hi <= count
         done_at = torch.where(blocked, (hi - 1).clamp_min(0), count)  # the last free sub-step
-        return wrap_angle(q + dq * (done_at / count)).T, blocked
+        final = motion[:, :n] + motion[:, n:] * (done_at / count)[:, None]
+        return wrap_angle(final), blocked
 
-    def _sweep_round(self, state: Tensor, k: int) -> tuple[Tensor, Tensor]:
+    def _sweep_round(self, state: Tensor, k: int) -> tuple[Tensor, Tensor, Tensor]:
         """One round of :meth:`move`'s search for arms in columns of ``state`` ``(3n + 4, A)``:
         rows ``q`` (n), ``dq`` (n), ``count``, per-segment step bound (n), ``lo``, ``hi`` and
-        the sample spacing.  Checks sub-steps ``lo, lo + gap, …`` (``k`` of them, below
-        ``hi``) and returns the updated state and which arms are done."""
+        the sample spacing.  A round is :attr:`ROUND_STEPS` steps one after the other, each
+        checking ``k`` sub-steps ``lo, lo + gap, …`` below ``hi``; returns the updated state,
+        which arms are done (a finished arm's column stays as it is) and how many."""
         n = self.n_joints
         q, dq, count = state[:n], state[n : 2 * n], state[2 * n]
         step, lo, hi, gap = (
@@ -434,30 +452,32 @@ class ArmSim:
             state[3 * n + 2],
             state[-1],
         )
-        end = torch.minimum(hi, count + 1)  # candidates: sub-steps lo … end - 1
         i = torch.arange(k, device=state.device, dtype=state.dtype)[:, None]
-        s = torch.minimum(lo + i * gap, end - 1)  # (k, A)
-        hits, ball = self._probe(q, dq, count, step, s)
-        hi = torch.minimum(hi, torch.where(hits, s, math.inf).amin(0))
-        # s proves free s - ball + 1 … s + ball - 1.  Samples at most gap apart whose
-        # balls all reach half-way to their neighbours (ball ≥ reach) make one run from lo
-        # (sample 0 sits there), so lo moves to the end of that run: past the last sample
-        # with such a ball before the first without, or past the last sample.  Written
-        # without reading a neighbour's value, so that it compiles to a single pass
-        reach = torch.ceil((gap + 1) / 2)
-        good = ~hits & (ball >= reach)
-        run_end = torch.where(
-            i == 0,
-            torch.where(hits, lo, lo + ball),  # sample 0 at lo: its own ball
-            torch.minimum(lo + (i - 1) * gap, end - 1) + reach,  # past sample i - 1's ball
-        )
-        lo = torch.where(good, math.inf, run_end).amin(0)
-        lo = torch.minimum(lo, torch.where(good & (i == k - 1), s + ball, math.inf).amin(0))
-        # the next spacing: balls as small as the smallest seen still join
-        smallest = torch.where(hits, math.inf, ball).amin(0)
-        gap = torch.minimum((2 * smallest - 1).clamp_min(1), count)
+        for _ in range(self.ROUND_STEPS):  # unrolled: one kernel under torch.compile
+            end = torch.minimum(hi, count + 1)  # candidates: sub-steps lo … end - 1
+            s = torch.minimum(lo + i * gap, end - 1)  # (k, A)
+            hits, ball = self._probe(q, dq, count, step, s)
+            hi = torch.minimum(hi, torch.where(hits, s, math.inf).amin(0))
+            # s proves free s - ball + 1 … s + ball - 1.  Samples at most gap apart whose
+            # balls all reach half-way to their neighbours (ball ≥ reach) make one run from
+            # lo (sample 0 sits there), so lo moves to the end of that run: past the last
+            # sample with such a ball before the first without, or past the last sample.
+            # Written without reading a neighbour's value, so that it compiles to one pass
+            reach = torch.ceil((gap + 1) / 2)
+            good = ~hits & (ball >= reach)
+            run_end = torch.where(
+                i == 0,
+                torch.where(hits, lo, lo + ball),  # sample 0 at lo: its own ball
+                torch.minimum(lo + (i - 1) * gap, end - 1) + reach,  # past sample i - 1's
+            )
+            last = torch.where(good & (i == k - 1), s + ball, math.inf)
+            lo = torch.minimum(torch.where(good, math.inf, run_end), last).amin(0)
+            # the next spacing: balls as small as the smallest seen still join
+            smallest = torch.where(hits, math.inf, ball).amin(0)
+            gap = torch.minimum((2 * smallest - 1).clamp_min(1), count)
         state = torch.cat([state[: 3 * n + 1], lo[None], hi[None], gap[None]])
-        return state, (lo >= hi) | (lo > count)
+        finished = (lo >= hi) | (lo > count)
+        return state, finished, finished.sum()
 
     def _probe(
         self, q: Tensor, dq: Tensor, count: Tensor, step: Tensor, s: Tensor

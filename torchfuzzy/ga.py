@@ -257,34 +257,46 @@ class GeneticAlgorithm:
             winner = fit.argmax(1)
             t_best = pop[everyone, winner].clone()
             t_fit = fit[everyone, winner].clone()
-            stale = torch.zeros(problems, dtype=torch.long, device=self.device)
-            active = everyone.clone()
+            # the running problems' state, compacted as problems stop; rows of `active`
+            active, stale = everyone.clone(), torch.zeros_like(everyone)
+            a_pop, a_fit, a_best, a_bestfit = pop, fit, t_best.clone(), t_fit.clone()
             for generation in range(self.max_generations):
-                if active.numel() == 0:
-                    break
-                keep_fit, order = fit[active].topk(self.n_keep, dim=1)  # the fittest part
-                elite = pop[active].gather(1, order[..., None].expand(-1, -1, self.genes))
+                keep_fit, order = a_fit.topk(self.n_keep, dim=1)  # the fittest part
+                elite = a_pop.gather(1, order[..., None].expand(-1, -1, self.genes))
                 fresh = self.breed(elite, generator)
                 fresh_fit = evaluate(fresh, active)
-                pop[active] = torch.cat([elite, fresh], 1)
-                fit[active] = torch.cat([keep_fit, fresh_fit], 1)
-                gen_fit, gen_arg = fit[active].max(1)
-                previous = t_fit[active]
-                better = gen_fit > previous  # always keep the best seen
-                significant = gen_fit > previous + self.tolerance * previous.abs()
-                t_fit[active] = torch.where(better, gen_fit, previous)
-                t_best[active] = torch.where(better[:, None], pop[active, gen_arg], t_best[active])
-                stale[active] = torch.where(significant, 0, stale[active] + 1)
+                a_pop = torch.cat([elite, fresh], 1)
+                a_fit = torch.cat([keep_fit, fresh_fit], 1)
+                gen_fit, gen_arg = a_fit.max(1)
+                better = gen_fit > a_bestfit  # always keep the best seen
+                significant = gen_fit > a_bestfit + self.tolerance * a_bestfit.abs()
+                a_best = torch.where(
+                    better[:, None],
+                    a_pop.gather(1, gen_arg[:, None, None].expand(-1, 1, self.genes))[:, 0],
+                    a_best,
+                )
+                a_bestfit = torch.where(better, gen_fit, a_bestfit)
+                stale = torch.where(significant, 0, stale + 1)
                 generations[active] += 1
                 row_best = torch.full_like(best_fit, math.nan)
                 row_mean = torch.full_like(best_fit, math.nan)
-                row_best[active] = t_fit[active]
-                row_mean[active] = fit[active].mean(1)
+                row_best[active] = a_bestfit
+                row_mean[active] = a_fit.mean(1)
                 history_best.append(row_best)
                 history_mean.append(row_mean)
                 if callback is not None:
                     callback(trial, generation, row_best, row_mean)
-                active = active[stale[active] < self.stagnation]
+                running = stale < self.stagnation
+                if generation + 1 == self.max_generations or not bool(running.all()):
+                    t_best[active], t_fit[active] = a_best, a_bestfit  # results out
+                    if generation + 1 == self.max_generations:
+                        break
+                    keep = running.nonzero().squeeze(-1)
+                    active, stale = active[keep], stale[keep]
+                    a_pop, a_fit = a_pop[keep], a_fit[keep]
+                    a_best, a_bestfit = a_best[keep], a_bestfit[keep]
+                    if active.numel() == 0:
+                        break
             trial_best.append(t_best.clone())
             trial_fit.append(t_fit.clone())
             better = t_fit > best_fit
