@@ -107,3 +107,41 @@ def bfs_distance(occupancy: np.ndarray, goal: tuple[int, int]) -> np.ndarray:
                 dist[nr, nc] = dist[r, c] + 1
                 queue.append((nr, nc))
     return dist
+
+
+def smooth_distance(field: np.ndarray, point, unreachable: float) -> float:
+    """One point's smoothed distance in an ``(H, W)`` field (``inf`` off the free space):
+    bilinear between the four cell centres around it, a corner that is blocked, off the map
+    or not connected to the point's own cell inside the block replaced by the mean of its
+    usable edge neighbours (or by the own cell's value)."""
+    h, w = field.shape
+    x, y = point[0] + w / 2, h / 2 - point[1]
+    col = min(max(math.floor(x), 0), w - 1)
+    row = min(max(math.floor(y), 0), h - 1)
+    if not math.isfinite(field[row, col]):
+        return unreachable
+    c0 = min(max(math.floor(x - 0.5), -1), w - 1)
+    r0 = min(max(math.floor(y - 0.5), -1), h - 1)
+    fx = min(max(x - 0.5 - c0, 0.0), 1.0)
+    fy = min(max(y - 0.5 - r0, 0.0), 1.0)
+    cells = [(r0, c0), (r0, c0 + 1), (r0 + 1, c0), (r0 + 1, c0 + 1)]
+    value = [
+        field[r, c] if 0 <= r < h and 0 <= c < w and math.isfinite(field[r, c]) else None
+        for r, c in cells
+    ]
+    own = cells.index((row, col))
+    edges = {0: (1, 2), 1: (0, 3), 2: (0, 3), 3: (1, 2)}
+    usable = [k == own or (k in edges[own] and value[k] is not None) for k in range(4)]
+    diagonal = 3 - own  # reached through a usable edge cell
+    if value[diagonal] is not None and any(usable[k] for k in edges[own]):
+        usable[diagonal] = True
+    corners = []
+    for k in range(4):
+        if usable[k]:
+            corners.append(value[k])
+            continue
+        near = [value[j] for j in edges[k] if usable[j]]
+        corners.append(sum(near) / len(near) if near else field[row, col])
+    top = corners[0] * (1 - fx) + corners[1] * fx
+    bottom = corners[2] * (1 - fx) + corners[3] * fx
+    return top * (1 - fy) + bottom * fy

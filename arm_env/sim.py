@@ -10,6 +10,7 @@ of tensor operations: no Python loop over arms and no host synchronisation insid
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -24,13 +25,24 @@ from arm_env.maps import GridMap, load_map
 def _compiled(fn):
     """``fn`` through ``torch.compile`` with dynamic sizes and the arm's and map's float
     constants baked in (by default dynamo passes every Python float in as a tensor, which
-    costs a conversion per float per call)."""
-    compiled = torch.compile(fn, dynamic=True)
+    costs a conversion per float per call).  Where the compiler cannot run (no C++
+    toolchain, say) it warns once and runs ``fn`` eagerly: same results, only slower."""
+    compiled = [torch.compile(fn, dynamic=True)]
     specialize_float = torch._dynamo.config.patch(specialize_float=True)  # reused: cheaper
 
     def call(*args):
-        with specialize_float:
-            return compiled(*args)
+        try:
+            with specialize_float:
+                return compiled[0](*args)
+        except torch._dynamo.exc.BackendCompilerFailed as error:
+            warnings.warn(
+                f"torch.compile of {fn.__name__} failed ({str(error).splitlines()[0]}); "
+                "running it eagerly",
+                RuntimeWarning,
+                stacklevel=2,
+            )
+            compiled[0] = fn
+            return fn(*args)
 
     return call
 
@@ -362,16 +374,18 @@ class ArmSim:
         the map edge proves free every sub-step near enough that no point of segment ``k``
         moves ``c_k`` (a ball around it, in sub-steps, on both sides).  The search keeps,
         per arm, ``lo`` — every sub-step before it proven free — and ``hi``, the first
-        sub-step known to collide; each round checks a few sub-steps from ``lo`` on and
-        moves ``lo`` past the balls that join up with it.  The result is exactly that of
-        checking every sub-step (tested).  Unlike :meth:`step` this loops in rounds until
-        every arm is done (a host synchronisation per round); it is for exploration, not
-        for control.
+        sub-step known to collide; each step of the search checks a few sub-steps from
+        ``lo`` on and moves ``lo`` past the balls that join up with it.  The result is
+        exactly that of checking every sub-step (tested).  Unlike :meth:`step` this loops in
+        rounds until every arm is done (a host synchronisation per round); it is for
+        exploration, not for control.
 
-        Each round checks ``k`` sub-steps per arm still moving, spaced by the size of the
-        last ball (consecutive ones near an obstacle), with ``k`` chosen so that a round
-        checks about ``work`` configurations: many arms moving means one sub-step each
-        (the round is compute-bound), few left means up to 64 (it is overhead-bound).
+        A round is :attr:`ROUND_STEPS` steps in one kernel.  Each step checks ``k``
+        sub-steps per arm still moving, spaced so that balls the size of the smallest seen
+        join up (consecutive sub-steps near an obstacle), with ``k`` chosen so that a step
+        checks about ``work`` configurations: many arms moving means one sub-step each (the
+        step is compute-bound), few left means up to 64 (it is overhead-bound).  Arms that
+        are done leave the batch once a quarter of it is done.
 
         Returns:
             the new ``q`` (wrapped) and ``blocked``, with ``q``'s leading shape.
@@ -399,10 +413,12 @@ class ArmSim:
             state, finished, done = sweep_round(state, k)
             done = int(done)
             # a finished arm's column is left as it is by later rounds, so columns are
-            # dropped only once a quarter of them are done: fewer, larger copies
+            # dropped only once a quarter of them are done: fewer, larger copies.  Every
+            # column's hi is written out then; an unfinished one's is overwritten later
             if 4 * done >= idx.numel():
-                ended = finished.nonzero().squeeze(-1)
-                hi[idx[ended]] = state[3 * n + 2].index_select(0, ended)
+                hi.index_copy_(0, idx, state[3 * n + 2])
+                if done == idx.numel():
+                    break
                 keep = (~finished).nonzero().squeeze(-1)
                 idx, state = idx[keep], state.index_select(1, keep)
         final, blocked = self._sweep_end(motion, count, hi)  # a few ops: faster eager

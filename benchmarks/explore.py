@@ -10,14 +10,14 @@ search is one ``torch.compile`` kernel, compiled before the timing starts.
 
 from __future__ import annotations
 
+import statistics
 import sys
-import time
 from pathlib import Path
 
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _harness import parse_args, report, sync  # noqa: E402
+from _harness import median_seconds, parse_args, report  # noqa: E402
 
 from arm_env import ArmSim  # noqa: E402
 from arm_env.explore import default_ga, explore_global  # noqa: E402
@@ -40,31 +40,32 @@ def main() -> None:
     for count in (starts_n, 1):
         explore_global(sim, starts[:count], warm_up, torch.Generator().manual_seed(0))
 
-    def timed(fn):
-        sync(args.device)
-        begin = time.perf_counter()
-        result = fn()
-        sync(args.device)
-        return time.perf_counter() - begin, result
+    results = {}
 
-    # one batched run over every start, then the same GA start by start
-    t_batch, batched = timed(
-        lambda: explore_global(sim, starts, ga, torch.Generator().manual_seed(1))
-    )
-    t_loop, looped = timed(
-        lambda: [
+    def batched():
+        results["batched"] = explore_global(sim, starts, ga, torch.Generator().manual_seed(1))
+
+    def looped():
+        results["looped"] = [
             explore_global(sim, starts[i : i + 1], ga, torch.Generator().manual_seed(2 + i))
             for i in range(loop_n)
         ]
-    )
+
+    # the two alternate, so that a slow spell of the machine hits both; medians
+    times = {"batched": [], "looped": []}
+    for _ in range(args.repeats):
+        for name, fn in (("batched", batched), ("looped", looped)):
+            times[name].append(median_seconds(fn, 1, args.device, warmup=0))
+    t_batch, t_loop = (statistics.median(times[name]) for name in ("batched", "looped"))
+    batched, looped = results["batched"], results["looped"]
     per_solution_batch = t_batch / starts_n
     per_solution_loop = t_loop / loop_n
     report(
         "explore",
         per_solution_loop,
         per_solution_batch,
-        f"the same GA (trials={args.trials}) run one start at a time in a Python loop "
-        f"({loop_n} starts timed), seconds per solution",
+        f"the same GA (trials={args.trials}) and simulator run one start at a time in a Python "
+        f"loop ({loop_n} starts timed), seconds per solution (medians of {args.repeats} runs)",
         args.device,
         starts=starts_n,
         solutions_per_second=1 / per_solution_batch,

@@ -3,7 +3,10 @@
 fractured into control steps and saved as a dataset with their provenance.
 
     python train/explore.py [--map wall] [--starts 1000] [--local] [--quick] [--seed 0]
-        [--device cpu] [--logdir DIR] [--summary-json PATH]
+        [--device cpu] [--eager] [--logdir DIR] [--summary-json PATH]
+
+The simulator runs with ``ArmSim(compile=True)`` (its motion search through
+``torch.compile``, some seconds of compilation on first use); ``--eager`` runs it without.
 
 ``--local`` runs the local exploration of §8.1.2 instead: an obstacle-free map, one action
 towards a random target point, Euclidean distance.
@@ -42,6 +45,7 @@ class Args:
     local: bool = field(default=False, metadata={"help": "local exploration (§8.1.2)"})
     quick: bool = field(default=False, metadata={"help": "a CI-sized run"})
     device: str = field(default="cpu", metadata={"help": "torch device"})
+    eager: bool = field(default=False, metadata={"help": "no torch.compile of the simulator"})
     seed: int = field(default=0, metadata={"help": "random seed"})
     logdir: str = field(default="", metadata={"help": "TensorBoard folder"})
     summary_json: str = field(default="", metadata={"help": "write the final figures here"})
@@ -63,7 +67,11 @@ def main() -> None:
     if args.starts < 1 or args.batch < 1:
         raise SystemExit("--starts and --batch must be >= 1")
     writer, logdir = start_run("explore", args)
-    sim = ArmSim("open" if args.local and args.map == "wall" else args.map, device=args.device)
+    sim = ArmSim(
+        "open" if args.local and args.map == "wall" else args.map,
+        device=args.device,
+        compile=not args.eager,
+    )
     g = torch.Generator().manual_seed(args.seed)
     ga = default_ga(
         sim,

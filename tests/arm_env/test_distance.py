@@ -5,7 +5,15 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from arm_env import ArmSim, bfs_distance, from_text, load_map, random_map, smooth_distance
+from arm_env import (
+    ArmSim,
+    bfs_distance,
+    corner_table,
+    from_text,
+    load_map,
+    random_map,
+    smooth_distance,
+)
 from arm_env import reference as ref
 
 
@@ -94,3 +102,20 @@ def test_per_point_goal_table():
         smooth_distance(table, points, goal_index, 1e9),
         smooth_distance(sim.goal_field, points, unreachable=1e9),
     )
+
+
+@settings(max_examples=10, deadline=None)
+@given(seed=st.integers(0, 10_000), density=st.floats(0.0, 0.4))
+def test_smooth_distance_matches_the_per_point_reference(seed, density):
+    grid = random_map(10, 14, density=density, walls=2, seed=seed)
+    field = bfs_distance(grid.occupancy, grid.goal).double()
+    g = torch.Generator().manual_seed(seed)
+    points = (torch.rand(400, 2, generator=g, dtype=torch.float64) - 0.5) * 18  # some off-map
+    points[:100] = torch.round(points[:100] * 2) / 2  # on grid lines and cell centres
+    batched = smooth_distance(field, points, unreachable=1e9)
+    expected = [ref.smooth_distance(field.numpy(), p.tolist(), 1e9) for p in points]
+    np.testing.assert_allclose(batched.numpy(), expected, rtol=1e-12, atol=1e-12)
+    # the corner table kept by the caller gives the same values
+    table = corner_table(field)
+    assert table.shape == (11, 15, 4, 5)
+    assert torch.equal(smooth_distance(field, points, unreachable=1e9, table=table), batched)

@@ -106,14 +106,17 @@ def test_dataset_round_trip_and_provenance_checks(tmp_path):
         load_dataset(tmp_path / "other.pt")
 
 
-def test_move_equals_checking_every_substep():
-    sim = ArmSim("wall", dtype=torch.float64)
+@pytest.mark.parametrize("method", ["rectangles", "window"])
+@pytest.mark.parametrize("work", [1, 1 << 10, 1 << 16])
+def test_move_equals_checking_every_substep(method, work):
+    sim = ArmSim("wall", dtype=torch.float64, collision=method)
     g = torch.Generator().manual_seed(6)
     q = sim.sample_free(300, g)
     dq = (torch.rand(300, 3, generator=g, dtype=torch.float64) * 2 - 1) * math.pi
-    moved, blocked = sim.move(q, dq)
+    dq[:10] = 0.0  # no motion
+    moved, blocked = sim.move(q, dq, work=work)
     reach = torch.tensor([9.0, 6.0, 3.0], dtype=torch.float64)
-    count = torch.ceil((dq.abs() * reach).sum(-1) / 0.25).long()
+    count = torch.ceil((dq.abs() * reach).sum(-1) / 0.25).long().clamp_min(1)
     for i in range(300):  # the plain sweep: every sub-step checked
         fractions = torch.arange(1, int(count[i]) + 1, dtype=torch.float64) / int(count[i])
         configs = q[i] + dq[i] * fractions[:, None]
@@ -125,3 +128,52 @@ def test_move_equals_checking_every_substep():
             moved[i], torch.remainder(expected + math.pi, 2 * math.pi) - math.pi
         )
     assert 50 < int(blocked.sum()) < 250
+
+
+def test_move_from_a_colliding_start_stays_and_is_blocked():
+    sim = ArmSim("wall")
+    q = torch.tensor([[math.pi / 2, 0.0, 0.0], [0.0, 0.0, 0.0]])  # the first crosses the wall
+    assert sim.collides(q).tolist() == [True, False]
+    moved, blocked = sim.move(q, torch.full_like(q, 0.1))
+    assert blocked.tolist() == [True, False]
+    torch.testing.assert_close(moved[0], q[0])
+
+
+def test_move_rejects_a_motion_too_long_to_index():
+    sim = ArmSim("open")
+    with pytest.raises(ValueError, match="dq is too large"):
+        sim.move(torch.zeros(1, 3), torch.full((1, 3), 1e7))
+    with pytest.raises(ValueError, match="last dimension 3"):
+        sim.move(torch.zeros(1, 2), torch.zeros(1, 2))
+
+
+def test_compiled_move_and_distance_agree_with_eager():
+    eager, compiled = ArmSim("wall"), ArmSim("wall", compile=True)
+    g = torch.Generator().manual_seed(3)
+    q = eager.sample_free(4000, g)
+    dq = (torch.rand(4000, 3, generator=g) * 2 - 1) * math.pi
+    a, blocked_a = eager.move(q, dq)
+    b, blocked_b = compiled.move(q, dq)
+    # the compiled kernel's own sin/cos can flip a verdict within rounding of a contact
+    same = (blocked_a == blocked_b) & torch.isclose(a, b, atol=1e-5).all(-1)
+    assert float(same.float().mean()) >= 0.99
+    assert 0.3 < float(blocked_b.float().mean()) < 0.8
+    torch.testing.assert_close(compiled.distance(a), eager.distance(a), rtol=1e-5, atol=1e-4)
+
+
+def test_a_failing_compiler_falls_back_to_eager(monkeypatch):
+    def broken_compile(fn, **_):
+        def run(*args):
+            raise torch._dynamo.exc.BackendCompilerFailed(fn, RuntimeError("no compiler"), None)
+
+        return run
+
+    monkeypatch.setattr(torch, "compile", broken_compile)
+    sim = ArmSim("wall", compile=True)
+    g = torch.Generator().manual_seed(4)
+    q = sim.sample_free(50, g)
+    dq = (torch.rand(50, 3, generator=g) * 2 - 1) * math.pi
+    with pytest.warns(RuntimeWarning, match="running it eagerly"):
+        moved, blocked = sim.move(q, dq)
+    expected = ArmSim("wall").move(q, dq)
+    assert torch.equal(moved, expected[0]) and torch.equal(blocked, expected[1])
