@@ -364,7 +364,7 @@ class ArmSim:
         last_free = (first_hit - 1).clamp_min(0)  # a colliding start stays where it is
         return q + dq * fractions[last_free][..., None], first_hit <= count
 
-    def move(self, q: Tensor, dq: Tensor, work: int = 1 << 10) -> tuple[Tensor, Tensor]:
+    def move(self, q: Tensor, dq: Tensor, work: int | None = None) -> tuple[Tensor, Tensor]:
         """One continuous motion by ``dq`` of any size (not clipped to ``max_step``), all
         joints starting and stopping together, stopping at the last collision-free sub-step.
 
@@ -380,12 +380,15 @@ class ArmSim:
         rounds until every arm is done (a host synchronisation per round); it is for
         exploration, not for control.
 
-        A round is :attr:`ROUND_STEPS` steps in one kernel.  Each step checks ``k``
-        sub-steps per arm still moving, spaced so that balls the size of the smallest seen
-        join up (consecutive sub-steps near an obstacle), with ``k`` chosen so that a step
-        checks about ``work`` configurations: many arms moving means one sub-step each (the
-        step is compute-bound), few left means up to 64 (it is overhead-bound).  Arms that
-        are done leave the batch once a quarter of it is done.
+        Compiled, a round is :attr:`ROUND_STEPS` steps in one kernel (eager, one step).
+        Each step checks ``k`` sub-steps per arm still moving, spaced so that balls the size
+        of the smallest seen join up (consecutive sub-steps near an obstacle), with ``k``
+        chosen so that a step checks about ``work`` configurations: many arms moving means
+        one sub-step each (the step is compute-bound), few left means up to 64 (it is
+        overhead-bound).  ``work`` defaults to 2^10 compiled and 2^14 eager (where each
+        step costs some sixty operations): the best of the values tried (2^9 to 2^15) for
+        one start and for many at once in ``benchmarks/explore.py``.  Arms that are done
+        leave the batch once a quarter of it is done.
 
         Returns:
             the new ``q`` (wrapped) and ``blocked``, with ``q``'s leading shape.
@@ -394,6 +397,10 @@ class ArmSim:
         q, dq = torch.broadcast_tensors(q, dq)
         shape, n = q.shape, self.n_joints
         q, dq = q.reshape(-1, n), dq.reshape(-1, n)
+        if work is None:
+            work = 1 << 10 if self.compiled else 1 << 14
+        if isinstance(work, bool) or not isinstance(work, int) or work < 1:
+            raise ValueError(f"work must be a positive int, got {work!r}")
         first = max(1, min(64, work // max(1, q.shape[0])))
         # fresh tensors in and out of the (compiled) parts: views would add guards
         motion = torch.cat([q, dq], -1)
@@ -469,7 +476,7 @@ class ArmSim:
             state[-1],
         )
         i = torch.arange(k, device=state.device, dtype=state.dtype)[:, None]
-        for _ in range(self.ROUND_STEPS):  # unrolled: one kernel under torch.compile
+        for _ in range(self.ROUND_STEPS if self.compiled else 1):  # unrolled when compiled
             end = torch.minimum(hi, count + 1)  # candidates: sub-steps lo … end - 1
             s = torch.minimum(lo + i * gap, end - 1)  # (k, A)
             hits, ball = self._probe(q, dq, count, step, s)
