@@ -273,6 +273,8 @@ class ArmSim:
         q = self.check_state(q)
         if goal is None and self._goal_distance is not None:  # compiled, for the map's goal
             fresh = q.reshape(-1, self.n_joints).clone()  # a view in would add guards
+            if fresh.shape[0] == 1:
+                return self._goal_distance(fresh.repeat(2, 1))[:1].reshape(q.shape[:-1])
             return self._goal_distance(fresh).reshape(q.shape[:-1])
         return self._distance(self._points(q)[..., -1, :], goal)
 
@@ -404,6 +406,11 @@ class ArmSim:
         first = max(1, min(64, work // max(1, q.shape[0])))
         # fresh tensors in and out of the (compiled) parts: views would add guards
         motion = torch.cat([q, dq], -1)
+        if self.compiled and motion.shape[0] == 1:
+            # the compiler specialises a batch of one: run two copies rather than compile
+            # every kernel again for it (and below, never leave a single column)
+            moved, blocked = self.move(q.repeat(2, 1), dq.repeat(2, 1), work)
+            return moved[:1].reshape(shape), blocked[:1].reshape(shape[:-1])
         state = (self._start or self._sweep_start)(motion, first)
         count = state[2 * n].clone()
         exact = 2 / torch.finfo(self.dtype).eps  # integers up to this are exact
@@ -427,6 +434,8 @@ class ArmSim:
                 if done == idx.numel():
                     break
                 keep = (~finished).nonzero().squeeze(-1)
+                if self.compiled and keep.numel() == 1:  # two columns, the same arm
+                    keep = keep.repeat(2)
                 idx, state = idx[keep], state.index_select(1, keep)
         final, blocked = self._sweep_end(motion, count, hi)  # a few ops: faster eager
         return final.reshape(shape), blocked.reshape(shape[:-1])

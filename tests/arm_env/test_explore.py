@@ -159,6 +159,16 @@ def test_compiled_move_and_distance_agree_with_eager():
     assert float(same.float().mean()) >= 0.99
     assert 0.3 < float(blocked_b.float().mean()) < 0.8
     torch.testing.assert_close(compiled.distance(a), eager.distance(a), rtol=1e-5, atol=1e-4)
+    # one arm at a time (run as two copies) and one state
+    alone = [compiled.move(q[i : i + 1], dq[i : i + 1]) for i in range(20)]
+    agree = [
+        bool(m[1] == blocked_a[i]) and torch.allclose(m[0][0], a[i], atol=1e-5)
+        for i, m in enumerate(alone)
+    ]
+    assert sum(agree) >= 19 and alone[0][0].shape == (1, 3) and alone[0][1].shape == (1,)
+    moved, stopped = compiled.move(q[0], dq[0])
+    assert moved.shape == (3,) and stopped.shape == ()
+    assert compiled.distance(q[0]).shape == ()
 
 
 def test_a_failing_compiler_falls_back_to_eager(monkeypatch):
