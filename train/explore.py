@@ -6,7 +6,9 @@ fractured into control steps and saved as a dataset with their provenance.
         [--device cpu] [--eager] [--logdir DIR] [--summary-json PATH]
 
 The simulator runs with ``ArmSim(compile=True)`` (its motion search through
-``torch.compile``, some seconds of compilation on first use); ``--eager`` runs it without.
+``torch.compile``); ``--eager`` runs it without.  ``seconds`` in the summary is the wall time
+of the exploration including that compilation: about 2 minutes on 2 cores the first time,
+about 10 s once PyTorch has the kernels in its on-disk cache.
 
 ``--local`` runs the local exploration of §8.1.2 instead: an obstacle-free map, one action
 towards a random target point, Euclidean distance.
