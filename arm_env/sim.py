@@ -118,9 +118,10 @@ class ArmSim:
             :mod:`arm_env.collision`): ``"auto"``, ``"rectangles"`` or ``"window"``.
         compile: run each round of :meth:`move` through ``torch.compile`` (one fused
             kernel instead of some sixty small ops: several times faster for large batches,
-            after a compilation of some seconds on first use).  The compiled kernel computes
-            the same test, with the compiler's own ``sin``/``cos``, which may differ from
-            eager mode's in the last bit.
+            after about 2 minutes of compilation on 2 cores the first time; PyTorch keeps
+            the kernels in its on-disk cache).  The compiled kernel computes the same test,
+            with the compiler's own ``sin``/``cos``, which may differ from eager mode's in
+            the last bit.
 
     States ``q`` are ``(..., n)`` relative joint angles (``q1`` from the +x axis, ``q_i``
     relative to segment ``i-1``); goals, where given, are ``(..., 2)`` integer ``(row, col)``
@@ -457,8 +458,9 @@ class ArmSim:
             bound = bound + omega.abs() * length
             steps.append(bound / count)
         rows = [q[:, j] for j in range(n)] + [dq[:, j] for j in range(n)] + [count, *steps]
-        lo, hi = torch.zeros_like(count), count + 1  # every sub-step before lo is free;
-        spacing = torch.ceil(count / first)  # hi: the first known to collide
+        lo = torch.zeros_like(count)  # every sub-step before lo is proven free
+        hi = count + 1  # the first sub-step known to collide (none yet)
+        spacing = torch.ceil(count / first)
         return torch.stack([*rows, lo, hi, spacing])
 
     def _sweep_end(self, motion: Tensor, count: Tensor, hi: Tensor) -> tuple[Tensor, Tensor]:
