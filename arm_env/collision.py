@@ -19,11 +19,30 @@ Two ways to enumerate the boxes, chosen per map by :class:`ObstacleIndex`:
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import torch
 from torch import Tensor
 
 COLLISION_METHODS = ("auto", "rectangles", "window")
+
+
+class Segments(NamedTuple):
+    """Moving segments for :meth:`ObstacleIndex.clearance`, every field of one shape: the
+    ends ``a`` (towards the base) and ``e``, their velocities (per unit of the motion
+    parameter), bounds on their accelerations and a bound on the speed of every point."""
+
+    xa: Tensor
+    ya: Tensor
+    xe: Tensor
+    ye: Tensor
+    vxa: Tensor
+    vya: Tensor
+    vxe: Tensor
+    vye: Tensor
+    acc_a: Tensor
+    acc_e: Tensor
+    speed: Tensor
 
 
 def obstacle_rectangles(occupancy: Tensor) -> Tensor:
@@ -87,48 +106,100 @@ class ObstacleIndex:
             ((x0 + x1) / 2, (y0 + y1) / 2, (x1 - x0) / 2, (y1 - y0) / 2)
             for x0, y0, x1, y1 in rectangles.tolist()
         ]
-        k = self.window
+        # the window, grown by one cell for distances, never reads past the padding
+        k = self.pad = self.window + 2
         padded = torch.zeros(self.height + 2 * k, self.width + 2 * k, dtype=torch.bool)
         padded[k:-k, k:-k] = occupancy.cpu()
         self.padded = padded.flatten().to(device)
 
     def hits(self, p0: Tensor, p1: Tensor) -> Tensor:
         """``(..., 2)`` segment ends → ``(...)``: does the segment touch an obstacle?"""
-        return self.segment_tests(*_coordinates(p0, p1))[0]
+        return self.segment_tests(*_coordinates(p0, p1))
 
-    def segment_tests(
-        self, x0: Tensor, y0: Tensor, x1: Tensor, y1: Tensor, clearance: bool = False
-    ) -> tuple[Tensor, Tensor | None]:
+    def segment_tests(self, x0: Tensor, y0: Tensor, x1: Tensor, y1: Tensor) -> Tensor:
         """Segments given by their end coordinates (tensors of one shape, any shape) →
-        ``hits`` of that shape and, with ``clearance``, a lower bound on each segment's
-        distance to the obstacles: the distance from its bounding box to the nearest
-        rectangle (``rectangles``; 0 when touching), or 0 for the ``window`` method, which
-        knows only the cells near a segment.
+        ``hits`` of that shape.
 
-        Elementwise throughout, one rectangle at a time: under ``torch.compile`` the whole
-        test becomes one fused loop."""
+        Elementwise throughout, one rectangle at a time (``rectangles``), so that the test
+        fuses into one loop under ``torch.compile``."""
         if self.method == "window":
-            hits = self._hits_window(x0, y0, x1, y1)
-            return hits, (torch.zeros_like(x0) if clearance else None)
+            return self._hits_window(x0, y0, x1, y1)
         hits = torch.zeros_like(x0, dtype=torch.bool)
-        gap2 = torch.full_like(x0, math.inf) if clearance else None
-        dx, dy = x1 - x0, y1 - y0
-        ax, ay = dx.abs(), dy.abs()
-        mx, my = (x0 + x1) / 2, (y0 + y1) / 2
         for cx, cy, ex, ey in self.boxes:  # centres and half sizes, Python floats
-            ux, uy = cx - mx, cy - my  # rectangle centre relative to the segment's midpoint
-            gap_x = ux.abs() - (ex + ax / 2)  # > 0: apart along x
-            gap_y = uy.abs() - (ey + ay / 2)
-            # s = d × (centre - midpoint); over the corners s spans ± (|dx| ey + |dy| ex)
-            meets = (gap_x <= 0) & (gap_y <= 0) & ((dx * uy - dy * ux).abs() <= ax * ey + ay * ex)
+            hits = hits | _meets(x0, y0, x1, y1, cx, cy, ex, ey)
+        return hits
+
+    def clearance(self, sg: Segments, floors: tuple[float, ...], margin: float):
+        """For moving segments (see :class:`Segments`, every field of one shape): ``hits``
+        (the exact test of :meth:`segment_tests`), each segment's distance to the
+        obstacles (0 where it touches one) and, for each floor, its room: a ``τ`` such that
+        no point of it comes within ``floor + margin`` of an obstacle — or, where it is
+        already that close, closer than it is — while the motion parameter grows by up to
+        ``τ``.
+
+        The room is the larger of two bounds, both proven per obstacle box:
+
+        - first order: the distance can shrink no faster than the segment's speed bound;
+        - a separating line: the box lies on one side of the line normal to their closest
+          pair (with the box's support, so any normal is valid), the segment — the hull of
+          its two ends — on the other while both ends are; each end's signed distance to
+          the line is bounded below by its value, its exact rate and the bound on the
+          end's acceleration (a parabola).  Unlike the first bound, it lets an arm close to
+          a wall move along or away from it in large steps.
+
+        ``rectangles``: every rectangle, one at a time (elementwise, so that it fuses into
+        one loop under ``torch.compile``).  ``window``: the obstacle cells of the segment's
+        window grown by one cell on every side; every other cell is at least one cell away,
+        so distances are capped at 1 and the room at the first-order bound for 1."""
+        if self.method == "window":
+            hits = self._hits_window(sg.xa, sg.ya, sg.xe, sg.ye)
+            (cx, cy, ex, ey), present = self._window_boxes(sg)
+            cells = Segments(*(v[..., None] for v in sg))
+            meets = _meets(cells.xa, cells.ya, cells.xe, cells.ye, cx, cy, ex, ey) & present
+            distance, rooms = _box_room(cells, cx, cy, ex, ey, floors, margin)
+            distance = torch.where(present, torch.where(meets, 0.0, distance), 1.0)
+            distance = distance.amin(-1).clamp_max(1.0)
+            rooms = [
+                torch.minimum(
+                    torch.where(present, torch.where(meets, 0.0, room), math.inf).amin(-1),
+                    _first_order_room(torch.full_like(sg.speed, 1.0 - margin - f), sg.speed),
+                )
+                for room, f in zip(rooms, floors)
+            ]
+            return hits, distance, rooms
+        hits = torch.zeros_like(sg.xa, dtype=torch.bool)
+        distance = torch.full_like(sg.xa, math.inf)
+        rooms = [distance] * len(floors)
+        for cx, cy, ex, ey in self.boxes:  # centres and half sizes, Python floats
+            meets = _meets(sg.xa, sg.ya, sg.xe, sg.ye, cx, cy, ex, ey)
+            gap, box_rooms = _box_room(sg, cx, cy, ex, ey, floors, margin)
             hits = hits | meets
-            if clearance:
-                apart = gap_x.clamp_min(0).square() + gap_y.clamp_min(0).square()
-                gap2 = torch.minimum(gap2, torch.where(meets, 0.0, apart))
-        return hits, (gap2.sqrt() if clearance else None)
+            distance = torch.minimum(distance, torch.where(meets, 0.0, gap))
+            rooms = [
+                torch.minimum(room, torch.where(meets, 0.0, box_room))
+                for room, box_room in zip(rooms, box_rooms)
+            ]
+        return hits, distance, rooms
+
+    def _window_boxes(self, sg):
+        """The cells of each segment's window grown by one cell on every side, as boxes
+        ``(..., C)`` and whether each holds an obstacle."""
+        h, w, k, pad = self.height, self.width, self.window, self.pad
+        x0, y0, x1, y1 = (c[..., None] for c in (sg.xa, sg.ya, sg.xe, sg.ye))  # (..., 1)
+        col0 = torch.ceil(torch.minimum(x0, x1) + w / 2).long() - 2
+        row0 = torch.ceil(h / 2 - torch.maximum(y0, y1)).long() - 2
+        offsets = torch.arange(k + 2, device=x0.device)
+        cols = (col0 + offsets)[..., None, :]  # (..., 1, K+2)
+        rows = (row0 + offsets)[..., :, None]  # (..., K+2, 1)
+        pad_w = w + 2 * pad
+        index = (rows.clamp(-pad, h + pad - 1) + pad) * pad_w + cols.clamp(-pad, w + pad - 1) + pad
+        present = self.padded[index].flatten(-2)  # off the map reads as free
+        cx = (cols.to(x0.dtype) - w / 2 + 0.5).expand(index.shape).flatten(-2)
+        cy = (h / 2 - rows.to(x0.dtype) - 0.5).expand(index.shape).flatten(-2)
+        return (cx, cy, 0.5, 0.5), present
 
     def _hits_window(self, x0: Tensor, y0: Tensor, x1: Tensor, y1: Tensor) -> Tensor:
-        h, w, k = self.height, self.width, self.window
+        h, w, k, pad = self.height, self.width, self.window, self.pad
         x0, y0, x1, y1 = (c[..., None] for c in (x0, y0, x1, y1))  # (..., 1)
         device, dtype = x0.device, x0.dtype
         # the window starts at the column whose right edge is at or left of min x (a touch
@@ -152,8 +223,91 @@ class ObstacleIndex:
         straddles = s.abs() <= half[..., None]
         # a window row or column outside the bounding box reads padded cell 0 (free); cells
         # off the map read as free (leaving the map is tested separately)
-        pad_w = w + 2 * k
-        row_index = torch.where(row_ok, (rows.clamp(-k, h + k - 1) + k) * pad_w, 0)
-        col_index = torch.where(col_ok, cols.clamp(-k, w + k - 1) + k, 0)
+        pad_w = w + 2 * pad
+        row_index = torch.where(row_ok, (rows.clamp(-pad, h + pad - 1) + pad) * pad_w, 0)
+        col_index = torch.where(col_ok, cols.clamp(-pad, w + pad - 1) + pad, 0)
         blocked = self.padded[row_index[..., :, None] + col_index[..., None, :]]
         return (straddles & blocked).flatten(-2).any(-1)
+
+
+def _meets(x0, y0, x1, y1, cx, cy, ex, ey) -> Tensor:
+    """The separating-axis test of segments against a closed box (centre ``cx, cy``, half
+    sizes ``ex, ey``)."""
+    dx, dy = x1 - x0, y1 - y0
+    ax, ay = dx.abs(), dy.abs()
+    ux, uy = cx - (x0 + x1) / 2, cy - (y0 + y1) / 2  # centre from the midpoint
+    apart_x = ux.abs() - (ex + ax / 2)
+    apart_y = uy.abs() - (ey + ay / 2)
+    # s = d × (centre - midpoint); over the corners s spans ± (|dx| ey + |dy| ex)
+    return (apart_x <= 0) & (apart_y <= 0) & ((dx * uy - dy * ux).abs() <= ax * ey + ay * ex)
+
+
+def _box_room(sg: Segments, cx, cy, ex, ey, floors: tuple[float, ...], margin: float):
+    """Distance from moving segments to a box they do not meet and the room for each floor
+    (see :meth:`ObstacleIndex.clearance`); meaningless where they meet."""
+    dx, dy = sg.xe - sg.xa, sg.ye - sg.ya
+    gap2, gx, gy = _closest(sg.xa, sg.ya, sg.xe, sg.ye, dx, dy, cx, cy, ex, ey)
+    gap = gap2.sqrt()
+    # the separating line's unit normal g; any unit vector is valid, because the box's
+    # support h(g) = g·c + ex|gx| + ey|gy| keeps the whole box on its side
+    safe = gap > 0
+    scale = torch.where(safe, gap, 1.0)
+    gx, gy = torch.where(safe, gx / scale, 1.0), torch.where(safe, gy / scale, 0.0)
+    support = gx * cx + gy * cy + ex * gx.abs() + ey * gy.abs() + margin
+    side_a, side_e = gx * sg.xa + gy * sg.ya - support, gx * sg.xe + gy * sg.ye - support
+    rate_a, rate_e = gx * sg.vxa + gy * sg.vya, gx * sg.vxe + gy * sg.vye
+    rooms = []
+    for floor in floors:
+        line_a = _parabola_room(side_a - floor, rate_a, sg.acc_a)
+        line_e = _parabola_room(side_e - floor, rate_e, sg.acc_e)
+        first = _first_order_room(gap - margin - floor, sg.speed)
+        rooms.append(torch.maximum(first, torch.minimum(line_a, line_e)))
+    return gap, rooms
+
+
+def _closest(xa, ya, xe, ye, dx, dy, cx, cy, ex, ey):
+    """Squared distance between a segment and a closed box that it does not meet, and the
+    vector ``(gx, gy)`` from the box's closest point to the segment's.  Two disjoint convex
+    polygons are closest at a vertex of one of them: a segment end to the box, or a box
+    corner to the segment."""
+
+    def end_to_box(px, py):
+        ox = px - torch.clamp(px, cx - ex, cx + ex)
+        oy = py - torch.clamp(py, cy - ey, cy + ey)
+        return ox * ox + oy * oy, ox, oy
+
+    best, gx, gy = end_to_box(xa, ya)
+    for candidate in [end_to_box(xe, ye)] + [
+        _corner_to_segment(xa, ya, dx, dy, cx + sx * ex, cy + sy * ey)
+        for sx, sy in ((-1, -1), (-1, 1), (1, -1), (1, 1))
+    ]:
+        d2, ox, oy = candidate
+        closer = d2 < best
+        best = torch.where(closer, d2, best)
+        gx, gy = torch.where(closer, ox, gx), torch.where(closer, oy, gy)
+    return best, gx, gy
+
+
+def _corner_to_segment(xa, ya, dx, dy, kx, ky):
+    u = (((kx - xa) * dx + (ky - ya) * dy) / (dx * dx + dy * dy)).clamp(0, 1)
+    ox, oy = xa + u * dx - kx, ya + u * dy - ky
+    return ox * ox + oy * oy, ox, oy
+
+
+def _first_order_room(gap: Tensor, speed: Tensor) -> Tensor:
+    """How far a point whose distance to an obstacle is ``gap`` (less the floor) moves at a
+    speed of at most ``speed`` before it could reach the floor: ``gap / speed`` (inf for a
+    point that does not move)."""
+    return torch.where(speed > 0, gap.clamp_min(0) / speed, math.inf)
+
+
+def _parabola_room(gap: Tensor, rate: Tensor, acceleration: Tensor) -> Tensor:
+    """The largest ``τ`` for which ``gap + rate·τ − acceleration·τ²/2`` stays at or above
+    ``min(gap, 0)``: how far a point whose signed distance to a line is ``gap`` (less the
+    floor), moving at ``rate`` towards (< 0) or away from it with bounded acceleration, can
+    go without crossing the floor (or, below it, without losing ground)."""
+    gap = gap.clamp_min(0)
+    root = (rate * rate + 2 * acceleration * gap).sqrt()
+    away = torch.where(acceleration > 0, (rate + root) / acceleration, math.inf)
+    towards = 2 * gap / (root - rate)
+    return torch.where(rate >= 0, away, towards)

@@ -4,8 +4,8 @@ them into control steps; datasets keep the result with its provenance.
 
 - :func:`effort`: eq 7.1, ``Σ_{i,j} (n + 1 - i) · j · |g_ij|`` (joint ``i`` from the base,
   action ``j`` in the sequence; ``n + 1 - i`` is the thesis's ``4 - i`` for three joints).
-- :func:`execute`: the actions one after another, each one continuous motion under the
-  simulator's collision rule (:meth:`ArmSim.move`).
+- :func:`execute`: the actions one after another, each executed as its control steps
+  under the simulator's continuous collision (:meth:`ArmSim.move`).
 - :func:`explore_global`: 9-gene chromosomes (3 actions × 3 joints in ``[-π, π]``), fitness
   eq 7.2 ``1 / (effort + 8 · dist²)`` with the smoothed obstacle-aware distance after the
   sequence.
@@ -209,22 +209,25 @@ class Fractured:
 
 
 def fracture(sim: ArmSim, starts: Tensor, actions: Tensor, goal: Tensor | None = None) -> Fractured:
-    """Cut every action ``(P, A, n)`` into ``k = ⌈max_j |g_j| / max_step⌉`` equal control
-    steps and execute them with :meth:`ArmSim.step` from ``starts`` ``(P, n)``.
+    """Cut every action ``(P, A, n)`` into its :meth:`ArmSim.control_steps` (``k =
+    ⌈max_j |g_j| / max_step⌉`` equal steps) and execute them with :meth:`ArmSim.step` from
+    ``starts`` ``(P, n)``.  :meth:`ArmSim.move` executes an action as exactly these steps,
+    so the fractured paths end where :func:`execute` ends, bit for bit.
 
     All paths advance together, one control step per round; a path whose current action has
     fewer steps idles (its rows are dropped), so the result holds only real steps.
     """
     starts = sim.check_state(starts)
     p, a, n = actions.shape
-    steps = torch.ceil(actions.abs().amax(-1) / sim.max_step * (1 - 1e-6)).clamp_min(1).long()
+    steps, deltas = sim.control_steps(actions)
+    steps = steps.long()
     rows = []
     q = starts
     distance = sim.distance(q, goal)
     position = torch.zeros(p, dtype=torch.long, device=q.device)
     for j in range(a):
         count = steps[:, j]
-        delta = actions[:, j] / count[:, None]
+        delta = deltas[:, j]
         for k in range(int(count.max())):  # rounds; paths with fewer steps idle
             live = k < count
             result = sim.step(q, torch.where(live[:, None], delta, 0.0), goal)

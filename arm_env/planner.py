@@ -2,11 +2,12 @@
 
 Every joint angle is put on a grid of ``resolution`` spacing (default ``max_step``, wrapping
 around at ±π).  A move changes each joint by −1, 0 or +1 grid step and is allowed when the
-simulator's own sub-stepped collision rule lets the arm make it unblocked.  Moves are
-symmetric (the same sub-step configurations in reverse), so one breadth-first search from
-the goal states — free grid states with the tip in the goal cell — gives the optimal number
-of control steps from every grid state, and with it the exact discounted value
-``100 · γ^steps`` of §7.
+simulator's own continuous collision lets the arm make it unblocked.  Moves are not
+symmetric (an arm within the contact tolerance of a wall may leave it but not approach it),
+so every one of the ``3^n − 1`` moves is checked from every grid state; one breadth-first
+search backwards from the goal states — free grid states with the tip in the goal cell —
+gives the optimal number of control steps from every grid state, and with it the exact
+discounted value ``100 · γ^steps`` of §7.
 """
 
 from __future__ import annotations
@@ -33,8 +34,8 @@ class Plan:
     resolution: float
     steps: Tensor
     free: Tensor
-    moves: Tensor  # (K, n) the half set of moves; the other half are their negatives
-    allowed: Tensor  # (K, M, …, M) move k from a grid state is allowed (and its reverse)
+    moves: Tensor  # (K, n) every move
+    allowed: Tensor  # (K, M, …, M) move k from a grid state is allowed
     goal: Tensor | None
     build_seconds: float
 
@@ -78,15 +79,12 @@ class Plan:
         if remaining < 0:
             raise ValueError("the goal cannot be reached from this state's grid state")
         m = self.points_per_joint
-        signed = torch.cat([self.moves, -self.moves])  # (2K, n)
         route = [index]
         while remaining > 0:  # one query, steps long
             here = route[-1]
-            for k, move in enumerate(signed.tolist()):
+            for k, move in enumerate(self.moves.tolist()):
                 after = torch.remainder(here + torch.tensor(move, device=here.device), m)
-                half, sign = k % len(self.moves), 1 if k < len(self.moves) else -1
-                origin = here if sign > 0 else after  # the allowed table is keyed by origin
-                if not bool(self.allowed[(half, *origin.tolist())]):
+                if not bool(self.allowed[(k, *here.tolist())]):
                     continue
                 if int(self.steps[tuple(after.tolist())]) == remaining - 1:
                     route.append(after)
@@ -127,15 +125,16 @@ def plan(
     axes = [torch.arange(m, device=sim.device)] * n
     index = torch.cartesian_prod(*axes).reshape(-1, n)  # (S, n), last joint fastest
     states = wrap_angle(index.to(sim.dtype) * resolution)
-    free = torch.cat([~sim.collides(part) for part in states.split(chunk)])
+    # free: clear of every obstacle by more than rounding (a state that touches one within
+    # rounding cannot move under the simulator's rule)
+    free = torch.cat([sim.clearance(part) > 0 for part in states.split(chunk)])
     reached = torch.cat([sim.reached(part, goal_cell) for part in states.split(chunk)])
     goal_states = free & reached
 
-    # half of the 3^n - 1 moves: those whose first non-zero component is +1
     moves = [v for v in itertools.product((-1, 0, 1), repeat=n) if any(v)]
-    moves = torch.tensor([v for v in moves if next(x for x in v if x) > 0], device=sim.device)
+    moves = torch.tensor(moves, device=sim.device)
     allowed = torch.zeros(len(moves), states.shape[0], dtype=torch.bool, device=sim.device)
-    for k, move in enumerate(moves):  # 13 moves for 3 joints; each checks every state
+    for k, move in enumerate(moves):  # 26 moves for 3 joints; each checks every state
         dq = move.to(sim.dtype) * resolution
         ok = [~sim.blocked(part, dq) for part in states.split(chunk)]
         allowed[k] = torch.cat(ok) & free
@@ -153,8 +152,6 @@ def plan(
         for k, move in enumerate(moves.tolist()):
             # s ← s + move: allowed at s, frontier at s + move
             grown |= allowed[k] & torch.roll(frontier, [-v for v in move], dims)
-            # s ← s - move: allowed at s - move (the reverse of that move), frontier there
-            grown |= torch.roll(allowed[k] & frontier, move, dims)
         frontier = grown & free & (steps == UNREACHED)
         distance += 1
     return Plan(

@@ -10,41 +10,15 @@ of tensor operations: no Python loop over arms and no host synchronisation insid
 from __future__ import annotations
 
 import math
-import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
 from torch import Tensor
 
-from arm_env.collision import ObstacleIndex
+from arm_env.collision import ObstacleIndex, Segments, _first_order_room, _parabola_room
 from arm_env.distance import bfs_distance, corner_table, smooth_distance
 from arm_env.maps import GridMap, load_map
-
-
-def _compiled(fn):
-    """``fn`` through ``torch.compile`` with dynamic sizes and the arm's and map's float
-    constants baked in (by default dynamo passes every Python float in as a tensor, which
-    costs a conversion per float per call).  Where the compiler cannot run (no C++
-    toolchain, say) it warns once and runs ``fn`` eagerly: same results, only slower."""
-    compiled = [torch.compile(fn, dynamic=True)]
-    specialize_float = torch._dynamo.config.patch(specialize_float=True)  # reused: cheaper
-
-    def call(*args):
-        try:
-            with specialize_float:
-                return compiled[0](*args)
-        except torch._dynamo.exc.BackendCompilerFailed as error:
-            warnings.warn(
-                f"torch.compile of {fn.__name__} failed ({str(error).splitlines()[0]}); "
-                "running it eagerly",
-                RuntimeWarning,
-                stacklevel=2,
-            )
-            compiled[0] = fn
-            return fn(*args)
-
-    return call
 
 
 def wrap_angle(q: Tensor) -> Tensor:
@@ -59,27 +33,21 @@ class ArmParams:
     Attributes:
         lengths: segment lengths, base first (cells).
         max_step: the largest joint-angle change of one control step (radians).
-        substep_travel: no point of the arm moves farther than this (cells) between two
-            collision checks of a step.
         effort_weight: weight of the step's effort in the reward.
+        contact_tolerance: a motion stops at its first contact: the first configuration
+            found along it within this distance (cells) of an obstacle or the map edge and
+            not moving away (see :meth:`ArmSim.advance`).  It never comes closer than half
+            of it.
     """
 
     lengths: tuple[float, ...] = (3.0, 3.0, 3.0)
     max_step: float = math.pi / 20
-    substep_travel: float = 0.25
     effort_weight: float = 0.1
+    contact_tolerance: float = 1e-3
 
     @property
     def n_joints(self) -> int:
         return len(self.lengths)
-
-    @property
-    def substeps(self) -> int:
-        """Sub-steps per control step: a joint ``i`` turning by ``max_step`` moves a point at
-        most ``max_step · (lengths beyond joint i)``, so this many equal sub-steps keep every
-        point's travel per sub-step within ``substep_travel`` for any action."""
-        reach = sum(sum(self.lengths[i:]) for i in range(self.n_joints))
-        return max(1, math.ceil(self.max_step * reach / self.substep_travel - 1e-9))
 
 
 @dataclass
@@ -89,7 +57,8 @@ class StepResult:
     Attributes:
         q: ``(..., n)`` joint angles after the step, wrapped to ``(-π, π]``.
         points: ``(..., n + 1, 2)`` base, joints and tip.
-        blocked: ``(...)`` the arm stopped short at its last collision-free sub-step.
+        blocked: ``(...)`` the arm stopped short at a contact (or did not move: a colliding
+            start, a non-finite state or action).
         reached: ``(...)`` the tip lies in the goal cell.
         distance: ``(...)`` smoothed obstacle-aware distance of the tip to the goal (cells).
         effort: ``(...)`` ``Σ |Δq|`` actually executed.
@@ -116,12 +85,7 @@ class ArmSim:
         effort_weight: weight of a step's effort in its reward.
         collision: how obstacles are enumerated for the exact segment test (see
             :mod:`arm_env.collision`): ``"auto"``, ``"rectangles"`` or ``"window"``.
-        compile: run each round of :meth:`move` through ``torch.compile`` (one fused
-            kernel instead of some sixty small ops: several times faster for large batches,
-            after about 2 minutes of compilation on 2 cores the first time; PyTorch keeps
-            the kernels in its on-disk cache).  The compiled kernel computes the same test,
-            with the compiler's own ``sin``/``cos``, which may differ from eager mode's in
-            the last bit.
+        contact_tolerance: see :class:`ArmParams` (cells).
 
     States ``q`` are ``(..., n)`` relative joint angles (``q1`` from the +x axis, ``q_i``
     relative to segment ``i-1``); goals, where given, are ``(..., 2)`` integer ``(row, col)``
@@ -135,9 +99,6 @@ class ArmSim:
         (torch.Size([4, 3]), torch.Size([4]))
     """
 
-    #: steps of :meth:`move`'s search per round (one compiled kernel, one host sync)
-    ROUND_STEPS = 8
-
     def __init__(
         self,
         map: GridMap | str = "wall",
@@ -147,7 +108,7 @@ class ArmSim:
         dtype: torch.dtype = torch.float32,
         effort_weight: float = 0.1,
         collision: str = "auto",
-        compile: bool = False,
+        contact_tolerance: float = 1e-3,
     ) -> None:
         lengths = tuple(float(v) for v in lengths)
         if not lengths or any(not (v > 0 and math.isfinite(v)) for v in lengths):
@@ -157,7 +118,17 @@ class ArmSim:
         if not dtype.is_floating_point:
             raise TypeError(f"dtype must be a floating-point dtype, got {dtype}")
         self.map = load_map(map) if not isinstance(map, GridMap) else map
-        self.params = ArmParams(lengths, float(max_step), effort_weight=float(effort_weight))
+        # clearances are measured less this margin, far above the rounding error of a point
+        # (a few ulps of the map's size) and far below the contact tolerance
+        self.margin = 16 * torch.finfo(dtype).eps * max(self.map.height, self.map.width)
+        if not (4 * self.margin <= contact_tolerance <= 0.1):
+            raise ValueError(
+                f"contact_tolerance must lie in [{4 * self.margin:.2g}, 0.1] cells for {dtype} on "
+                f"this map (well above rounding, well below a cell), got {contact_tolerance}"
+            )
+        self.params = ArmParams(
+            lengths, float(max_step), float(effort_weight), float(contact_tolerance)
+        )
         self.device = torch.device(device) if device is not None else torch.device("cpu")
         self.dtype = dtype
         self.height, self.width = self.map.height, self.map.width
@@ -169,22 +140,17 @@ class ArmSim:
         )
         self._goal_table: Tensor | None = None
         self._goal_table_corners: Tensor | None = None
-        # segment k stays within lengths[0] + … + lengths[k] of the base: no edge limit
-        # for a segment that cannot reach the map's edge from any configuration
+        # joint j stays within lengths[0] + … + lengths[j] of the base
         self._edge_reachable = [
-            sum(lengths[: k + 1]) >= min(self.height, self.width) / 2 for k in range(len(lengths))
+            sum(lengths[: j + 1]) > min(self.height, self.width) / 2 - self.EDGE_CLEAR
+            for j in range(len(lengths))
         ]
-        self.compiled = bool(compile)
-        self._round = _compiled(self._sweep_round) if compile else None
-        self._start = _compiled(self._sweep_start) if compile else None
         if self.map.goal is not None:
             self.goal = torch.tensor(self.map.goal, device=self.device)
             self.goal_field = bfs_distance(self.occupancy, self.map.goal).to(dtype)
             self._goal_corners = corner_table(self.goal_field)  # for smooth_distance
         else:
             self.goal, self.goal_field, self._goal_corners = None, None, None
-        has_goal = self.goal is not None
-        self._goal_distance = _compiled(self._map_goal_distance) if compile and has_goal else None
 
     @property
     def n_joints(self) -> int:
@@ -193,10 +159,6 @@ class ArmSim:
     @property
     def max_step(self) -> float:
         return self.params.max_step
-
-    @property
-    def substeps(self) -> int:
-        return self.params.substeps
 
     def goal_table(self) -> Tensor:
         """``(H·W, H, W)`` distance fields for every goal cell (built on first use)."""
@@ -262,25 +224,26 @@ class ArmSim:
         h, w = self.height, self.width
         xs, ys = points[..., 0].contiguous(), points[..., 1].contiguous()
         off_map = (xs.abs() >= w / 2) | (ys.abs() >= h / 2)
-        on_obstacle, _ = self.obstacles.segment_tests(
+        on_obstacle = self.obstacles.segment_tests(
             xs[..., :-1], ys[..., :-1], xs[..., 1:], ys[..., 1:]
         )  # (..., n)
         return off_map.any(-1) | on_obstacle.any(-1)
+
+    def clearance(self, q: Tensor) -> Tensor:
+        """``(..., n)`` → ``(...)``: the arm's distance (cells) to the nearest obstacle or
+        the map edge, less the rounding margin of continuous collision: at most 0 for a
+        configuration that touches an obstacle or lies within rounding error of one (such
+        an arm cannot move).  The window collision method caps it at one cell."""
+        q = self.check_state(q)
+        flat = q.reshape(-1, self.n_joints).T.contiguous()
+        return self._measure(flat, torch.zeros_like(flat))[1].reshape(q.shape[:-1])
 
     # ------------------------------------------------------------------ goal
     def distance(self, q: Tensor, goal: Tensor | None = None) -> Tensor:
         """Smoothed obstacle-aware distance (cells) from the tip to the goal, ``(...)``;
         ``self.unreachable`` (H·W) where the goal cannot be reached."""
         q = self.check_state(q)
-        if goal is None and self._goal_distance is not None:  # compiled, for the map's goal
-            fresh = q.reshape(-1, self.n_joints).clone()  # a view in would add guards
-            if fresh.shape[0] == 1:
-                return self._goal_distance(fresh.repeat(2, 1))[:1].reshape(q.shape[:-1])
-            return self._goal_distance(fresh).reshape(q.shape[:-1])
         return self._distance(self._points(q)[..., -1, :], goal)
-
-    def _map_goal_distance(self, q: Tensor) -> Tensor:
-        return self._distance(self._points(q)[..., -1, :], None)
 
     def _distance(self, tip: Tensor, goal: Tensor | None) -> Tensor:
         index = self._goal_index(goal, tip.shape[:-1])
@@ -314,15 +277,16 @@ class ArmSim:
 
     # ------------------------------------------------------------------ dynamics
     def step(self, q: Tensor, dq: Tensor, goal: Tensor | None = None) -> StepResult:
-        """One control step: clip ``dq`` to ``±max_step``, move all joints together in
-        :attr:`substeps` equal sub-steps, and stop at the last collision-free one.
-
-        No host synchronisation: the sub-step count is fixed by the arm, not by the data.
-        """
+        """One control step: clip ``dq`` to ``±max_step`` and move all joints together
+        along the straight line from ``q`` to ``q + dq`` until the first contact (see
+        :meth:`advance`).  A non-finite ``q`` or ``dq`` leaves the arm where it is,
+        ``blocked``: a controller's NaN never spreads into the batch."""
         q, dq = self._check_action(q, dq)
-        reached_q, blocked = self._sweep(q, dq)
-        effort = (reached_q - q).abs().sum(-1)
-        new_q = wrap_angle(reached_q)
+        count = torch.ones(q.shape[:-1], device=self.device, dtype=self.dtype)
+        end, blocked = self._advance(q, dq, count)
+        effort = (end - q).abs().sum(-1)
+        effort = torch.where(torch.isfinite(effort), effort, 0.0)
+        new_q = wrap_angle(end)
         points = self._points(new_q)
         tip = points[..., -1, :]
         distance = self._distance(tip, goal)
@@ -334,7 +298,50 @@ class ArmSim:
     def blocked(self, q: Tensor, dq: Tensor) -> Tensor:
         """``(...)``: would the step from ``q`` by ``dq`` stop short (the collision rule of
         :meth:`step` alone, for planners)?"""
-        return self._sweep(*self._check_action(q, dq))[1]
+        q, dq = self._check_action(q, dq)
+        count = torch.ones(q.shape[:-1], device=self.device, dtype=self.dtype)
+        return self._advance(q, dq, count)[1]
+
+    def control_steps(self, dq: Tensor) -> tuple[Tensor, Tensor]:
+        """How a motion ``dq`` of any size is executed: ``k = ⌈max_j |dq_j| / max_step⌉``
+        equal control steps (at least one) of ``dq / k`` each (clipped to ``±max_step``
+        against rounding).  Returns ``k`` ``(...)`` as a float tensor and the step
+        ``(..., n)``; :meth:`move` and :func:`arm_env.explore.fracture` both cut motions
+        this way."""
+        dq = self.check_state(dq, "dq")
+        count = torch.ceil(dq.abs().amax(-1) / self.max_step * (1 - 1e-6)).clamp_min(1)
+        count = torch.where(torch.isfinite(count), count, 1.0)
+        return count, (dq / count[..., None]).clamp(-self.max_step, self.max_step)
+
+    def move(self, q: Tensor, dq: Tensor) -> tuple[Tensor, Tensor]:
+        """One motion by ``dq`` of any size, executed as its :meth:`control_steps`, each
+        exactly as :meth:`step` executes it (a step that stops at a contact ends there, and
+        the next step starts from where it stopped).  The result is therefore bit for bit
+        what stepping the arm through the same control steps gives — what an exploration
+        solution does is what its fractured control steps do.
+
+        Returns:
+            the new ``q`` (wrapped) and whether any of the steps was ``blocked``, with
+            ``q``'s leading shape.
+        """
+        q, dq = self.check_state(q), self.check_state(dq, "dq")
+        try:
+            q, dq = torch.broadcast_tensors(q, dq)
+        except RuntimeError:
+            raise ValueError(
+                f"dq of shape {tuple(dq.shape)} does not broadcast with q of shape {tuple(q.shape)}"
+            ) from None
+        count, piece = self.control_steps(dq)
+        if q.numel() and float(count.max()) > self.MAX_CONTROL_STEPS:
+            raise ValueError(
+                f"dq is too large: a motion of {float(count.max()):.3g} control steps "
+                f"(at most {self.MAX_CONTROL_STEPS})"
+            )
+        end, blocked = self._advance(q, piece, count)
+        return wrap_angle(end), blocked
+
+    #: the longest motion :meth:`move` accepts, in control steps
+    MAX_CONTROL_STEPS = 1 << 20
 
     def _check_action(self, q: Tensor, dq: Tensor) -> tuple[Tensor, Tensor]:
         q = self.check_state(q)
@@ -347,200 +354,196 @@ class ArmSim:
                     f"dq of shape {tuple(dq.shape)} does not broadcast with q of shape "
                     f"{tuple(q.shape)}"
                 ) from None
-        return q, dq.clamp(-self.max_step, self.max_step)
+        # clipped, but a non-finite command stays non-finite: the arm will not move
+        return q, torch.where(torch.isfinite(dq), dq.clamp(-self.max_step, self.max_step), dq)
 
-    def _sweep(self, q: Tensor, dq: Tensor) -> tuple[Tensor, Tensor]:
-        """The configuration at the last collision-free sub-step and whether it stopped
-        short.  The start and every sub-step are checked in groups of sub-steps sized to keep
-        the working set near 2^15 arm configurations."""
-        count = self.substeps
-        fractions = torch.arange(count + 1, device=q.device, dtype=q.dtype) / count
-        batch = max(1, q[..., 0].numel())
-        group = max(1, (1 << 15) // batch)
-        hits = []
-        for start in range(0, count + 1, group):  # a fixed number of groups: no loop over arms
-            f = fractions[start : start + group]
-            candidates = q[..., None, :] + dq[..., None, :] * f[:, None]  # (..., g, n)
-            hits.append(self._collides(self._points(candidates)))
-        hit = torch.cat(hits, -1)  # (..., count + 1); index 0 is the start
-        first_hit = torch.where(hit.any(-1), hit.long().argmax(-1), count + 1)
-        last_free = (first_hit - 1).clamp_min(0)  # a colliding start stays where it is
-        return q + dq * fractions[last_free][..., None], first_hit <= count
+    def advance(self, q: Tensor, dq: Tensor) -> tuple[Tensor, Tensor]:
+        """Continuous collision along one straight joint-space motion (SPEC §5): the arm
+        moves from ``q`` towards ``q + dq`` (``dq`` not clipped) and stops at its first
+        contact.  Returns the configuration where it stops (not wrapped) and ``blocked``.
 
-    def move(self, q: Tensor, dq: Tensor, work: int | None = None) -> tuple[Tensor, Tensor]:
-        """One continuous motion by ``dq`` of any size (not clipped to ``max_step``), all
-        joints starting and stopping together, stopping at the last collision-free sub-step.
+        Conservative advancement: at a configuration ``q + t·dq`` the arm measures, for
+        every segment and obstacle, how far ``t`` may grow before the segment could come
+        within ``floor = tolerance / 2`` of the obstacle (:meth:`ObstacleIndex.clearance`:
+        the larger of a first-order bound from the segment's speed and a second-order one
+        from a separating line), jumps there and measures again.  With ``tolerance`` the
+        simulator's :attr:`ArmParams.contact_tolerance`:
 
-        The sub-steps follow the rule of :meth:`step` — equal sub-steps, ``count`` of them,
-        with at most ``substep_travel`` of travel for any point — but not every one is
-        checked: a free sub-step whose segments are ``c_k`` away from every obstacle and
-        the map edge proves free every sub-step near enough that no point of segment ``k``
-        moves ``c_k`` (a ball around it, in sub-steps, on both sides).  The search keeps,
-        per arm, ``lo`` — every sub-step before it proven free — and ``hi``, the first
-        sub-step known to collide; each step of the search checks a few sub-steps from
-        ``lo`` on and moves ``lo`` past the balls that join up with it.  The result is
-        exactly that of checking every sub-step (tested).  Unlike :meth:`step` this loops in
-        rounds until every arm is done (a host synchronisation per round); it is for
-        exploration, not for control.
+        - the arm never comes closer than ``floor`` to an obstacle or the map edge (nor,
+          where it starts closer, closer than it starts), so no motion passes through one
+          at any resolution;
+        - it stops, ``blocked``, at the first measured configuration within ``tolerance``
+          of an obstacle (a contact); from a start within ``tolerance`` it moves only
+          while each measurement finds it farther away (by more than ``tolerance / 64``):
+          an arm resting against a wall can leave it but not push into or slide along it;
+        - a start that touches an obstacle (or lies within rounding of one) cannot move.
 
-        Compiled, a round is :attr:`ROUND_STEPS` steps in one kernel (eager, one step).
-        Each step checks ``k`` sub-steps per arm still moving, spaced so that balls the size
-        of the smallest seen join up (consecutive sub-steps near an obstacle), with ``k``
-        chosen so that a step checks about ``work`` configurations: many arms moving means
-        one sub-step each (the step is compute-bound), few left means up to 64 (it is
-        overhead-bound).  ``work`` defaults to 2^10 compiled and 2^14 eager (where each
-        step costs some sixty operations): the best of the values tried (2^9 to 2^15) for
-        one start and for many at once in ``benchmarks/explore.py``.  Arms that are done
-        leave the batch once a quarter of it is done.
-
-        Returns:
-            the new ``q`` (wrapped) and ``blocked``, with ``q``'s leading shape.
+        The number of measurements is data-dependent (one or two far from obstacles, a
+        few when closing in on a contact), so the batch is advanced in rounds of
+        :attr:`ROUND` measurements with one host synchronisation per round; arms that are
+        done leave the batch.
         """
         q, dq = self.check_state(q), self.check_state(dq, "dq")
         q, dq = torch.broadcast_tensors(q, dq)
+        count = torch.ones(q.shape[:-1], device=self.device, dtype=self.dtype)
+        return self._advance(q, dq, count)
+
+    #: measurements per round of :meth:`advance` between host synchronisations
+    ROUND = 2
+    #: a guard that is never reached: the measurements of a motion are finite (see
+    #: :meth:`_advance_iteration`)
+    MAX_ROUNDS = 1 << 22
+
+    def _advance(self, q: Tensor, dq: Tensor, count: Tensor) -> tuple[Tensor, Tensor]:
+        """``count`` consecutive motions by ``dq`` from ``q`` (each as :meth:`advance`, the
+        next from where the last stopped, wrapped) → end configuration (not wrapped) and
+        whether any stopped short.  ``q``, ``dq`` ``(..., n)``, ``count`` ``(...)``."""
         shape, n = q.shape, self.n_joints
-        q, dq = q.reshape(-1, n), dq.reshape(-1, n)
-        if work is None:
-            work = 1 << 10 if self.compiled else 1 << 14
-        if isinstance(work, bool) or not isinstance(work, int) or work < 1:
-            raise ValueError(f"work must be a positive int, got {work!r}")
-        first = max(1, min(64, work // max(1, q.shape[0])))
-        # fresh tensors in and out of the (compiled) parts: views would add guards
-        motion = torch.cat([q, dq], -1)
-        if self.compiled and motion.shape[0] == 1:
-            # the compiler specialises a batch of one: run two copies rather than compile
-            # every kernel again for it (and below, never leave a single column)
-            moved, blocked = self.move(q.repeat(2, 1), dq.repeat(2, 1), work)
-            return moved[:1].reshape(shape), blocked[:1].reshape(shape[:-1])
-        state = (self._start or self._sweep_start)(motion, first)
-        count = state[2 * n].clone()
-        exact = 2 / torch.finfo(self.dtype).eps  # integers up to this are exact
-        if q.numel() and not bool(count.max() <= exact):
-            raise ValueError(
-                f"dq is too large: a motion of more than {exact:.0f} sub-steps cannot be "
-                f"indexed in {self.dtype}"
-            )
-        hi = count + 1
-        idx = torch.arange(q.shape[0], device=q.device)  # the arms in state's columns
-        sweep_round = self._round or self._sweep_round
+        state = self._advance_start(q.reshape(-1, n), dq.reshape(-1, n), count.reshape(-1))
+        final = state.clone()
+        idx = torch.arange(state.shape[1], device=self.device)  # arms in state's columns
+        rounds = 0
         while idx.numel():
-            k = max(1, min(64, work // idx.numel()))
-            state, finished, done = sweep_round(state, k)
-            done = int(done)
-            # a finished arm's column is left as it is by later rounds, so columns are
-            # dropped only once a quarter of them are done: fewer, larger copies.  Every
-            # column's hi is written out then; an unfinished one's is overwritten later
-            if 4 * done >= idx.numel():
-                hi.index_copy_(0, idx, state[3 * n + 2])
-                if done == idx.numel():
-                    break
-                keep = (~finished).nonzero().squeeze(-1)
-                if self.compiled and keep.numel() == 1:  # two columns, the same arm
-                    keep = keep.repeat(2)
+            state = self._advance_round(state)
+            done = state[2 * n + 4] == 2
+            if bool(done.any()):
+                final.index_copy_(1, idx, state)
+                keep = (~done).nonzero().squeeze(-1)
                 idx, state = idx[keep], state.index_select(1, keep)
-        final, blocked = self._sweep_end(motion, count, hi)  # a few ops: faster eager
-        return final.reshape(shape), blocked.reshape(shape[:-1])
+            rounds += 1
+            if rounds > self.MAX_ROUNDS:
+                raise RuntimeError("continuous collision did not converge (please report)")
+        q, dq, t = final[:n], final[n : 2 * n], final[2 * n]
+        end = (q + dq * t).T.reshape(shape)
+        return end, final[2 * n + 5].bool().reshape(shape[:-1])
 
-    def _sweep_start(self, motion: Tensor, first: int) -> Tensor:
-        """The search state of :meth:`move` (see :meth:`_sweep_round`) for motions
-        ``motion`` ``(A, 2n)`` (``q`` then ``dq``), the first round checking ``first``
-        sub-steps each.  Joint by joint (no scans): one pass under ``torch.compile``."""
-        n = self.n_joints
-        q, dq = motion[:, :n], motion[:, n:]
-        reach = self.lengths.flip(0).cumsum(0).flip(0)  # lengths beyond each joint
-        travel = (dq.abs() * reach).sum(-1)  # bound on any point's displacement
-        count = torch.ceil(travel / self.params.substep_travel).clamp_min(1)
-        # bound on how far segment k's points move per sub-step: segment i turns at
-        # ω_i = δ_1 + … + δ_i, so a point of segment k moves at most Σ_{i≤k} L_i |ω_i|
-        omega, bound, steps = 0.0, 0.0, []
+    def _advance_start(self, q: Tensor, dq: Tensor, count: Tensor) -> Tensor:
+        """The packed state ``(2n + 6, A)`` of :meth:`_advance`, one arm per column: rows
+        ``q`` (start of the current motion), ``dq``, ``t``, ``room`` and ``nearest`` (the
+        measurement at ``t``), motions ``left`` after this one, ``phase`` (0: measure the
+        start, 1: advancing, 2: done) and ``blocked``.  An arm with a non-finite state or
+        motion is done at once, blocked, where it is."""
+        finite = torch.isfinite(q).all(-1) & torch.isfinite(dq).all(-1)
+        dq = torch.where(finite[:, None], dq, 0.0)
+        zero = torch.zeros_like(count)[None]
+        phase = torch.where(finite, 0.0, 2.0)[None]
+        rows = [q.T, dq.T, zero, zero, zero, (count - 1)[None], phase]
+        return torch.cat(rows + [(~finite).to(q)[None]]).contiguous()
+
+    def _advance_round(self, state: Tensor) -> Tensor:
+        """:attr:`ROUND` measurements."""
+        for _ in range(self.ROUND):
+            state = self._advance_iteration(state)
+        return state
+
+    def _advance_iteration(self, state: Tensor) -> Tensor:
+        """One measurement for every arm of the packed state (see :meth:`_advance_start`).
+
+        Finitely many per motion: an advancing arm more than ``tolerance`` from every
+        obstacle has room of at least ``tolerance / (2 b)`` (``b`` its speed bound), and
+        one within ``tolerance`` goes on only while it gains ``tolerance / 64`` per
+        measurement."""
+        n, tolerance = self.n_joints, self.params.contact_tolerance
+        q, dq = state[:n], state[n : 2 * n]
+        t, room, nearest, left, phase, blocked = (state[2 * n + i] for i in range(6))
+        # a motion whose room reaches its end is done without another measurement; the
+        # next motion, if any, starts there and is measured now
+        ends = (phase == 1) & (t + room >= 1)
+        more = ends & (left > 0)
+        q = torch.where(more, wrap_angle(q + dq), q)  # = q + dq · t at t = 1, as step ends
+        t = torch.where(more, 0.0, torch.where(ends, 1.0, t))
+        left = left - more.to(left)
+        phase = torch.where(more, 0.0, torch.where(ends, 2.0, phase))
+        init, moving = phase == 0, phase == 1
+        t_try = torch.where(moving, t + room, 0.0)
+        hits, near_new, room_new = self._measure(q + dq * t_try, dq)
+        # a start that touches (or is within rounding of) an obstacle cannot move
+        stuck = init & (hits | ~(near_new > 0))
+        begin = init & ~stuck
+        in_zone, was_in_zone = near_new <= tolerance, nearest <= tolerance
+        gains = near_new > nearest + tolerance / 64
+        lost = hits | ~torch.isfinite(near_new)  # never: the room is proven (a safeguard)
+        back = moving & (lost | (in_zone & was_in_zone & ~gains))  # stays where it was
+        arrive = moving & ~back & in_zone & ~was_in_zone  # the first contact: stops there
+        accept = begin | (moving & ~back)
+        t = torch.where(accept, t_try, t)
+        room = torch.where(accept, room_new, room)
+        nearest = torch.where(accept, near_new, nearest)
+        stopped = stuck | back | arrive
+        more = stopped & (left > 0)  # the next motion starts where this one stopped
+        q = torch.where(more, wrap_angle(q + dq * t), q)
+        t = torch.where(more, 0.0, t)
+        left = left - more.to(left)
+        phase = torch.where(begin, 1.0, phase)
+        phase = torch.where(more, 0.0, torch.where(stopped, 2.0, phase))
+        blocked = torch.where(stopped, 1.0, blocked)
+        rows = [q, dq] + [v[None] for v in (t, room, nearest, left, phase, blocked)]
+        return torch.cat(rows)
+
+    #: joints this far (cells) or farther from the map edge in every configuration leave
+    #: the edge out of the clearance
+    EDGE_CLEAR = 0.1
+
+    def _measure(self, q: Tensor, dq: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """Configurations in columns ``q`` ``(n, A)`` moving by ``dq`` per unit of the
+        motion parameter → ``hits`` ``(A,)`` (the exact test of :meth:`collides`), the
+        clearance to the obstacles and the map edge less a rounding margin, and the room
+        (see :meth:`advance`).  Elementwise, one segment at a time."""
+        h, w, margin = self.height, self.width, self.margin
+        floors = (self.params.contact_tolerance / 2,)
+        zero = torch.zeros_like(q[0])
+        inf = torch.full_like(zero, math.inf)
+        omega = phi = x0 = y0 = vx0 = vy0 = acc0 = speed = zero
+        edge0, edge_rooms0 = inf, (inf,)  # the base, at the centre, never nears the edge
+        hits = torch.zeros_like(zero, dtype=torch.bool)
+        nearest, rooms = inf, (inf,)
         for j, length in enumerate(self.params.lengths):
-            omega = omega + dq[:, j]
-            bound = bound + omega.abs() * length
-            steps.append(bound / count)
-        rows = [q[:, j] for j in range(n)] + [dq[:, j] for j in range(n)] + [count, *steps]
-        lo = torch.zeros_like(count)  # every sub-step before lo is proven free
-        hi = count + 1  # the first sub-step known to collide (none yet)
-        spacing = torch.ceil(count / first)
-        return torch.stack([*rows, lo, hi, spacing])
-
-    def _sweep_end(self, motion: Tensor, count: Tensor, hi: Tensor) -> tuple[Tensor, Tensor]:
-        """The configuration at the last free sub-step before ``hi`` (wrapped) ``(A, n)``
-        and ``blocked``."""
-        n = self.n_joints
-        blocked = hi <= count
-        done_at = torch.where(blocked, (hi - 1).clamp_min(0), count)  # the last free sub-step
-        final = motion[:, :n] + motion[:, n:] * (done_at / count)[:, None]
-        return wrap_angle(final), blocked
-
-    def _sweep_round(self, state: Tensor, k: int) -> tuple[Tensor, Tensor, Tensor]:
-        """One round of :meth:`move`'s search for arms in columns of ``state`` ``(3n + 4, A)``:
-        rows ``q`` (n), ``dq`` (n), ``count``, per-segment step bound (n), ``lo``, ``hi`` and
-        the sample spacing.  A round is :attr:`ROUND_STEPS` steps one after the other, each
-        checking ``k`` sub-steps ``lo, lo + gap, …`` below ``hi``; returns the updated state,
-        which arms are done (a finished arm's column stays as it is) and how many."""
-        n = self.n_joints
-        q, dq, count = state[:n], state[n : 2 * n], state[2 * n]
-        step, lo, hi, gap = (
-            state[2 * n + 1 : 3 * n + 1],
-            state[3 * n + 1],
-            state[3 * n + 2],
-            state[-1],
-        )
-        i = torch.arange(k, device=state.device, dtype=state.dtype)[:, None]
-        for _ in range(self.ROUND_STEPS if self.compiled else 1):  # unrolled when compiled
-            end = torch.minimum(hi, count + 1)  # candidates: sub-steps lo … end - 1
-            s = torch.minimum(lo + i * gap, end - 1)  # (k, A)
-            hits, ball = self._probe(q, dq, count, step, s)
-            hi = torch.minimum(hi, torch.where(hits, s, math.inf).amin(0))
-            # s proves free s - ball + 1 … s + ball - 1.  Samples at most gap apart whose
-            # balls all reach half-way to their neighbours (ball ≥ reach) make one run from
-            # lo (sample 0 sits there), so lo moves to the end of that run: past the last
-            # sample with such a ball before the first without, or past the last sample.
-            # Written without reading a neighbour's value, so that it compiles to one pass
-            reach = torch.ceil((gap + 1) / 2)
-            good = ~hits & (ball >= reach)
-            run_end = torch.where(
-                i == 0,
-                torch.where(hits, lo, lo + ball),  # sample 0 at lo: its own ball
-                torch.minimum(lo + (i - 1) * gap, end - 1) + reach,  # past sample i - 1's
-            )
-            last = torch.where(good & (i == k - 1), s + ball, math.inf)
-            lo = torch.minimum(torch.where(good, math.inf, run_end), last).amin(0)
-            # the next spacing: balls as small as the smallest seen still join
-            smallest = torch.where(hits, math.inf, ball).amin(0)
-            gap = torch.minimum((2 * smallest - 1).clamp_min(1), count)
-        state = torch.cat([state[: 3 * n + 1], lo[None], hi[None], gap[None]])
-        finished = (lo >= hi) | (lo > count)
-        return state, finished, finished.sum()
-
-    def _probe(
-        self, q: Tensor, dq: Tensor, count: Tensor, step: Tensor, s: Tensor
-    ) -> tuple[Tensor, Tensor]:
-        """Check sub-steps ``s`` ``(k, A)`` of the motions in columns ``q``, ``dq``, ``step``
-        ``(n, A)``, ``count`` ``(A,)``: ``hits`` and, where free, the ball — how many
-        sub-steps either way the clearances prove free (at least 1; 0 where it hits).
-
-        Elementwise, one segment at a time, in the operation order of :meth:`_points` and
-        :meth:`_collides` (so eager results match :meth:`collides` bit for bit)."""
-        h, w = self.height, self.width
-        margin = 64 * torch.finfo(self.dtype).eps * max(h, w)
-        f = s / count
-        zero = torch.zeros_like(f)
-        phi, x0, y0 = zero, zero, zero
-        edge0 = torch.minimum(w / 2 - x0.abs(), h / 2 - y0.abs())
-        hits, room = edge0 <= 0, torch.full_like(f, math.inf)
-        for j, length in enumerate(self.params.lengths):
-            phi = phi + (q[j] + dq[j] * f)
-            x1, y1 = x0 + phi.cos() * length, y0 + phi.sin() * length
-            edge1 = torch.minimum(w / 2 - x1.abs(), h / 2 - y1.abs())
-            meets, clearance = self.obstacles.segment_tests(x0, y0, x1, y1, clearance=True)
-            hits = hits | meets | (edge1 <= 0)
+            omega, phi = omega + dq[j], phi + q[j]  # segment j's turn rate and angle
+            cos, sin = phi.cos(), phi.sin()
+            turn = omega * length
+            x1, y1 = x0 + cos * length, y0 + sin * length
+            vx1, vy1 = vx0 - sin * turn, vy0 + cos * turn
+            acc1, speed = acc0 + turn.abs() * omega.abs(), speed + turn.abs()
             if self._edge_reachable[j]:
-                clearance = torch.minimum(clearance, torch.minimum(edge0, edge1))
-            segment_room = (clearance - margin).clamp_min(0) / step[j]
-            room = torch.minimum(room, torch.where(step[j] > 0, segment_room, math.inf))
-            x0, y0, edge0 = x1, y1, edge1
-        return hits, torch.where(hits, 0.0, torch.ceil(room).clamp_min(1))
+                # the map's inside is convex: a segment leaves it only at an end
+                edge1 = torch.minimum(w / 2 - x1.abs(), h / 2 - y1.abs())
+                hits = hits | (edge1 <= 0)
+                edge_rooms1 = tuple(
+                    torch.minimum(
+                        torch.minimum(
+                            _parabola_room(w / 2 - margin - f - x1, -vx1, acc1),
+                            _parabola_room(w / 2 - margin - f + x1, vx1, acc1),
+                        ),
+                        torch.minimum(
+                            _parabola_room(h / 2 - margin - f - y1, -vy1, acc1),
+                            _parabola_room(h / 2 - margin - f + y1, vy1, acc1),
+                        ),
+                    )
+                    for f in floors
+                )
+            else:
+                edge1, edge_rooms1 = inf, (inf,)
+            edge = torch.minimum(edge0, edge1)
+            segment = Segments(x0, y0, x1, y1, vx0, vy0, vx1, vy1, acc0, acc1, speed)
+            meets, distance, box_rooms = self.obstacles.clearance(segment, floors, margin)
+            hits = hits | meets
+            nearest = torch.minimum(nearest, torch.minimum(distance, edge) - margin)
+            rooms = tuple(
+                torch.minimum(
+                    room,
+                    torch.minimum(
+                        box_room,
+                        torch.maximum(
+                            _first_order_room(edge - margin - f, speed), torch.minimum(r0, r1)
+                        ),
+                    ),
+                )
+                for room, box_room, f, r0, r1 in zip(
+                    rooms, box_rooms, floors, edge_rooms0, edge_rooms1
+                )
+            )
+            x0, y0, vx0, vy0, acc0, edge0, edge_rooms0 = x1, y1, vx1, vy1, acc1, edge1, edge_rooms1
+        return hits, nearest, *rooms
 
     def sample_free(
         self,
@@ -573,6 +576,6 @@ class ArmSim:
     def __repr__(self) -> str:
         return (
             f"ArmSim(map={self.map.name!r}, {self.height}×{self.width}, lengths="
-            f"{self.params.lengths}, max_step={self.max_step:.4f}, substeps={self.substeps}, "
+            f"{self.params.lengths}, max_step={self.max_step:.4f}, "
             f"device={self.device})"
         )

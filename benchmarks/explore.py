@@ -2,14 +2,12 @@
 batched GA run, against the same GA run one start at a time in a loop.
 
 python benchmarks/explore.py [--quick] [--device cpu|cuda] [--starts 256] [--loop-starts 32]
-    [--compile 1|0]
 
 The loop explores ``--loop-starts`` of the starts, spread evenly over them: GA runs differ
 in length from start to start (tens to hundreds of generations), so a few neighbouring
 starts would be an unrepresentative sample.  The mean generations of both runs are reported.
 
-Both runs use the same simulator: with ``--compile 1`` (the default) each round of its motion
-search is one ``torch.compile`` kernel, compiled before the timing starts.
+Both runs use the same simulator, warmed up before the timing starts.
 """
 
 from __future__ import annotations
@@ -33,15 +31,14 @@ def main() -> None:
         starts=(int, 256, "start states explored in the batched run"),
         loop_starts=(int, 32, "of those, how many the one-at-a-time loop explores"),
         trials=(int, 1, "GA trials (Table 7.1 has 5; the ratio does not depend on it)"),
-        compile=(int, 1, "1: ArmSim(compile=True), 0: eager"),
     )
     starts_n, loop_n = (16, 2) if args.quick else (args.starts, args.loop_starts)
     if not 1 <= loop_n <= starts_n:
         raise SystemExit(f"--loop-starts must lie in 1 … --starts ({starts_n}), got {loop_n}")
-    sim = ArmSim("wall", device=args.device, compile=bool(args.compile))
+    sim = ArmSim("wall", device=args.device)
     starts = sim.sample_free(starts_n, torch.Generator().manual_seed(0), outside_goal=True)
     ga = default_ga(sim, trials=args.trials, max_generations=40 if args.quick else 300)
-    # compile (or warm up) every shape class both runs meet before timing either
+    # warm up both shape classes before timing either
     warm_up = default_ga(sim, trials=1, max_generations=2)
     for count in (starts_n, 1):
         explore_global(sim, starts[:count], warm_up, torch.Generator().manual_seed(0))

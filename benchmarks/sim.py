@@ -18,6 +18,7 @@ from _harness import median_seconds, parse_args, report  # noqa: E402
 
 from arm_env import ArmSim  # noqa: E402
 from arm_env import reference as ref  # noqa: E402
+from arm_env.collision import obstacle_rectangles  # noqa: E402
 
 
 def peak_memory_mb(device: str) -> float:
@@ -38,22 +39,18 @@ def main() -> None:
     dq0 = ((torch.rand(64, 3, generator=g) * 2 - 1) * sim.max_step * 1.5).double().numpy()
     occupancy = sim.map.occupancy.numpy()
     lengths = np.array(sim.params.lengths)
-    boxes = ref.obstacle_boxes(occupancy)
+    boxes = obstacle_rectangles(sim.map.occupancy).numpy()  # the boxes the simulator uses
+    rule = (sim.max_step, sim.params.contact_tolerance, sim.margin, boxes)
 
     def baseline():
         for q, dq in zip(q0, dq0):
-            ref.step(q, dq, lengths, occupancy, sim.max_step, sim.substeps, boxes)
+            ref.step(q, dq, lengths, occupancy, *rule)
 
     # the same rules: the batched step agrees with the per-arm loop on these arms
     ours = sim.step(
         torch.from_numpy(q0).float().to(args.device), torch.from_numpy(dq0).float().to(args.device)
     )
-    blocked = np.array(
-        [
-            ref.step(q, dq, lengths, occupancy, sim.max_step, sim.substeps, boxes)[1]
-            for q, dq in zip(q0, dq0)
-        ]
-    )
+    blocked = np.array([ref.step(q, dq, lengths, occupancy, *rule)[1] for q, dq in zip(q0, dq0)])
     agreement = float((ours.blocked.cpu().numpy() == blocked).mean())
 
     t_base = median_seconds(baseline, args.repeats) / 64
@@ -77,7 +74,7 @@ def main() -> None:
         "sim",
         t_base,
         t_ours,
-        "per-arm Python/NumPy step with the same sub-step and exact collision rules "
+        "per-arm Python/NumPy step with the same continuous-collision rule "
         f"(arm_env.reference.step); ratio at {ratio_at} arms",
         args.device,
         arms_for_ratio=ratio_at,
@@ -85,7 +82,7 @@ def main() -> None:
         baseline_arm_steps_per_second=1.0 / t_base,
         peak_memory_mb=memory,
         blocked_agreement=agreement,
-        substeps=sim.substeps,
+        contact_tolerance=sim.params.contact_tolerance,
         collision=sim.obstacles.method,
     )
 

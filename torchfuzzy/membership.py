@@ -17,14 +17,17 @@ from torch import Tensor
 from torchfuzzy._validation import choose
 
 
-def _ramp(x: Tensor, start: Tensor, end: Tensor) -> Tensor:
-    """``(x - start) / (end - start)``; a zero-width side (``start == end``) is a vertical edge:
-    0 before it and 1 from it on, with no NaN in value or gradient."""
-    width = end - start
+def _side(x: Tensor, foot: Tensor, shoulder: Tensor, rising: bool) -> Tensor:
+    """One side of a triangle or trapezoid: 0 at ``foot``, 1 at ``shoulder``, linear between
+    (values beyond are clamped by the caller).  A zero-width side (``foot == shoulder``) is
+    a vertical edge that belongs to the term: 1 on the shoulder's side of it, the edge point
+    included, and 0 on the far side — so ``trapezoidal(x, 0, 0.5, 1, 1)`` is 1 at ``x = 1``
+    and 0 just beyond.  No NaN in value or gradient."""
+    width = shoulder - foot
     steep = width == 0
     safe = torch.where(steep, torch.ones_like(width), width)
-    edge = (x - start) * torch.sign(width + steep.to(width.dtype)) >= 0
-    return torch.where(steep, edge.to(x.dtype), (x - start) / safe)
+    edge = x >= foot if rising else x <= foot
+    return torch.where(steep, edge.to(x.dtype), (x - foot) / safe)
 
 
 def gaussian(x: Tensor, c: Tensor, sigma: Tensor) -> Tensor:
@@ -38,16 +41,18 @@ def bell(x: Tensor, a: Tensor, b: Tensor, c: Tensor) -> Tensor:
 
 
 def triangular(x: Tensor, a: Tensor, b: Tensor, c: Tensor) -> Tensor:
-    """Triangle with feet ``a``, ``c`` and peak ``b`` (``a <= b <= c``)."""
-    rise = _ramp(x, a, b)
-    fall = _ramp(x, c, b)
+    """Triangle with feet ``a``, ``c`` and peak ``b`` (``a <= b <= c``); a vertical side
+    (``a == b`` or ``b == c``) is closed: 1 at the peak."""
+    rise = _side(x, a, b, rising=True)
+    fall = _side(x, c, b, rising=False)
     return torch.clamp(torch.minimum(rise, fall), 0.0, 1.0)
 
 
 def trapezoidal(x: Tensor, a: Tensor, b: Tensor, c: Tensor, d: Tensor) -> Tensor:
-    """Trapezoid with feet ``a``, ``d`` and shoulders ``b``, ``c`` (``a <= b <= c <= d``)."""
-    rise = _ramp(x, a, b)
-    fall = _ramp(x, d, c)
+    """Trapezoid with feet ``a``, ``d`` and shoulders ``b``, ``c`` (``a <= b <= c <= d``); a
+    vertical side (``a == b`` or ``c == d``) is closed: 1 on the shoulder itself."""
+    rise = _side(x, a, b, rising=True)
+    fall = _side(x, d, c, rising=False)
     return torch.clamp(torch.minimum(rise, fall), 0.0, 1.0)
 
 

@@ -142,6 +142,44 @@ def nnc_fit_per_sample(
     return centers[:m].clone(), values.clone(), counts[:m].clone()
 
 
+#: parameter names of each membership function, in call order
+MEMBERSHIP_PARAMS = {
+    "gaussian": ("c", "sigma"),
+    "bell": ("a", "b", "c"),
+    "triangular": ("a", "b", "c"),
+    "trapezoidal": ("a", "b", "c", "d"),
+    "sigmoid": ("a", "c"),
+}
+
+
+def membership_reference(kind: str, x: Tensor, *params: Tensor) -> Tensor:
+    """The membership functions from their textbook definitions, piece by piece (written
+    apart from :mod:`torchfuzzy.membership`, which the tests compare with this).  Vertical
+    sides of triangles and trapezoids are closed: the edge point belongs to the term."""
+    if kind == "gaussian":
+        c, sigma = params
+        return torch.exp(-((x - c) ** 2) / (2 * sigma**2))
+    if kind == "bell":
+        a, b, c = params
+        return 1 / (1 + torch.abs((x - c) / a) ** (2 * b))
+    if kind == "sigmoid":
+        a, c = params
+        return 1 / (1 + torch.exp(-a * (x - c)))
+    if kind == "triangular":
+        a, b, c = params
+        return membership_reference("trapezoidal", x, a, b, b, c)
+    if kind != "trapezoidal":
+        raise ValueError(f"unknown membership function {kind!r}")
+    a, b, c, d = params
+    plateau = (x >= b) & (x <= c)
+    rising = (x > a) & (x < b)
+    falling = (x > c) & (x < d)
+    up = (x - a) / torch.where(b > a, b - a, torch.ones_like(b - a))
+    down = (d - x) / torch.where(d > c, d - c, torch.ones_like(d - c))
+    one, zero = torch.ones_like(x), torch.zeros_like(x)
+    return torch.where(plateau, one, torch.where(rising, up, torch.where(falling, down, zero)))
+
+
 def anfis_reference(
     x: Tensor,
     kind: str,
@@ -157,17 +195,15 @@ def anfis_reference(
     ``(R, D)``; ``constants`` ``(R, O)``, ``coefficients`` ``(R, O, D)`` or None (order 0).
     Returns the output ``(N, O)`` and the normalised firing strengths ``(N, R)``.
     """
-    from torchfuzzy.membership import MEMBERSHIPS
-
-    mf = MEMBERSHIPS[kind]
+    names = MEMBERSHIP_PARAMS[kind]
     firing = []
     for rule in term_index.tolist():  # layers 1 and 2, rule by rule
         w = torch.ones_like(x[:, 0])
         for d, t in enumerate(rule):
-            args = [params[name][d, t] for name in mf.params]
-            if mf.ordered:
+            args = [params[name][d, t] for name in names]
+            if kind in ("triangular", "trapezoidal"):  # feet and shoulders in order
                 args = sorted(args, key=float)
-            mu = mf(x[:, d], *args)
+            mu = membership_reference(kind, x[:, d], *args)
             w = w * mu if t_norm == "product" else torch.minimum(w, mu)
         firing.append(w)
     total = sum(firing)

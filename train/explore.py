@@ -3,12 +3,9 @@
 fractured into control steps and saved as a dataset with their provenance.
 
     python train/explore.py [--map wall] [--starts 1000] [--local] [--quick] [--seed 0]
-        [--device cpu] [--eager] [--logdir DIR] [--summary-json PATH]
+        [--device cpu] [--logdir DIR] [--summary-json PATH]
 
-The simulator runs with ``ArmSim(compile=True)`` (its motion search through
-``torch.compile``); ``--eager`` runs it without.  ``seconds`` in the summary is the wall time
-of the exploration including that compilation: about 2 minutes on 2 cores the first time,
-about 10 s once PyTorch has the kernels in its on-disk cache.
+``seconds`` in the summary is the wall time of the exploration.
 
 ``--local`` runs the local exploration of §8.1.2 instead: an obstacle-free map, one action
 towards a random target point, Euclidean distance.
@@ -47,7 +44,6 @@ class Args:
     local: bool = field(default=False, metadata={"help": "local exploration (§8.1.2)"})
     quick: bool = field(default=False, metadata={"help": "a CI-sized run"})
     device: str = field(default="cpu", metadata={"help": "torch device"})
-    eager: bool = field(default=False, metadata={"help": "no torch.compile of the simulator"})
     seed: int = field(default=0, metadata={"help": "random seed"})
     logdir: str = field(default="", metadata={"help": "TensorBoard folder"})
     summary_json: str = field(default="", metadata={"help": "write the final figures here"})
@@ -72,7 +68,6 @@ def main() -> None:
     sim = ArmSim(
         "open" if args.local and args.map == "wall" else args.map,
         device=args.device,
-        compile=not args.eager,
     )
     g = torch.Generator().manual_seed(args.seed)
     ga = default_ga(

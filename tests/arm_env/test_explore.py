@@ -37,24 +37,46 @@ def test_execute_moves_each_action_in_turn():
     assert not bool(blocked.any())
 
 
-def test_fracturing_reproduces_the_unfractured_end_state_without_collisions():
+def test_execute_equals_three_sequential_moves_on_wall():
     sim = ArmSim("wall", dtype=torch.float64)
+    g = torch.Generator().manual_seed(7)
+    starts = sim.sample_free(200, g)
+    actions = (torch.rand(200, 3, 3, generator=g, dtype=torch.float64) * 2 - 1) * math.pi
+    states, blocked = execute(sim, starts, actions)
+    q = starts
+    for j in range(3):  # every intermediate state and blocked flag
+        q, stopped = sim.move(q, actions[:, j])
+        assert torch.equal(states[:, j], q) and torch.equal(blocked[:, j], stopped)
+    # one straight move to the summed target is a different motion
+    straight, _ = sim.move(starts, actions.sum(1))
+    assert int((straight != states[:, -1]).any(-1).sum()) > 50
+    assert 20 < int(blocked.any(-1).sum()) < 180
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_fracturing_reproduces_every_solution_exactly(dtype):
+    sim = ArmSim("wall", dtype=dtype)
     g = torch.Generator().manual_seed(0)
-    starts = sim.sample_free(64, g)
-    actions = (torch.rand(64, 3, 3, generator=g, dtype=torch.float64) * 2 - 1) * 0.8
+    starts = sim.sample_free(300, g)
+    actions = (torch.rand(300, 3, 3, generator=g, dtype=dtype) * 2 - 1) * math.pi
     states, blocked = execute(sim, starts, actions)
     parts = fracture(sim, starts, actions)
-    free = ~blocked.any(-1) & ~torch.zeros(64, dtype=torch.bool)
+    # blocked or not, each path ends where the solution ends, bit for bit, and agrees on
+    # reaching the goal
     ends = torch.stack([p[-1] for p in parts.paths()])
-    torch.testing.assert_close(ends[free], states[free, -1], atol=1e-9, rtol=0)
-    assert int(free.sum()) > 20
+    assert torch.equal(ends, states[:, -1])
+    last = torch.cumsum(parts.lengths, 0) - 1
+    assert torch.equal(parts.reached[last], sim.reached(states[:, -1]))
+    assert int(blocked.any(-1).sum()) > 100  # contacts are part of the test
+    # a step is blocked only on paths whose solution was
+    assert not bool(parts.blocked[~blocked.any(-1)[parts.path]].any())
     # every step is at most max_step per joint, and steps chain into paths
-    assert float(parts.action.abs().max()) <= sim.max_step + 1e-12
+    assert float(parts.action.abs().max()) <= sim.max_step
     expected_steps = torch.ceil(actions.abs().amax(-1) / sim.max_step * (1 - 1e-6)).sum(-1)
     torch.testing.assert_close(parts.lengths, expected_steps.long())
     same_path = parts.path[1:] == parts.path[:-1]
-    torch.testing.assert_close(parts.state[1:][same_path], parts.next_state[:-1][same_path])
-    torch.testing.assert_close(parts.distance[1:][same_path], parts.next_distance[:-1][same_path])
+    assert torch.equal(parts.state[1:][same_path], parts.next_state[:-1][same_path])
+    assert torch.equal(parts.distance[1:][same_path], parts.next_distance[:-1][same_path])
 
 
 def test_global_exploration_reaches_the_goal_from_easy_and_detour_starts():
@@ -106,30 +128,6 @@ def test_dataset_round_trip_and_provenance_checks(tmp_path):
         load_dataset(tmp_path / "other.pt")
 
 
-@pytest.mark.parametrize("method", ["rectangles", "window"])
-@pytest.mark.parametrize("work", [1, 1 << 10, 1 << 16])
-def test_move_equals_checking_every_substep(method, work):
-    sim = ArmSim("wall", dtype=torch.float64, collision=method)
-    g = torch.Generator().manual_seed(6)
-    q = sim.sample_free(300, g)
-    dq = (torch.rand(300, 3, generator=g, dtype=torch.float64) * 2 - 1) * math.pi
-    dq[:10] = 0.0  # no motion
-    moved, blocked = sim.move(q, dq, work=work)
-    reach = torch.tensor([9.0, 6.0, 3.0], dtype=torch.float64)
-    count = torch.ceil((dq.abs() * reach).sum(-1) / 0.25).long().clamp_min(1)
-    for i in range(300):  # the plain sweep: every sub-step checked
-        fractions = torch.arange(1, int(count[i]) + 1, dtype=torch.float64) / int(count[i])
-        configs = q[i] + dq[i] * fractions[:, None]
-        hits = sim.collides(configs)
-        stop = int(hits.long().argmax()) if bool(hits.any()) else len(fractions)
-        expected = q[i] + dq[i] * (fractions[stop - 1] if stop > 0 else 0.0)
-        assert bool(blocked[i]) == bool(hits.any())
-        torch.testing.assert_close(
-            moved[i], torch.remainder(expected + math.pi, 2 * math.pi) - math.pi
-        )
-    assert 50 < int(blocked.sum()) < 250
-
-
 def test_move_from_a_colliding_start_stays_and_is_blocked():
     sim = ArmSim("wall")
     q = torch.tensor([[math.pi / 2, 0.0, 0.0], [0.0, 0.0, 0.0]])  # the first crosses the wall
@@ -139,7 +137,7 @@ def test_move_from_a_colliding_start_stays_and_is_blocked():
     torch.testing.assert_close(moved[0], q[0])
 
 
-def test_move_rejects_a_motion_too_long_to_index():
+def test_move_rejects_a_motion_too_long():
     sim = ArmSim("open")
     with pytest.raises(ValueError, match="dq is too large"):
         sim.move(torch.zeros(1, 3), torch.full((1, 3), 1e7))
@@ -147,43 +145,18 @@ def test_move_rejects_a_motion_too_long_to_index():
         sim.move(torch.zeros(1, 2), torch.zeros(1, 2))
 
 
-def test_compiled_move_and_distance_agree_with_eager():
-    eager, compiled = ArmSim("wall"), ArmSim("wall", compile=True)
-    g = torch.Generator().manual_seed(3)
-    q = eager.sample_free(4000, g)
-    dq = (torch.rand(4000, 3, generator=g) * 2 - 1) * math.pi
-    a, blocked_a = eager.move(q, dq)
-    b, blocked_b = compiled.move(q, dq)
-    # the compiled kernel's own sin/cos can flip a verdict within rounding of a contact
-    same = (blocked_a == blocked_b) & torch.isclose(a, b, atol=1e-5).all(-1)
-    assert float(same.float().mean()) >= 0.99
-    assert 0.3 < float(blocked_b.float().mean()) < 0.8
-    torch.testing.assert_close(compiled.distance(a), eager.distance(a), rtol=1e-5, atol=1e-4)
-    # one arm at a time (run as two copies) and one state
-    alone = [compiled.move(q[i : i + 1], dq[i : i + 1]) for i in range(20)]
-    agree = [
-        bool(m[1] == blocked_a[i]) and torch.allclose(m[0][0], a[i], atol=1e-5)
-        for i, m in enumerate(alone)
-    ]
-    assert sum(agree) >= 19 and alone[0][0].shape == (1, 3) and alone[0][1].shape == (1,)
-    moved, stopped = compiled.move(q[0], dq[0])
-    assert moved.shape == (3,) and stopped.shape == ()
-    assert compiled.distance(q[0]).shape == ()
-
-
-def test_a_failing_compiler_falls_back_to_eager(monkeypatch):
-    def broken_compile(fn, **_):
-        def run(*args):
-            raise torch._dynamo.exc.BackendCompilerFailed(fn, RuntimeError("no compiler"), None)
-
-        return run
-
-    monkeypatch.setattr(torch, "compile", broken_compile)
-    sim = ArmSim("wall", compile=True)
-    g = torch.Generator().manual_seed(4)
-    q = sim.sample_free(50, g)
-    dq = (torch.rand(50, 3, generator=g) * 2 - 1) * math.pi
-    with pytest.warns(RuntimeWarning, match="running it eagerly"):
-        moved, blocked = sim.move(q, dq)
-    expected = ArmSim("wall").move(q, dq)
-    assert torch.equal(moved, expected[0]) and torch.equal(blocked, expected[1])
+def test_move_stops_at_the_map_edge():
+    # a 10-cell arm on the 20 × 20 open map reaches the edge (x = ±10) when straight
+    sim = ArmSim("open", lengths=(3.0, 3.0, 4.0), dtype=torch.float64)
+    start = torch.tensor([[0.0, 0.0, 0.5], [0.0, 0.0, -0.5], [math.pi / 2, 0.0, 0.4]])
+    start = start.double()
+    moved, blocked = sim.move(start, torch.tensor([0.0, 0.0, -1.0], dtype=torch.float64))
+    # the first sweeps through straight (x = 10): it stops at the edge; the second turns
+    # away from it; the third points up (y = 10 is the edge too) and turns through it
+    assert blocked.tolist() == [True, False, True]
+    tip = sim.forward_kinematics(moved)[:, -1]
+    tolerance = sim.params.contact_tolerance
+    assert tolerance / 2 - 1e-9 <= 10 - float(tip[0, 0]) <= tolerance + 1e-9
+    assert 10 - float(tip[2, 1]) <= tolerance + 1e-9
+    torch.testing.assert_close(moved[1], start[1] + torch.tensor([0.0, 0.0, -1.0]).double())
+    assert not bool(sim.collides(moved).any())

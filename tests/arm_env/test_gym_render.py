@@ -1,6 +1,7 @@
 import numpy as np
 import torch
 
+from arm_env import reference as ref
 from arm_env import ArmSim
 from arm_env.gym import ArmVectorEnv
 from arm_env.render import COLORS, log_image, render, save_png
@@ -24,6 +25,11 @@ def test_vector_env_contract():
     # the sim's own observation pieces
     q = torch.from_numpy(obs[:, :3])
     np.testing.assert_allclose(obs[:, -1], env.sim.distance(q).numpy(), rtol=1e-6)
+    # joints after the base and the tip, (x, y) each, against kinematics computed apart
+    lengths = np.array(env.sim.params.lengths)
+    for row in obs:
+        points = ref.forward_kinematics(row[:3].astype(np.float64), lengths)[1:]
+        np.testing.assert_allclose(row[3:9], points.reshape(-1), atol=2e-5)
 
 
 def test_vector_env_terminates_at_the_goal():

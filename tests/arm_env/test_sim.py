@@ -1,4 +1,5 @@
 import math
+from functools import partial
 
 import numpy as np
 import pytest
@@ -6,8 +7,9 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from arm_env import ArmSim, from_text, random_map, wrap_angle
+from arm_env import ArmSim, from_text, load_map, random_map, wrap_angle
 from arm_env import reference as ref
+from arm_env.collision import ObstacleIndex, Segments, obstacle_rectangles
 
 PI = math.pi
 
@@ -84,31 +86,53 @@ def test_map_border_is_a_collision():
     assert bool(sim.collides(down)) and not bool(shorter.collides(down))  # the bottom edge
 
 
-def test_batched_step_equals_single_arms_and_the_numpy_reference():
-    sim = ArmSim("wall", dtype=torch.float64)
+def dense_collides(sim: ArmSim, start: torch.Tensor, end: torch.Tensor, resolution=0.01):
+    """Does the straight joint-space motion from ``start`` to ``end`` (unwrapped, ``(A, n)``)
+    touch an obstacle anywhere, checked with the static test so densely that no point of
+    the arm moves more than ``resolution`` cells between checks?"""
+    delta = end - start
+    reach = sim.lengths.flip(0).cumsum(0).flip(0)  # lengths beyond each joint
+    count = int(torch.ceil((delta.abs() * reach).sum(-1).max() / resolution)) + 1
+    hit = torch.zeros(start.shape[0], dtype=torch.bool)
+    for part in torch.linspace(0, 1, count, dtype=start.dtype).split(128):
+        hit |= sim.collides(start[:, None] + delta[:, None] * part[:, None]).any(-1)
+    return hit
+
+
+def unwrapped(q_from, q_to):
+    return q_from + wrap_angle(q_to - q_from)
+
+
+@pytest.mark.parametrize("method", ["rectangles", "window"])
+def test_batched_step_equals_single_arms_and_the_numpy_reference(method):
+    grid = random_map(16, 20, density=0.15, walls=3, seed=1)
+    sim = ArmSim(grid, dtype=torch.float64, collision=method)
     g = torch.Generator().manual_seed(0)
-    q = sim.sample_free(200, g)
-    dq = (torch.rand(200, 3, generator=g, dtype=torch.float64) * 2 - 1) * 0.4
+    q = sim.sample_free(80, g)
+    dq = (torch.rand(80, 3, generator=g, dtype=torch.float64) * 2 - 1) * 0.4
     batch = sim.step(q, dq)
-    for i in range(0, 200, 7):
+    for i in range(0, 80, 7):
         alone = sim.step(q[i], dq[i])
         for name in ("q", "points", "blocked", "reached", "distance", "effort", "reward"):
             torch.testing.assert_close(
                 getattr(alone, name), getattr(batch, name)[i], rtol=0, atol=0
             )
-    occupancy, lengths = sim.map.occupancy.numpy(), np.array(sim.params.lengths)
+    occupancy, lengths = grid.occupancy.numpy(), np.array(sim.params.lengths)
+    # the reference measures the same boxes: the merged rectangles, or every cell with
+    # distances capped at one cell as the window method's
+    boxes = obstacle_rectangles(grid.occupancy).numpy() if method == "rectangles" else None
+    cap = None if method == "rectangles" else 1.0
+    rule = (sim.max_step, sim.params.contact_tolerance, sim.margin, boxes, cap)
     blocked_count = 0
-    for i in range(200):
-        new_q, blocked, effort = ref.step(
-            q[i].numpy(), dq[i].numpy(), lengths, occupancy, sim.max_step, sim.substeps
-        )
+    for i in range(80):
+        new_q, blocked, effort = ref.step(q[i].numpy(), dq[i].numpy(), lengths, occupancy, *rule)
         assert bool(batch.blocked[i]) == blocked
         blocked_count += blocked
         torch.testing.assert_close(
-            batch.q[i], wrap_angle(torch.from_numpy(new_q)), atol=1e-12, rtol=0
+            batch.q[i], wrap_angle(torch.from_numpy(new_q)), atol=1e-9, rtol=0
         )
-        assert float(batch.effort[i]) == pytest.approx(effort, abs=1e-12)
-    assert 5 < blocked_count < 195  # the case mix exercises both outcomes
+        assert float(batch.effort[i]) == pytest.approx(effort, abs=1e-9)
+    assert 8 < blocked_count < 72  # the case mix exercises both outcomes
 
 
 def test_step_semantics():
@@ -123,7 +147,6 @@ def test_step_semantics():
         -(float(result.distance) + 0.1 * float(result.effort))
     )
     torch.testing.assert_close(result.distance, sim.distance(result.q))
-    assert sim.substeps == 12  # ⌈(π/20) · (9 + 6 + 3) / 0.25⌉
     wrapped = sim.step(
         torch.tensor([PI - 0.01, 0, 0], dtype=torch.float64), torch.tensor([0.1, 0, 0]).double()
     )
@@ -134,6 +157,87 @@ def test_step_semantics():
     assert bool(stuck.collides(start))
     result = stuck.step(start, torch.full((3,), 0.1, dtype=torch.float64))
     assert bool(result.blocked) and torch.equal(result.q, start) and float(result.effort) == 0
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_a_one_segment_arm_stops_just_short_of_the_first_contact(dtype):
+    # obstacle cell (9, 12): x ∈ [2, 3], y ∈ [0, 1]; a segment of length 2.5 turning
+    # anticlockwise from -0.3 rad first touches the cell's corner (2, 0) at angle 0
+    sim = ArmSim(_open(obstacles=[(9, 12)]), lengths=(2.5,), dtype=dtype, max_step=0.5)
+    result = sim.step(torch.tensor([-0.3], dtype=dtype), torch.tensor([0.5], dtype=dtype))
+    tolerance = sim.params.contact_tolerance
+    assert bool(result.blocked)
+    # stopped where the segment is within tolerance of the corner, never closer than half
+    # of it: the distance from the corner (2, 0) to the segment is 2 sin(-angle)
+    gap = 2 * math.sin(-float(result.q[0]))
+    assert tolerance / 2 - 1e-5 <= gap <= tolerance + 1e-5
+    # one more push into the obstacle does not move it; turning back does
+    push = sim.step(result.q, torch.tensor([0.5], dtype=dtype))
+    assert bool(push.blocked) and torch.equal(push.q, result.q)
+    back = sim.step(result.q, torch.tensor([-0.5], dtype=dtype))
+    assert not bool(back.blocked)
+    torch.testing.assert_close(back.q, result.q - 0.5)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("method", ["rectangles", "window"])
+def test_no_executed_motion_collides_at_any_resolution(dtype, method):
+    # random maps, random states, long actions: every motion checked every 0.01 cell
+    for seed in range(2):
+        grid = random_map(16, 20, density=0.2, walls=3, seed=seed) if seed else "wall"
+        sim = ArmSim(grid, dtype=dtype, collision=method)
+        g = torch.Generator().manual_seed(seed)
+        q = sim.sample_free(200, g)
+        blocked = 0
+        for _ in range(3):
+            dq = (torch.rand(q.shape, generator=g, dtype=dtype) * 2 - 1) * 0.5
+            result = sim.step(q, dq)
+            assert not bool(dense_collides(sim, q, unwrapped(q, result.q)).any())
+            blocked += int(result.blocked.sum())
+            q = result.q
+        moved, stopped = sim.move(q, (torch.rand(q.shape, generator=g, dtype=dtype) * 2 - 1) * 3)
+        assert not bool(sim.collides(moved).any())
+        assert blocked > 20 and int(stopped.sum()) > 20  # contacts happened
+
+
+def test_a_motion_cut_in_two_stops_where_the_whole_one_does():
+    # the same straight motion as one step or as two half steps: both stop at the first
+    # contact, so within the contact tolerance of each other
+    sim = ArmSim("wall", dtype=torch.float64)
+    g = torch.Generator().manual_seed(2)
+    q = sim.sample_free(2000, g)
+    dq = (torch.rand(q.shape, generator=g, dtype=torch.float64) * 2 - 1) * sim.max_step
+    whole = sim.step(q, dq)
+    half = sim.step(sim.step(q, dq / 2).q, dq / 2)
+    assert int(whole.blocked.sum()) > 50
+    # a graze that comes within the tolerance band may count as a contact in one and not
+    # the other (1 of these 2000 motions)
+    assert int((whole.blocked != half.blocked).sum()) <= 2
+    free = ~whole.blocked & ~half.blocked
+    torch.testing.assert_close(half.q[free], whole.q[free], atol=1e-12, rtol=0)
+    # both stop within the tolerance band of the same contact; along a shallow approach
+    # that band is long (measured: median 6e-6, 99 % 1.4e-2, max 3.7e-2 cells)
+    both = whole.blocked & half.blocked
+    apart = (half.points[both] - whole.points[both]).norm(dim=-1).amax(-1)
+    tolerance = sim.params.contact_tolerance
+    assert float(apart.median()) < tolerance / 10
+    assert float(apart.quantile(0.99)) < 20 * tolerance and float(apart.max()) < 50 * tolerance
+
+
+def test_a_non_finite_action_or_state_leaves_the_arm_where_it_is():
+    sim = ArmSim("wall")
+    q = sim.sample_free(4, torch.Generator().manual_seed(0))
+    dq = torch.full_like(q, 0.05)
+    dq[1, 2] = float("nan")
+    dq[2, 0] = float("inf")
+    result = sim.step(q, dq)
+    assert result.blocked.tolist() == [False, True, True, False]
+    assert torch.equal(result.q[1:3], q[1:3]) and result.effort[1:3].tolist() == [0.0, 0.0]
+    assert bool(torch.isfinite(result.q).all())
+    bad = q.clone()
+    bad[0, 0] = float("nan")
+    out = sim.step(bad, torch.full_like(q, 0.05))
+    assert bool(out.blocked[0]) and bool(out.q[0].isnan().any()) and not bool(out.blocked[3])
 
 
 def test_no_tunnelling_through_a_one_cell_wall():
@@ -152,7 +256,8 @@ def test_no_tunnelling_through_a_one_cell_wall():
 
 def test_reached_and_distance_with_per_arm_goals():
     sim = ArmSim("wall", dtype=torch.float64)
-    assert bool(sim.reached(torch.tensor([PI, 0.0, 0.0], dtype=torch.float64)) is not None)
+    # the tip at (-9, 0) lies left of the goal cell (10, 3), x ∈ [-7, -6], y ∈ [-1, 0]
+    assert not bool(sim.reached(torch.tensor([PI, 0.0, 0.0], dtype=torch.float64)))
     x, y = sim.map.cell_center(10, 3)  # the goal cell's centre: reach it with one segment
     one = ArmSim("wall", lengths=(math.hypot(x, y),), dtype=torch.float64)
     q = torch.tensor([math.atan2(y, x)], dtype=torch.float64)
@@ -192,3 +297,48 @@ def test_bad_input_errors():
     nogoal = ArmSim(from_text("....\n....\n....\n....\n", require_goal=False), lengths=(1.0,))
     with pytest.raises(ValueError, match="has no goal"):
         nogoal.distance(torch.zeros(1))
+
+
+def test_obstacle_rectangles_cover_exactly_the_obstacle_cells():
+    for seed in range(5):
+        grid = random_map(12, 15, density=0.3, walls=2, seed=seed)
+        boxes = obstacle_rectangles(grid.occupancy)
+        h, w = grid.occupancy.shape
+        covered = torch.zeros(h, w, dtype=torch.int64)
+        for x0, y0, x1, y1 in boxes.tolist():
+            cols = range(int(x0 + w / 2), int(x1 + w / 2))
+            rows = range(int(h / 2 - y1), int(h / 2 - y0))
+            for r in rows:
+                for c in cols:
+                    covered[r, c] += 1
+        assert torch.equal(covered, grid.occupancy.long())  # every cell once, nothing else
+    assert obstacle_rectangles(load_map("wall").occupancy).shape == (2, 4)
+    assert obstacle_rectangles(load_map("open").occupancy).shape == (0, 4)
+
+
+@pytest.mark.parametrize("method", ["rectangles", "window"])
+def test_obstacle_index_tests_and_distances_directly(method):
+    # one obstacle cell (9, 12): x ∈ [2, 3], y ∈ [0, 1]
+    index = ObstacleIndex(_open(obstacles=[(9, 12)]).occupancy, 3.0, method, None, torch.float64)
+    assert index.method == method
+    t = partial(torch.tensor, dtype=torch.float64)
+    x0, y0 = t([0.0, 0.0, 2.5, 0.0, 4.0]), t([0.0, -1.0, 2.0, 1.0, 0.0])
+    x1, y1 = t([3.0, 3.0, 2.5, 1.0, 4.0]), t([0.0, -1.0, 3.0, 1.0, 2.0])
+    # along the bottom edge (touches), 1 below, from 1 above the top, 1 left of it, 1 right
+    assert index.segment_tests(x0, y0, x1, y1).tolist() == [True, False, False, False, False]
+    zero = torch.zeros(5, dtype=torch.float64)
+    right = zero + 1  # every segment slides rightwards at unit speed, no acceleration
+    moving = Segments(x0, y0, x1, y1, right, zero, right, zero, zero, zero, right)
+    hits, distance, rooms = index.clearance(moving, (0.0,), 0.0)
+    assert hits.tolist() == [True, False, False, False, False]
+    torch.testing.assert_close(distance, t([0.0, 1.0, 1.0, 1.0, 1.0]))
+    # touching: no room; sliding past below or above, or moving away on the right: the
+    # separating line never gets closer (unbounded); heading into it from the left: the
+    # distance at unit speed
+    # distance at unit speed.  The window method sees cells a cell away at most: its room
+    # is capped at the first-order room for a distance of 1
+    cap = 1.0 if method == "window" else math.inf
+    torch.testing.assert_close(rooms[0], t([0.0, cap, cap, 1.0, cap]))
+    floor = index.clearance(moving, (0.25,), 0.0)[2][0]
+    cap = 0.75 if method == "window" else math.inf
+    torch.testing.assert_close(floor, t([0.0, cap, cap, 0.75, cap]))

@@ -124,8 +124,12 @@ def test_underflowing_firing_strengths_stay_finite_and_ordered():
 
 def test_outside_every_triangle_is_finite():
     model = ANFIS(2, 2, 1, membership="triangular", order=0)
+    with torch.no_grad():
+        model.consequent.constants.copy_(torch.tensor([[1.0], [2.0], [4.0], [9.0]]))
     out = model(torch.tensor([[100.0, -100.0]]))
-    assert torch.isfinite(out).all()
+    # every membership is 0: every rule fires equally (at the floor), so the output is the
+    # mean of the rules' constants
+    torch.testing.assert_close(out, torch.tensor([[4.0]]))
 
 
 def test_inputs_of_very_different_scales():

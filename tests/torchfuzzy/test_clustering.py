@@ -33,7 +33,7 @@ def test_fuzzy_c_means_finds_blobs_and_memberships_sum_to_one():
 
 def test_subtractive_finds_blobs_and_stops_by_itself():
     centers = subtractive_clustering(_blobs(), radius=0.5)
-    assert len(centers) >= 3 and _match(centers[:3])
+    assert len(centers) == 3 and _match(centers)  # three blobs, three centres, no more
     assert len(subtractive_clustering(_blobs(), radius=0.5, n_centers=7)) == 7
 
 

@@ -1,4 +1,4 @@
-import math
+import functools
 
 import pytest
 import torch
@@ -6,7 +6,7 @@ import torch
 from tests.torchfuzzy.test_conformance import FIS_TEXT, MAMDANI_OUTPUTS, SUGENO_OUTPUTS
 from torchfuzzy import FIS, RuleSyntaxError
 from torchfuzzy.fis import JOINT_CONTROL_RULES, defuzzify
-from torchfuzzy.membership import MEMBERSHIPS
+from torchfuzzy.reference import MEMBERSHIP_PARAMS, membership_reference
 
 # Table 8.2: (next joint angle > π/2, tip angle > 0, tip radius > 0.8) → command
 TABLE_8_2 = {
@@ -42,7 +42,7 @@ def test_table_8_2_rule_base_from_text():
 
 def _reference(text_kind, x):
     """The FIS_TEXT rule base evaluated by hand, sample by sample (product AND, max OR)."""
-    mf = {name: kind.fn for name, kind in MEMBERSHIPS.items()}
+    mf = {name: functools.partial(membership_reference, name) for name in MEMBERSHIP_PARAMS}
     t = lambda v: torch.tensor(float(v), dtype=torch.float64)  # noqa: E731
     out = []
     for a, b, c in x.tolist():
@@ -138,8 +138,107 @@ def test_configuration_errors():
         fis(torch.zeros(3, 3, dtype=torch.long))
 
 
-def test_firing_strengths_show_an_uncovered_input():
-    fis = FIS.from_text(JOINT_CONTROL_RULES)
-    w = fis.firing_strengths(torch.tensor([[0.5, 0.5, 0.5]]))
-    assert w.shape == (1, 8) and float(w.sum()) > 0
-    assert math.isfinite(float(fis(torch.tensor([0.5, 0.5, 0.5]))))
+# A two-rule base whose terms have vertical edges on either side (closed: the edge point is
+# in the term), evaluated at P1 (both rules fire) and P0 (no rule fires).
+TWO_RULES = """# torchfuzzy FIS type={type} inputs=x,y outputs=u and={and_} or={or_} {extra}
+TERM x lo: trapezoidal(a=0, b=0, c=1, d=1.5)
+TERM x hi: trapezoidal(a=1, b=2, c=3, d=3)
+TERM y lo: triangular(a=0, b=0, c=1)
+TERM y hi: triangular(a=1.5, b=2, c=2)
+RANGE u: 0 4
+{outputs}
+IF x IS lo AND y IS lo THEN u IS small
+IF x IS hi OR y IS lo THEN u IS big
+"""
+TWO_RULE_MAMDANI = (
+    "TERM u small: triangular(a=0, b=1, c=2)\nTERM u big: triangular(a=0.5, b=2, c=4)"
+)
+TWO_RULE_SUGENO = "TERM u small: 1\nTERM u big: 2*x + 1"
+P1, P2, P0 = (1.25, 0.25), (1.0, 0.0), (3.5, 1.2)
+# at P2 both rules fire fully (x lo = 1 at its shoulder, y lo = 1 on its vertical edge), so
+# the summed output sets exceed 1 where they overlap
+# at P1: x lo = 0.5, x hi = 0.25, y lo = 0.75 (y hi = 0)
+FIRING_P1 = {
+    ("min", "max"): (0.5, 0.75),
+    ("product", "max"): (0.375, 0.75),
+    ("min", "probor"): (0.5, 1 - 0.75 * 0.25),
+    ("product", "probor"): (0.375, 1 - 0.75 * 0.25),
+}
+
+
+def _two_rules(kind, and_="min", or_="max", extra=""):
+    outputs = TWO_RULE_SUGENO if kind == "sugeno" else TWO_RULE_MAMDANI
+    text = TWO_RULES.format(type=kind, and_=and_, or_=or_, extra=extra, outputs=outputs)
+    return FIS.from_text(text, dtype=torch.float64)
+
+
+@pytest.mark.parametrize("and_, or_", list(FIRING_P1))
+def test_two_rule_firing_strengths_by_hand(and_, or_):
+    fis = _two_rules("mamdani", and_, or_)
+    w = fis.firing_strengths(torch.tensor([P1, P0], dtype=torch.float64))
+    torch.testing.assert_close(
+        w, torch.tensor([FIRING_P1[and_, or_], (0.0, 0.0)], dtype=torch.float64)
+    )
+    # the vertical right edge of `x hi` at x = 3 is closed, and 0 just beyond
+    edge = fis.memberships(torch.tensor([[3.0, 0.0], [3.0001, 0.0]], dtype=torch.float64))
+    assert edge[:, 1].tolist() == [1.0, 0.0]
+
+
+@pytest.mark.parametrize("and_, or_", list(FIRING_P1))
+def test_sugeno_wtaver_and_wtsum_by_hand(and_, or_):
+    w1, w2 = FIRING_P1[and_, or_]
+    f1, f2 = 1.0, 2 * P1[0] + 1  # u small = 1, u big = 2x + 1
+    x = torch.tensor([P1, P0], dtype=torch.float64)
+    wtaver = _two_rules("sugeno", and_, or_, "defuzzification=wtaver")(x)[:, 0]
+    wtsum = _two_rules("sugeno", and_, or_, "defuzzification=wtsum")(x)[:, 0]
+    # no rule fires at P0: the documented fallback is 0 for both
+    expected = [(w1 * f1 + w2 * f2) / (w1 + w2), 0.0]
+    torch.testing.assert_close(wtaver, torch.tensor(expected, dtype=torch.float64))
+    expected = [w1 * f1 + w2 * f2, 0.0]
+    torch.testing.assert_close(wtsum, torch.tensor(expected, dtype=torch.float64))
+
+
+def _mamdani_by_hand(w, implication, aggregation, points=1001):
+    """Centroid of the aggregated output on the RANGE grid, one point at a time."""
+    total = moment = 0.0
+    for k in range(points):
+        u = 4 * k / (points - 1)
+        small = max(0.0, min(u, 2 - u))  # triangular(0, 1, 2)
+        big = max(0.0, min((u - 0.5) / 1.5, (4 - u) / 2))  # triangular(0.5, 2, 4)
+        cut = [min(w[0], small), min(w[1], big)]
+        if implication == "product":
+            cut = [w[0] * small, w[1] * big]
+        if aggregation == "max":
+            mu = max(cut)
+        elif aggregation == "sum":
+            mu = min(1.0, cut[0] + cut[1])
+        else:  # probor
+            mu = 1 - (1 - cut[0]) * (1 - cut[1])
+        total, moment = total + mu, moment + mu * u
+    return moment / total
+
+
+@pytest.mark.parametrize("implication", ["min", "product"])
+@pytest.mark.parametrize("aggregation", ["max", "sum", "probor"])
+@pytest.mark.parametrize("and_, or_", [("min", "max"), ("product", "probor")])
+def test_mamdani_implication_and_aggregation_by_hand(implication, aggregation, and_, or_):
+    extra = f"implication={implication} aggregation={aggregation}"
+    fis = _two_rules("mamdani", and_, or_, extra)
+    out = fis(torch.tensor([P1, P2, P0], dtype=torch.float64))[:, 0]
+    expected = _mamdani_by_hand(FIRING_P1[and_, or_], implication, aggregation)
+    assert float(out[0]) == pytest.approx(expected, abs=1e-12)
+    assert float(out[1]) == pytest.approx(_mamdani_by_hand((1.0, 1.0), implication, aggregation))
+    assert float(out[2]) == 2.0  # no rule fires: the middle of the RANGE
+
+
+def test_the_choices_change_the_output():
+    # the hand computations above must be able to tell the options apart at P1
+    values = {
+        (i, a): _mamdani_by_hand(FIRING_P1["min", "max"], i, a)
+        for i in ("min", "product")
+        for a in ("max", "sum", "probor")
+    }
+    assert len({round(v, 6) for v in values.values()}) == 6
+    # at P2 the summed sets pass 1, so the cap of `sum` matters
+    capped = _mamdani_by_hand((1.0, 1.0), "min", "sum")
+    assert abs(capped - _mamdani_by_hand((1.0, 1.0), "min", "probor")) > 1e-3

@@ -52,7 +52,9 @@ def test_seeded_runs_are_deterministic_and_history_is_recorded():
     c = ga.run(f, 3, torch.Generator().manual_seed(8))
     assert torch.equal(a.best, b.best) and not torch.equal(a.best, c.best)
     best = a.history["best"]
-    assert best.shape[1] == 3 and best.shape[0] == int(a.generations.max()) or best.shape[0] > 0
+    # one row per generation round of any trial: at least the longest run, at most all
+    assert best.shape[1] == 3
+    assert int(a.generations.max()) <= best.shape[0] <= int(a.generations.sum())
     for p in range(3):
         column = best[:, p][~torch.isnan(best[:, p])]
         assert column.numel() == int(a.generations[p])
@@ -95,3 +97,50 @@ def test_bad_configuration():
         ga.run(lambda x: x.sum(-1)[:, :5], 3)
     with pytest.raises(ValueError, match="seeds must have shape"):
         ga.run(lambda x: x.sum(-1), 3, seeds=torch.zeros(3, 5))
+
+
+def test_callback_sees_every_generation_of_every_trial():
+    calls = []
+
+    def record(trial, generation, best, mean):
+        calls.append((trial, generation, best.clone(), mean.clone()))
+
+    ga = GeneticAlgorithm(2, -1, 1, trials=2, max_generations=12, stagnation=1000)
+    result = ga.run(
+        lambda x: -x.square().sum(-1), 3, torch.Generator().manual_seed(0), None, record
+    )
+    assert [(t, g) for t, g, _, _ in calls] == [(t, g) for t in range(2) for g in range(12)]
+    assert all(b.shape == (3,) and m.shape == (3,) for _, _, b, m in calls)
+    assert all(bool((b >= m).all()) for _, _, b, m in calls)  # the best beats the mean
+    torch.testing.assert_close(calls[-1][2], result.history["best"][-1])
+
+
+def test_per_gene_bounds_hold_for_every_chromosome():
+    low, high = torch.tensor([-1.0, 0.0, 10.0]), torch.tensor([1.0, 0.5, 20.0])
+    seen = []
+
+    def fitness(x, index):  # with indices it sees only real chromosomes
+        seen.append(x.clone())
+        return x.sum(-1)  # pushes every gene to its upper bound
+
+    ga = GeneticAlgorithm(3, low, high, trials=1, max_generations=60)
+    result = ga.run(fitness, 4, torch.Generator().manual_seed(1))
+    everything = torch.cat([x.reshape(-1, 3) for x in seen])
+    assert bool((everything >= low).all() and (everything <= high).all())
+    torch.testing.assert_close(result.best, high.expand(4, 3), atol=0.05, rtol=0)
+
+
+def test_tolerance_decides_what_counts_as_progress():
+    # improvements of a steadily improving fitness are small relative to its size: with a
+    # large tolerance none counts, and the run stops after `stagnation` generations
+    def slow(x):
+        return 1000 - x.square().sum(-1)
+
+    strict = GeneticAlgorithm(2, -1, 1, trials=1, stagnation=5, tolerance=0.5)
+    lenient = GeneticAlgorithm(2, -1, 1, trials=1, stagnation=5, tolerance=0.0)
+    a = strict.run(slow, 4, torch.Generator().manual_seed(2))
+    b = lenient.run(slow, 4, torch.Generator().manual_seed(2))
+    assert a.generations.tolist() == [5, 5, 5, 5]
+    assert bool((b.generations > 5).all())
+    with pytest.raises(ValueError, match="tolerance must be >= 0"):
+        GeneticAlgorithm(2, tolerance=-0.1)

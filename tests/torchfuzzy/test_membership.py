@@ -4,6 +4,7 @@ import pytest
 import torch
 
 from torchfuzzy import membership as mf
+from torchfuzzy.reference import MEMBERSHIP_PARAMS, membership_reference
 
 
 def test_values_at_known_points():
@@ -29,6 +30,83 @@ def test_values_at_known_points():
     torch.testing.assert_close(
         mf.sigmoid(x, torch.tensor(1.0), torch.tensor(0.5)), 1 / (1 + torch.exp(0.5 - x))
     )
+
+
+# (a, b, c, d), then x → value, computed by hand at and around every breakpoint
+TRAPEZOIDS = {
+    # asymmetric, no vertical side
+    (0.0, 1.0, 1.5, 3.5): {
+        -0.1: 0,
+        0: 0,
+        0.25: 0.25,
+        1: 1,
+        1.2: 1,
+        1.5: 1,
+        2.0: 0.75,
+        3.5: 0,
+        3.6: 0,
+    },
+    # vertical right side (the case): closed at the shoulder, 0 beyond
+    (0.0, 0.5, 1.0, 1.0): {-0.1: 0, 0: 0, 0.25: 0.5, 0.5: 1, 0.75: 1, 1.0: 1, 1.0001: 0, 1.5: 0},
+    # vertical left side
+    (2.0, 2.0, 3.0, 5.0): {1.9999: 0, 2.0: 1, 2.5: 1, 3.0: 1, 4.5: 0.25, 5.0: 0, 6.0: 0},
+    # both sides vertical: a crisp interval, closed at both ends
+    (-1.0, -1.0, 1.0, 1.0): {-1.0001: 0, -1.0: 1, 0.0: 1, 1.0: 1, 1.0001: 0},
+}
+TRIANGLES = {
+    (0.0, 1.0, 4.0): {-1: 0, 0: 0, 0.5: 0.5, 1: 1, 2.5: 0.5, 4: 0, 4.5: 0},
+    (0.0, 2.0, 2.0): {0: 0, 1: 0.5, 1.5: 0.75, 2: 1, 2.0001: 0, 3: 0},  # vertical right
+    (1.0, 1.0, 3.0): {0.9999: 0, 1: 1, 2: 0.5, 3: 0, 3.5: 0},  # vertical left
+    (2.0, 2.0, 2.0): {1.9999: 0, 2.0: 1, 2.0001: 0},  # a spike
+}
+
+
+@pytest.mark.parametrize("params", list(TRAPEZOIDS))
+def test_trapezoids_by_hand(params):
+    points = TRAPEZOIDS[params]
+    x = torch.tensor(list(points), dtype=torch.float64)
+    expected = torch.tensor(list(points.values()), dtype=torch.float64)
+    args = [torch.tensor(v, dtype=torch.float64) for v in params]
+    torch.testing.assert_close(mf.trapezoidal(x, *args), expected, atol=1e-12, rtol=0)
+    torch.testing.assert_close(
+        membership_reference("trapezoidal", x, *args), expected, atol=1e-12, rtol=0
+    )
+
+
+@pytest.mark.parametrize("params", list(TRIANGLES))
+def test_triangles_by_hand(params):
+    points = TRIANGLES[params]
+    x = torch.tensor(list(points), dtype=torch.float64)
+    expected = torch.tensor(list(points.values()), dtype=torch.float64)
+    args = [torch.tensor(v, dtype=torch.float64) for v in params]
+    torch.testing.assert_close(mf.triangular(x, *args), expected, atol=1e-12, rtol=0)
+    torch.testing.assert_close(
+        membership_reference("triangular", x, *args), expected, atol=1e-12, rtol=0
+    )
+
+
+@pytest.mark.parametrize("kind", ["gaussian", "bell", "sigmoid", "triangular", "trapezoidal"])
+def test_memberships_equal_the_plain_formulas(kind):
+    g = torch.Generator().manual_seed(0)
+    x = torch.rand(400, generator=g, dtype=torch.float64) * 8 - 4
+    count = len(MEMBERSHIP_PARAMS[kind])
+    raw = torch.rand(count, generator=g, dtype=torch.float64) * 4 - 2
+    if kind in ("triangular", "trapezoidal"):
+        raw = raw.sort().values
+    else:
+        raw = raw.abs() + 0.3  # positive widths and slopes
+    torch.testing.assert_close(
+        mf.MEMBERSHIPS[kind](x, *raw), membership_reference(kind, x, *raw), atol=1e-12, rtol=0
+    )
+
+
+def test_gradient_is_exactly_zero_on_flat_parts():
+    x = torch.tensor([-1.0, 0.25, 1.0, 1.2, 4.0], dtype=torch.float64, requires_grad=True)
+    args = [torch.tensor(v, dtype=torch.float64) for v in (0.0, 0.5, 1.5, 3.0)]
+    mf.trapezoidal(x, *args).sum().backward()
+    # outside the support and on the plateau (0.5 … 1.5) the slope is 0, exactly
+    assert x.grad[[0, 2, 3, 4]].tolist() == [0.0, 0.0, 0.0, 0.0]
+    assert float(x.grad[1]) == pytest.approx(2.0)  # on the rising side: 1 / (b - a)
 
 
 def test_degenerate_shoulders_are_vertical_edges_without_nan():

@@ -48,8 +48,13 @@ def test_ffn_sigmas_stay_positive_and_setter_inverts():
 
 def test_ffn_far_input_gives_no_nan():
     ffn = GaussianFFN(2, 4, 1)
+    with torch.no_grad():
+        ffn.centers.copy_(torch.tensor([[0.0, 0.0], [1.0, 1.0], [5.0, 5.0], [2.0, 3.0]]))
+        ffn.sigmas = torch.ones(4, 2)
+        ffn.consequents.copy_(torch.tensor([[1.0], [2.0], [3.0], [4.0]]))
     out = ffn(torch.full((1, 2), 1e4))
-    assert torch.isfinite(out).all()
+    # every Gaussian underflows, yet the output is the nearest rule's consequent, not 0/0
+    torch.testing.assert_close(out, torch.tensor([[3.0]]))
 
 
 @pytest.mark.parametrize("method", ["kmeans", "fcm", "subtractive", "samples"])
