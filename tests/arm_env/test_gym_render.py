@@ -1,8 +1,8 @@
 import numpy as np
 import torch
 
-from arm_env import reference as ref
 from arm_env import ArmSim
+from arm_env import reference as ref
 from arm_env.gym import ArmVectorEnv
 from arm_env.render import COLORS, log_image, render, save_png
 
