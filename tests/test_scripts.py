@@ -121,6 +121,9 @@ def test_explore_quick_run_writes_summary_dataset_and_pictures(tmp_path):
         assert key in summary
     assert summary["starts"] == 24 and summary["reached_fraction"] >= 0.75
     assert summary["solutions_per_second"] > 0 and summary["solution_consistency_std"] >= 0
+    # the fractured control steps end exactly where the solutions end
+    assert summary["fractured_reached_fraction"] == summary["reached_fraction"]
+    assert summary["fractured_end_max_abs_difference"] == 0.0
     assert (tmp_path / "run" / "exploration.pt").exists()
     assert (tmp_path / "run" / "solutions.png").read_bytes()[:4] == b"\x89PNG"
     events = EventAccumulator(str(tmp_path / "run")).Reload()

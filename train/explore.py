@@ -25,7 +25,7 @@ from tqdm import tqdm
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import finish_run, parse, start_run  # noqa: E402
 
-from arm_env import ArmSim  # noqa: E402
+from arm_env import ArmSim, wrap_angle  # noqa: E402
 from arm_env.explore import (  # noqa: E402
     consistency,
     default_ga,
@@ -146,6 +146,11 @@ def main() -> None:
         args.seed,
         "local" if args.local else "global",
     )
+    # the fractured control steps are what a controller learns from: they must end where the
+    # solutions end (the simulator executes a solution as exactly these steps)
+    saved = torch.load(dataset, weights_only=True)["fractured"]
+    last = torch.cumsum(saved["lengths"], 0) - 1
+    end_gap = wrap_angle(saved["next_state"][last] - solutions.states[:, -1].cpu()).abs()
     summary = {
         "map": sim.map.name,
         "kind": "local" if args.local else "global",
@@ -159,9 +164,13 @@ def main() -> None:
         "solution_consistency_std": spread,
         "consistency_starts": args.consistency_starts,
         "consistency_repeats": args.consistency_repeats,
+        "fractured_end_max_abs_difference": float(end_gap.max()) if end_gap.numel() else 0.0,
+        "fractured_blocked_step_fraction": float(saved["blocked"].float().mean()),
         "dataset": str(dataset),
         "picture": str(picture),
     }
+    if not args.local:  # reaching the map's goal (local runs aim at targets instead)
+        summary["fractured_reached_fraction"] = float(saved["reached"][last].float().mean())
     finish_run(writer, logdir, summary, args.summary_json or None)
 
 

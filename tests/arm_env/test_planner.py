@@ -17,7 +17,8 @@ def _reference_steps(sim, resolution):
     n = sim.n_joints
     states = list(itertools.product(range(m), repeat=n))
     angle = lambda s: wrap_angle(torch.tensor(s, dtype=sim.dtype) * resolution)  # noqa: E731
-    free = {s: not bool(sim.collides(angle(s))) for s in states}
+    # free: clear by more than rounding, as the simulator's continuous collision needs
+    free = {s: bool(sim.clearance(angle(s)) > 0) for s in states}
     goal = [s for s in states if free[s] and bool(sim.reached(angle(s)))]
     moves = [v for v in itertools.product((-1, 0, 1), repeat=n) if any(v)]
     steps = dict.fromkeys(goal, 0)
@@ -28,7 +29,7 @@ def _reference_steps(sim, resolution):
             t = tuple((a + b) % m for a, b in zip(s, v))
             if t in steps or not free[t]:
                 continue
-            # the move from t back to s, with the simulator's own sub-stepped rule
+            # the move from t to s, with the simulator's own continuous collision
             if bool(sim.blocked(angle(t), -torch.tensor(v, dtype=sim.dtype) * resolution)):
                 continue
             steps[t] = steps[s] + 1

@@ -87,7 +87,11 @@ def test_biased_activation_falls_to_zero_far_away_and_never_nans():
     plain = NNC(3, 2, radius=0.3, sigma=0.2).fit(x.float(), y.float())
     biased = NNC(3, 2, radius=0.3, sigma=0.2, bias=0.01).fit(x.float(), y.float())
     far = torch.full((2, 3), 50.0)
-    assert torch.isfinite(plain(far)).all() and (plain(far) > 0.5).all()  # nearest node's value
+    # far from every node, the plain output is the value of the nearest node (the softmax
+    # over node activations puts all weight on it)
+    nearest = plain.values[plain.nearest(far)]
+    torch.testing.assert_close(plain(far), nearest)
+    assert bool((nearest > 1).all())
     torch.testing.assert_close(biased(far), torch.zeros(2, 2))
     far.requires_grad_(True)
     biased(far).sum().backward()
@@ -115,7 +119,10 @@ def test_large_inference_is_chunked_and_equal():
     nnc = NNC(3, 2, radius=0.2, sigma=0.3).fit(x, y)
     probe = torch.rand(40000, 3) * 2 - 1
     full = nnc(probe)
-    torch.testing.assert_close(full[:500], nnc(probe[:500]))
+    rows = (1 << 24) // nnc.n_nodes  # the chunk forward_flat uses
+    assert probe.shape[0] > rows  # several chunks, the last one partial
+    pieces = torch.cat([nnc(part) for part in probe.split(1000)])  # one small call each
+    torch.testing.assert_close(full, pieces)  # the whole output, the last chunk included
 
 
 def test_errors():
@@ -174,3 +181,25 @@ def test_per_sample_baseline_agrees_with_reference():
         slow = nnc_fit_reference(x, y, 0.3, mode)
         for a, b in zip(fast, slow):
             torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-12)
+
+
+def test_nearest_picks_the_most_activated_node():
+    nnc = NNC(1, 1, radius=0.5, sigma=1.0).fit(
+        torch.tensor([[0.0], [1.0], [3.0]]), torch.tensor([[1.0], [2.0], [3.0]])
+    )
+    x = torch.tensor([[-5.0], [0.4], [0.6], [1.9], [2.1], [9.0]])
+    assert nnc.nearest(x).tolist() == [0, 0, 1, 1, 2, 2]
+    assert nnc.nearest(torch.zeros(2, 4, 1)).shape == (2, 4)
+
+
+def test_state_dict_loads_into_an_unfitted_nnc_and_reproduces_outputs():
+    x, y = _data(400, seed=9)
+    kw = dict(radius=0.3, sigma=0.25, mode="max", bias=0.05, dtype=torch.float64)
+    fitted = NNC(3, 2, **kw).fit(x, y)
+    empty = NNC(3, 2, **kw)
+    with pytest.raises(NotFittedError):
+        empty(x[:3])
+    empty.load_state_dict(fitted.state_dict())
+    assert empty.n_nodes == fitted.n_nodes
+    probe = torch.rand(50, 3, dtype=x.dtype) * 2 - 1
+    torch.testing.assert_close(empty(probe), fitted(probe), rtol=0, atol=0)
