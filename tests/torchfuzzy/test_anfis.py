@@ -14,7 +14,7 @@ from torchfuzzy.anfis import (
     TSKConsequent,
     rmse,
 )
-from torchfuzzy.datasets import load_jang_file, published_model_rules_text
+from torchfuzzy.datasets import load_jang_file, mackey_glass_series, published_model_rules_text
 from torchfuzzy.reference import anfis_hybrid_epoch_reference, anfis_reference
 
 DATA = Path(__file__).resolve().parents[2] / "data" / "jang"
@@ -267,3 +267,21 @@ def test_bad_configuration_and_input():
     text = model.rules_text().replace("bell(a=", "gaussian(a=", 1)
     with pytest.raises(ValueError, match="must be bell"):
         from_rules_text(text)
+
+
+def test_our_mackey_glass_series_follows_jangs_file():
+    # Jang's training file holds x(t-18), x(t-12), x(t-6), x(t) → x(t+6) for t = 118 … 617.
+    # The series is chaotic: any other integrator or step drifts from his slowly, so the
+    # stated tolerance is "the same attractor in the same phase over this window" —
+    # measured: largest difference 0.053, mean 0.013, correlation 0.997 (values 0.4 … 1.3)
+    series = mackey_glass_series()
+    x, y = load_jang_file(DATA / "mackey_glass.trn")
+    t = torch.arange(118, 618)
+    ours = torch.stack([series[t - 18], series[t - 12], series[t - 6], series[t], series[t + 6]], 1)
+    jang = torch.cat([x, y], 1).double()
+    gap = (ours - jang).abs()
+    assert float(gap.max()) < 0.06 and float(gap.mean()) < 0.015
+    assert float(torch.corrcoef(torch.stack([ours[:, 4], jang[:, 4]]))[0, 1]) > 0.995
+    # a slightly different delay is another trajectory altogether
+    other = mackey_glass_series(tau=16.0)
+    assert float((other[t] - jang[:, 3]).abs().mean()) > 0.1

@@ -242,3 +242,20 @@ def test_the_choices_change_the_output():
     # at P2 the summed sets pass 1, so the cap of `sum` matters
     capped = _mamdani_by_hand((1.0, 1.0), "min", "sum")
     assert abs(capped - _mamdani_by_hand((1.0, 1.0), "min", "probor")) > 1e-3
+
+
+def test_state_dict_round_trip_reproduces_outputs():
+    # a FIS of the same rule structure but other term parameters takes the saved state
+    saved = _two_rules("mamdani", "product", "probor")
+    other = FIS.from_text(
+        TWO_RULES.format(
+            type="mamdani", and_="product", or_="probor", extra="", outputs=TWO_RULE_MAMDANI
+        )
+        .replace("c=1, d=1.5", "c=0.5, d=2.5")
+        .replace("a=1.5, b=2, c=2", "a=1, b=1.5, c=3"),
+        dtype=torch.float64,
+    )
+    x = torch.tensor([P1, P2, P0, (2.2, 1.7)], dtype=torch.float64)
+    assert not torch.allclose(other(x), saved(x))
+    other.load_state_dict(saved.state_dict())
+    torch.testing.assert_close(other(x), saved(x), rtol=0, atol=0)
