@@ -129,13 +129,12 @@ class ObstacleIndex:
             hits = hits | _meets(x0, y0, x1, y1, cx, cy, ex, ey)
         return hits
 
-    def clearance(self, sg: Segments, floors: tuple[float, ...], margin: float):
+    def clearance(self, sg: Segments, floor: float, margin: float):
         """For moving segments (see :class:`Segments`, every field of one shape): ``hits``
         (the exact test of :meth:`segment_tests`), each segment's distance to the
-        obstacles (0 where it touches one) and, for each floor, its room: a ``τ`` such that
-        no point of it comes within ``floor + margin`` of an obstacle — or, where it is
-        already that close, closer than it is — while the motion parameter grows by up to
-        ``τ``.
+        obstacles (0 where it touches one) and its room: a ``τ`` such that no point of it
+        comes within ``floor + margin`` of an obstacle — or, where it is already that close,
+        closer than it is — while the motion parameter grows by up to ``τ``.
 
         The room is the larger of two bounds, both proven per obstacle box:
 
@@ -156,30 +155,21 @@ class ObstacleIndex:
             (cx, cy, ex, ey), present = self._window_boxes(sg)
             cells = Segments(*(v[..., None] for v in sg))
             meets = _meets(cells.xa, cells.ya, cells.xe, cells.ye, cx, cy, ex, ey) & present
-            distance, rooms = _box_room(cells, cx, cy, ex, ey, floors, margin)
+            distance, room = _box_room(cells, cx, cy, ex, ey, floor, margin)
             distance = torch.where(present, torch.where(meets, 0.0, distance), 1.0)
             distance = distance.amin(-1).clamp_max(1.0)
-            rooms = [
-                torch.minimum(
-                    torch.where(present, torch.where(meets, 0.0, room), math.inf).amin(-1),
-                    _first_order_room(torch.full_like(sg.speed, 1.0 - margin - f), sg.speed),
-                )
-                for room, f in zip(rooms, floors)
-            ]
-            return hits, distance, rooms
+            room = torch.where(present, torch.where(meets, 0.0, room), math.inf).amin(-1)
+            far = _first_order_room(torch.full_like(sg.speed, 1.0 - margin - floor), sg.speed)
+            return hits, distance, torch.minimum(room, far)
         hits = torch.zeros_like(sg.xa, dtype=torch.bool)
-        distance = torch.full_like(sg.xa, math.inf)
-        rooms = [distance] * len(floors)
+        distance = room = torch.full_like(sg.xa, math.inf)
         for cx, cy, ex, ey in self.boxes:  # centres and half sizes, Python floats
             meets = _meets(sg.xa, sg.ya, sg.xe, sg.ye, cx, cy, ex, ey)
-            gap, box_rooms = _box_room(sg, cx, cy, ex, ey, floors, margin)
+            gap, box_room = _box_room(sg, cx, cy, ex, ey, floor, margin)
             hits = hits | meets
             distance = torch.minimum(distance, torch.where(meets, 0.0, gap))
-            rooms = [
-                torch.minimum(room, torch.where(meets, 0.0, box_room))
-                for room, box_room in zip(rooms, box_rooms)
-            ]
-        return hits, distance, rooms
+            room = torch.minimum(room, torch.where(meets, 0.0, box_room))
+        return hits, distance, room
 
     def _window_boxes(self, sg):
         """The cells of each segment's window grown by one cell on every side, as boxes
@@ -242,9 +232,9 @@ def _meets(x0, y0, x1, y1, cx, cy, ex, ey) -> Tensor:
     return (apart_x <= 0) & (apart_y <= 0) & ((dx * uy - dy * ux).abs() <= ax * ey + ay * ex)
 
 
-def _box_room(sg: Segments, cx, cy, ex, ey, floors: tuple[float, ...], margin: float):
-    """Distance from moving segments to a box they do not meet and the room for each floor
-    (see :meth:`ObstacleIndex.clearance`); meaningless where they meet."""
+def _box_room(sg: Segments, cx, cy, ex, ey, floor: float, margin: float):
+    """Distance from moving segments to a box they do not meet and the room (see
+    :meth:`ObstacleIndex.clearance`); meaningless where they meet."""
     dx, dy = sg.xe - sg.xa, sg.ye - sg.ya
     gap2, gx, gy = _closest(sg.xa, sg.ya, sg.xe, sg.ye, dx, dy, cx, cy, ex, ey)
     gap = gap2.sqrt()
@@ -253,16 +243,11 @@ def _box_room(sg: Segments, cx, cy, ex, ey, floors: tuple[float, ...], margin: f
     safe = gap > 0
     scale = torch.where(safe, gap, 1.0)
     gx, gy = torch.where(safe, gx / scale, 1.0), torch.where(safe, gy / scale, 0.0)
-    support = gx * cx + gy * cy + ex * gx.abs() + ey * gy.abs() + margin
-    side_a, side_e = gx * sg.xa + gy * sg.ya - support, gx * sg.xe + gy * sg.ye - support
-    rate_a, rate_e = gx * sg.vxa + gy * sg.vya, gx * sg.vxe + gy * sg.vye
-    rooms = []
-    for floor in floors:
-        line_a = _parabola_room(side_a - floor, rate_a, sg.acc_a)
-        line_e = _parabola_room(side_e - floor, rate_e, sg.acc_e)
-        first = _first_order_room(gap - margin - floor, sg.speed)
-        rooms.append(torch.maximum(first, torch.minimum(line_a, line_e)))
-    return gap, rooms
+    support = gx * cx + gy * cy + ex * gx.abs() + ey * gy.abs() + margin + floor
+    line_a = _parabola_room(gx * sg.xa + gy * sg.ya - support, gx * sg.vxa + gy * sg.vya, sg.acc_a)
+    line_e = _parabola_room(gx * sg.xe + gy * sg.ye - support, gx * sg.vxe + gy * sg.vye, sg.acc_e)
+    first = _first_order_room(gap - margin - floor, sg.speed)
+    return gap, torch.maximum(first, torch.minimum(line_a, line_e))
 
 
 def _closest(xa, ya, xe, ye, dx, dy, cx, cy, ex, ey):

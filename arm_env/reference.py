@@ -13,6 +13,8 @@ from collections import deque
 
 import numpy as np
 
+from arm_env.sim import ArmSim
+
 
 def forward_kinematics(q: np.ndarray, lengths: np.ndarray) -> np.ndarray:
     """``(n,)`` → ``(n + 1, 2)`` points, base first."""
@@ -112,17 +114,13 @@ def _segment_pair(p, q, r, s):
 def parabola_room(gap, rate, acceleration) -> float:
     """The largest ``τ`` with ``gap + rate τ − acceleration τ² / 2 ≥ min(gap, 0)``."""
     gap = max(gap, 0.0)
-    if rate >= 0:
-        if acceleration == 0:
-            return math.inf
-        return (rate + math.sqrt(rate * rate + 2 * acceleration * gap)) / acceleration
     if acceleration == 0:
-        return gap / -rate
+        return math.inf if rate >= 0 else gap / -rate
     # the positive root of acceleration τ² / 2 − rate τ − gap = 0
     return (rate + math.sqrt(rate * rate + 2 * acceleration * gap)) / acceleration
 
 
-EDGE_CLEAR = 0.1  # as arm_env.ArmSim.EDGE_CLEAR
+EDGE_CLEAR = ArmSim.EDGE_CLEAR  # joints this far from the edge always leave it out
 
 
 def measure(q, dq, lengths, occupancy, boxes, floor, margin, cap=None):
@@ -148,7 +146,8 @@ def measure(q, dq, lengths, occupancy, boxes, floor, margin, cap=None):
     reach = np.concatenate([[0.0], np.cumsum(lengths)])
     for j, (p, v, a) in enumerate(zip(joints, velocities, accs)):
         if reach[j] <= min(h, w) / 2 - EDGE_CLEAR:  # never within EDGE_CLEAR of the edge
-            edge_gap[j], edge_room = math.inf, edge_room + [math.inf]
+            edge_gap[j] = math.inf
+            edge_room.append(math.inf)
             continue
         lines = [(w / 2 - p[0], -v[0]), (w / 2 + p[0], v[0]), (h / 2 - p[1], -v[1])]
         lines.append((h / 2 + p[1], v[1]))

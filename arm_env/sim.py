@@ -282,8 +282,7 @@ class ArmSim:
         :meth:`advance`).  A non-finite ``q`` or ``dq`` leaves the arm where it is,
         ``blocked``: a controller's NaN never spreads into the batch."""
         q, dq = self._check_action(q, dq)
-        count = torch.ones(q.shape[:-1], device=self.device, dtype=self.dtype)
-        end, blocked = self._advance(q, dq, count)
+        end, blocked = self._advance(q, dq)
         effort = (end - q).abs().sum(-1)
         effort = torch.where(torch.isfinite(effort), effort, 0.0)
         new_q = wrap_angle(end)
@@ -298,9 +297,7 @@ class ArmSim:
     def blocked(self, q: Tensor, dq: Tensor) -> Tensor:
         """``(...)``: would the step from ``q`` by ``dq`` stop short (the collision rule of
         :meth:`step` alone, for planners)?"""
-        q, dq = self._check_action(q, dq)
-        count = torch.ones(q.shape[:-1], device=self.device, dtype=self.dtype)
-        return self._advance(q, dq, count)[1]
+        return self._advance(*self._check_action(q, dq))[1]
 
     def control_steps(self, dq: Tensor) -> tuple[Tensor, Tensor]:
         """How a motion ``dq`` of any size is executed: ``k = ⌈max_j |dq_j| / max_step⌉``
@@ -324,13 +321,7 @@ class ArmSim:
             the new ``q`` (wrapped) and whether any of the steps was ``blocked``, with
             ``q``'s leading shape.
         """
-        q, dq = self.check_state(q), self.check_state(dq, "dq")
-        try:
-            q, dq = torch.broadcast_tensors(q, dq)
-        except RuntimeError:
-            raise ValueError(
-                f"dq of shape {tuple(dq.shape)} does not broadcast with q of shape {tuple(q.shape)}"
-            ) from None
+        q, dq = self._motion(q, dq)
         count, piece = self.control_steps(dq)
         if q.numel() and float(count.max()) > self.MAX_CONTROL_STEPS:
             raise ValueError(
@@ -343,9 +334,9 @@ class ArmSim:
     #: the longest motion :meth:`move` accepts, in control steps
     MAX_CONTROL_STEPS = 1 << 20
 
-    def _check_action(self, q: Tensor, dq: Tensor) -> tuple[Tensor, Tensor]:
-        q = self.check_state(q)
-        dq = self.check_state(dq, "dq")
+    def _motion(self, q: Tensor, dq: Tensor) -> tuple[Tensor, Tensor]:
+        """Checked states and motions, broadcast against each other."""
+        q, dq = self.check_state(q), self.check_state(dq, "dq")
         if dq.shape != q.shape:
             try:
                 q, dq = torch.broadcast_tensors(q, dq)
@@ -354,6 +345,10 @@ class ArmSim:
                     f"dq of shape {tuple(dq.shape)} does not broadcast with q of shape "
                     f"{tuple(q.shape)}"
                 ) from None
+        return q, dq
+
+    def _check_action(self, q: Tensor, dq: Tensor) -> tuple[Tensor, Tensor]:
+        q, dq = self._motion(q, dq)
         # clipped, but a non-finite command stays non-finite: the arm will not move
         return q, torch.where(torch.isfinite(dq), dq.clamp(-self.max_step, self.max_step), dq)
 
@@ -383,10 +378,7 @@ class ArmSim:
         :attr:`ROUND` measurements with one host synchronisation per round; arms that are
         done leave the batch.
         """
-        q, dq = self.check_state(q), self.check_state(dq, "dq")
-        q, dq = torch.broadcast_tensors(q, dq)
-        count = torch.ones(q.shape[:-1], device=self.device, dtype=self.dtype)
-        return self._advance(q, dq, count)
+        return self._advance(*self._motion(q, dq))
 
     #: measurements per round of :meth:`advance` between host synchronisations
     ROUND = 2
@@ -394,11 +386,14 @@ class ArmSim:
     #: :meth:`_advance_iteration`)
     MAX_ROUNDS = 1 << 22
 
-    def _advance(self, q: Tensor, dq: Tensor, count: Tensor) -> tuple[Tensor, Tensor]:
-        """``count`` consecutive motions by ``dq`` from ``q`` (each as :meth:`advance`, the
-        next from where the last stopped, wrapped) → end configuration (not wrapped) and
-        whether any stopped short.  ``q``, ``dq`` ``(..., n)``, ``count`` ``(...)``."""
+    def _advance(self, q: Tensor, dq: Tensor, count: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """``count`` (default 1) consecutive motions by ``dq`` from ``q`` (each as
+        :meth:`advance`, the next from where the last stopped, wrapped) → end configuration
+        (not wrapped) and whether any stopped short.  ``q``, ``dq`` ``(..., n)``, ``count``
+        ``(...)``."""
         shape, n = q.shape, self.n_joints
+        if count is None:
+            count = torch.ones(shape[:-1], device=self.device, dtype=self.dtype)
         state = self._advance_start(q.reshape(-1, n), dq.reshape(-1, n), count.reshape(-1))
         final = state.clone()
         idx = torch.arange(state.shape[1], device=self.device)  # arms in state's columns
@@ -490,13 +485,14 @@ class ArmSim:
         clearance to the obstacles and the map edge less a rounding margin, and the room
         (see :meth:`advance`).  Elementwise, one segment at a time."""
         h, w, margin = self.height, self.width, self.margin
-        floors = (self.params.contact_tolerance / 2,)
+        floor = self.params.contact_tolerance / 2
+        reserve = margin + floor
         zero = torch.zeros_like(q[0])
         inf = torch.full_like(zero, math.inf)
         omega = phi = x0 = y0 = vx0 = vy0 = acc0 = speed = zero
-        edge0, edge_rooms0 = inf, (inf,)  # the base, at the centre, never nears the edge
+        edge0, edge_room0 = inf, inf  # the base, at the centre, never nears the edge
         hits = torch.zeros_like(zero, dtype=torch.bool)
-        nearest, rooms = inf, (inf,)
+        nearest = room = inf
         for j, length in enumerate(self.params.lengths):
             omega, phi = omega + dq[j], phi + q[j]  # segment j's turn rate and angle
             cos, sin = phi.cos(), phi.sin()
@@ -508,42 +504,29 @@ class ArmSim:
                 # the map's inside is convex: a segment leaves it only at an end
                 edge1 = torch.minimum(w / 2 - x1.abs(), h / 2 - y1.abs())
                 hits = hits | (edge1 <= 0)
-                edge_rooms1 = tuple(
+                edge_room1 = torch.minimum(
                     torch.minimum(
-                        torch.minimum(
-                            _parabola_room(w / 2 - margin - f - x1, -vx1, acc1),
-                            _parabola_room(w / 2 - margin - f + x1, vx1, acc1),
-                        ),
-                        torch.minimum(
-                            _parabola_room(h / 2 - margin - f - y1, -vy1, acc1),
-                            _parabola_room(h / 2 - margin - f + y1, vy1, acc1),
-                        ),
-                    )
-                    for f in floors
-                )
-            else:
-                edge1, edge_rooms1 = inf, (inf,)
-            edge = torch.minimum(edge0, edge1)
-            segment = Segments(x0, y0, x1, y1, vx0, vy0, vx1, vy1, acc0, acc1, speed)
-            meets, distance, box_rooms = self.obstacles.clearance(segment, floors, margin)
-            hits = hits | meets
-            nearest = torch.minimum(nearest, torch.minimum(distance, edge) - margin)
-            rooms = tuple(
-                torch.minimum(
-                    room,
+                        _parabola_room(w / 2 - reserve - x1, -vx1, acc1),
+                        _parabola_room(w / 2 - reserve + x1, vx1, acc1),
+                    ),
                     torch.minimum(
-                        box_room,
-                        torch.maximum(
-                            _first_order_room(edge - margin - f, speed), torch.minimum(r0, r1)
-                        ),
+                        _parabola_room(h / 2 - reserve - y1, -vy1, acc1),
+                        _parabola_room(h / 2 - reserve + y1, vy1, acc1),
                     ),
                 )
-                for room, box_room, f, r0, r1 in zip(
-                    rooms, box_rooms, floors, edge_rooms0, edge_rooms1
-                )
+            else:
+                edge1, edge_room1 = inf, inf
+            edge = torch.minimum(edge0, edge1)
+            edge_room = torch.maximum(
+                _first_order_room(edge - reserve, speed), torch.minimum(edge_room0, edge_room1)
             )
-            x0, y0, vx0, vy0, acc0, edge0, edge_rooms0 = x1, y1, vx1, vy1, acc1, edge1, edge_rooms1
-        return hits, nearest, *rooms
+            segment = Segments(x0, y0, x1, y1, vx0, vy0, vx1, vy1, acc0, acc1, speed)
+            meets, distance, box_room = self.obstacles.clearance(segment, floor, margin)
+            hits = hits | meets
+            nearest = torch.minimum(nearest, torch.minimum(distance, edge) - margin)
+            room = torch.minimum(room, torch.minimum(box_room, edge_room))
+            x0, y0, vx0, vy0, acc0, edge0, edge_room0 = x1, y1, vx1, vy1, acc1, edge1, edge_room1
+        return hits, nearest, room
 
     def sample_free(
         self,

@@ -61,28 +61,17 @@ TRIANGLES = {
 }
 
 
-@pytest.mark.parametrize("params", list(TRAPEZOIDS))
-def test_trapezoids_by_hand(params):
-    points = TRAPEZOIDS[params]
+BY_HAND = [("trapezoidal", p, v) for p, v in TRAPEZOIDS.items()]
+BY_HAND += [("triangular", p, v) for p, v in TRIANGLES.items()]
+
+
+@pytest.mark.parametrize("kind, params, points", BY_HAND)
+def test_triangles_and_trapezoids_by_hand(kind, params, points):
     x = torch.tensor(list(points), dtype=torch.float64)
     expected = torch.tensor(list(points.values()), dtype=torch.float64)
     args = [torch.tensor(v, dtype=torch.float64) for v in params]
-    torch.testing.assert_close(mf.trapezoidal(x, *args), expected, atol=1e-12, rtol=0)
-    torch.testing.assert_close(
-        membership_reference("trapezoidal", x, *args), expected, atol=1e-12, rtol=0
-    )
-
-
-@pytest.mark.parametrize("params", list(TRIANGLES))
-def test_triangles_by_hand(params):
-    points = TRIANGLES[params]
-    x = torch.tensor(list(points), dtype=torch.float64)
-    expected = torch.tensor(list(points.values()), dtype=torch.float64)
-    args = [torch.tensor(v, dtype=torch.float64) for v in params]
-    torch.testing.assert_close(mf.triangular(x, *args), expected, atol=1e-12, rtol=0)
-    torch.testing.assert_close(
-        membership_reference("triangular", x, *args), expected, atol=1e-12, rtol=0
-    )
+    torch.testing.assert_close(mf.MEMBERSHIPS[kind](x, *args), expected, atol=1e-12, rtol=0)
+    torch.testing.assert_close(membership_reference(kind, x, *args), expected, atol=1e-12, rtol=0)
 
 
 @pytest.mark.parametrize("kind", ["gaussian", "bell", "sigmoid", "triangular", "trapezoidal"])
