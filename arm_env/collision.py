@@ -106,6 +106,14 @@ class ObstacleIndex:
             ((x0 + x1) / 2, (y0 + y1) / 2, (x1 - x0) / 2, (y1 - y0) / 2)
             for x0, y0, x1, y1 in rectangles.tolist()
         ]
+        self.box_tensors = (
+            tuple(
+                torch.tensor(v, device=device, dtype=dtype or torch.float32).reshape(-1)
+                for v in zip(*self.boxes)
+            )
+            if self.boxes
+            else ()
+        )
         # the window, grown by one cell for distances, never reads past the padding
         k = self.pad = self.window + 2
         padded = torch.zeros(self.height + 2 * k, self.width + 2 * k, dtype=torch.bool)
@@ -129,12 +137,13 @@ class ObstacleIndex:
             hits = hits | _meets(x0, y0, x1, y1, cx, cy, ex, ey)
         return hits
 
-    def clearance(self, sg: Segments, floor: float, margin: float):
+    def clearance(self, sg: Segments, floors: Tensor, margin: float):
         """For moving segments (see :class:`Segments`, every field of one shape): ``hits``
         (the exact test of :meth:`segment_tests`), each segment's distance to the
-        obstacles (0 where it touches one) and its room: a ``τ`` such that no point of it
-        comes within ``floor + margin`` of an obstacle — or, where it is already that close,
-        closer than it is — while the motion parameter grows by up to ``τ``.
+        obstacles (0 where it touches one) and, for every floor of ``floors`` ``(F,)``, its
+        room ``(F, ...)``: a ``τ`` such that no point of it comes within ``floor + margin`` of an
+        obstacle — or, where it is already that close, closer than it is — while the motion
+        parameter grows by up to ``τ``.
 
         The room is the larger of two bounds, both proven per obstacle box:
 
@@ -146,30 +155,39 @@ class ObstacleIndex:
           end's acceleration (a parabola).  Unlike the first bound, it lets an arm close to
           a wall move along or away from it in large steps.
 
-        ``rectangles``: every rectangle, one at a time (elementwise, so that it fuses into
-        one loop under ``torch.compile``).  ``window``: the obstacle cells of the segment's
-        window grown by one cell on every side; every other cell is at least one cell away,
-        so distances are capped at 1 and the room at the first-order bound for 1."""
+        Every box at once, in a last dimension, and every floor in a first one: the cost
+        of a measurement is a fixed number of tensor operations (for a few arms that
+        number, not the arithmetic, is what it costs).  ``rectangles``: all rectangles.
+        ``window``: the obstacle cells of the segment's window grown by one cell on every
+        side; every other cell is at least one cell away, so distances are capped at 1 and
+        the room at the first-order bound for 1."""
+        cells = Segments(*(v[..., None] for v in sg))  # boxes in a last dimension
         if self.method == "window":
             hits = self._hits_window(sg.xa, sg.ya, sg.xe, sg.ye)
             (cx, cy, ex, ey), present = self._window_boxes(sg)
-            cells = Segments(*(v[..., None] for v in sg))
             meets = _meets(cells.xa, cells.ya, cells.xe, cells.ye, cx, cy, ex, ey) & present
-            distance, room = _box_room(cells, cx, cy, ex, ey, floor, margin)
+            distance, rooms = _box_room(cells, cx, cy, ex, ey, floors, margin)
             distance = torch.where(present, torch.where(meets, 0.0, distance), 1.0)
             distance = distance.amin(-1).clamp_max(1.0)
-            room = torch.where(present, torch.where(meets, 0.0, room), math.inf).amin(-1)
-            far = _first_order_room(torch.full_like(sg.speed, 1.0 - margin - floor), sg.speed)
-            return hits, distance, torch.minimum(room, far)
-        hits = torch.zeros_like(sg.xa, dtype=torch.bool)
-        distance = room = torch.full_like(sg.xa, math.inf)
-        for cx, cy, ex, ey in self.boxes:  # centres and half sizes, Python floats
-            meets = _meets(sg.xa, sg.ya, sg.xe, sg.ye, cx, cy, ex, ey)
-            gap, box_room = _box_room(sg, cx, cy, ex, ey, floor, margin)
-            hits = hits | meets
-            distance = torch.minimum(distance, torch.where(meets, 0.0, gap))
-            room = torch.minimum(room, torch.where(meets, 0.0, box_room))
-        return hits, distance, room
+            rooms = torch.where(present, torch.where(meets, 0.0, rooms), math.inf).amin(-1)
+            floor = floors.view(-1, *([1] * sg.speed.dim()))
+            return (
+                hits,
+                distance,
+                torch.minimum(rooms, _first_order_room(1.0 - margin - floor, sg.speed)),
+            )
+        if not self.boxes:
+            far = torch.full_like(sg.xa, math.inf)
+            return (
+                torch.zeros_like(sg.xa, dtype=torch.bool),
+                far,
+                far.expand(len(floors), *far.shape),
+            )
+        cx, cy, ex, ey = self.box_tensors  # (R,)
+        meets = _meets(cells.xa, cells.ya, cells.xe, cells.ye, cx, cy, ex, ey)  # (..., R)
+        gap, rooms = _box_room(cells, cx, cy, ex, ey, floors, margin)
+        distance = torch.where(meets, 0.0, gap).amin(-1)
+        return meets.any(-1), distance, torch.where(meets, 0.0, rooms).amin(-1)
 
     def _window_boxes(self, sg):
         """The cells of each segment's window grown by one cell on every side, as boxes
@@ -232,9 +250,10 @@ def _meets(x0, y0, x1, y1, cx, cy, ex, ey) -> Tensor:
     return (apart_x <= 0) & (apart_y <= 0) & ((dx * uy - dy * ux).abs() <= ax * ey + ay * ex)
 
 
-def _box_room(sg: Segments, cx, cy, ex, ey, floor: float, margin: float):
-    """Distance from moving segments to a box they do not meet and the room (see
-    :meth:`ObstacleIndex.clearance`); meaningless where they meet."""
+def _box_room(sg: Segments, cx, cy, ex, ey, floors: Tensor, margin: float):
+    """Distance from moving segments to a box they do not meet and the room for each of
+    the ``(F,)`` floors (see :meth:`ObstacleIndex.clearance`), ``(F, ...)``; meaningless
+    where they meet."""
     dx, dy = sg.xe - sg.xa, sg.ye - sg.ya
     gap2, gx, gy = _closest(sg.xa, sg.ya, sg.xe, sg.ye, dx, dy, cx, cy, ex, ey)
     gap = gap2.sqrt()
@@ -243,40 +262,40 @@ def _box_room(sg: Segments, cx, cy, ex, ey, floor: float, margin: float):
     safe = gap > 0
     scale = torch.where(safe, gap, 1.0)
     gx, gy = torch.where(safe, gx / scale, 1.0), torch.where(safe, gy / scale, 0.0)
-    support = gx * cx + gy * cy + ex * gx.abs() + ey * gy.abs() + margin + floor
-    line_a = _parabola_room(gx * sg.xa + gy * sg.ya - support, gx * sg.vxa + gy * sg.vya, sg.acc_a)
-    line_e = _parabola_room(gx * sg.xe + gy * sg.ye - support, gx * sg.vxe + gy * sg.vye, sg.acc_e)
-    first = _first_order_room(gap - margin - floor, sg.speed)
-    return gap, torch.maximum(first, torch.minimum(line_a, line_e))
+    support = gx * cx + gy * cy + ex * gx.abs() + ey * gy.abs() + margin
+    # both ends at once: (2, ...) signed distances to the line, their rates and bounds
+    side = torch.stack([gx * sg.xa + gy * sg.ya, gx * sg.xe + gy * sg.ye]) - support
+    rate = torch.stack([gx * sg.vxa + gy * sg.vya, gx * sg.vxe + gy * sg.vye])
+    acc = torch.stack(torch.broadcast_tensors(sg.acc_a, sg.acc_e))
+    floor = floors.view(-1, *([1] * side.dim()))  # (F, 1, …)
+    line = _parabola_room(side - floor, rate, acc).amin(1)  # (F, ...)
+    first = _first_order_room(gap - margin - floor[:, 0], sg.speed)
+    return gap, torch.maximum(first, line)
+
+
+_CORNERS = ((-1.0, -1.0, 1.0, 1.0), (-1.0, 1.0, -1.0, 1.0))  # x and y signs of a box's corners
 
 
 def _closest(xa, ya, xe, ye, dx, dy, cx, cy, ex, ey):
     """Squared distance between a segment and a closed box that it does not meet, and the
     vector ``(gx, gy)`` from the box's closest point to the segment's.  Two disjoint convex
     polygons are closest at a vertex of one of them: a segment end to the box, or a box
-    corner to the segment."""
-
-    def end_to_box(px, py):
-        ox = px - torch.clamp(px, cx - ex, cx + ex)
-        oy = py - torch.clamp(py, cy - ey, cy + ey)
-        return ox * ox + oy * oy, ox, oy
-
-    best, gx, gy = end_to_box(xa, ya)
-    for candidate in [end_to_box(xe, ye)] + [
-        _corner_to_segment(xa, ya, dx, dy, cx + sx * ex, cy + sy * ey)
-        for sx, sy in ((-1, -1), (-1, 1), (1, -1), (1, 1))
-    ]:
-        d2, ox, oy = candidate
-        closer = d2 < best
-        best = torch.where(closer, d2, best)
-        gx, gy = torch.where(closer, ox, gx), torch.where(closer, oy, gy)
-    return best, gx, gy
-
-
-def _corner_to_segment(xa, ya, dx, dy, kx, ky):
+    corner to the segment — all six candidates in a leading dimension."""
+    px, py = torch.stack([xa, xe]), torch.stack([ya, ye])  # (2, ...) the ends
+    end_x = px - torch.clamp(px, cx - ex, cx + ex)
+    end_y = py - torch.clamp(py, cy - ey, cy + ey)
+    corners = torch.tensor(_CORNERS, dtype=xa.dtype, device=xa.device)
+    shape = (4,) + (1,) * max(xa.dim(), cx.dim())
+    kx = cx + corners[0].view(shape) * ex  # (4, ...)
+    ky = cy + corners[1].view(shape) * ey
     u = (((kx - xa) * dx + (ky - ya) * dy) / (dx * dx + dy * dy)).clamp(0, 1)
-    ox, oy = xa + u * dx - kx, ya + u * dy - ky
-    return ox * ox + oy * oy, ox, oy
+    corner_x, corner_y = xa + u * dx - kx, ya + u * dy - ky
+    ox, oy = torch.broadcast_tensors(end_x, end_y)
+    ox = torch.cat([ox, corner_x.expand(4, *ox.shape[1:])])
+    oy = torch.cat([oy, corner_y.expand(4, *oy.shape[1:])])
+    best, which = (ox * ox + oy * oy).min(0)
+    which = which[None]
+    return best, ox.gather(0, which)[0], oy.gather(0, which)[0]
 
 
 def _first_order_room(gap: Tensor, speed: Tensor) -> Tensor:

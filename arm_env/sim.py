@@ -138,13 +138,20 @@ class ArmSim:
         self.obstacles = ObstacleIndex(
             self.map.occupancy, max(lengths), collision, self.device, dtype
         )
+        # the floors of continuous collision: contact and coasting (see advance)
+        self._floors = torch.tensor(
+            [contact_tolerance / 2, self.COAST * contact_tolerance], device=self.device, dtype=dtype
+        )
         self._goal_table: Tensor | None = None
         self._goal_table_corners: Tensor | None = None
         # joint j stays within lengths[0] + … + lengths[j] of the base
-        self._edge_reachable = [
-            sum(lengths[: j + 1]) > min(self.height, self.width) / 2 - self.EDGE_CLEAR
-            for j in range(len(lengths))
-        ]
+        self._edge_reachable = torch.tensor(
+            [
+                sum(lengths[: j + 1]) > min(self.height, self.width) / 2 - self.EDGE_CLEAR
+                for j in range(len(lengths))
+            ],
+            device=self.device,
+        )
         if self.map.goal is not None:
             self.goal = torch.tensor(self.map.goal, device=self.device)
             self.goal_field = bfs_distance(self.occupancy, self.map.goal).to(dtype)
@@ -373,6 +380,12 @@ class ArmSim:
           an arm resting against a wall can leave it but not push into or slide along it;
         - a start that touches an obstacle (or lies within rounding of one) cannot move.
 
+        A motion of several control steps (:meth:`move`) skips, without a measurement,
+        every whole step that a measurement has proven to stay beyond :attr:`COAST`
+        tolerances of everything (such a step cannot meet a contact, so it ends where it is
+        aimed, as :meth:`step` ends it), and a step that stopped where it began ends the
+        motion (every later step would repeat it).
+
         The number of measurements is data-dependent (one or two far from obstacles, a
         few when closing in on a contact), so the batch is advanced in rounds of
         :attr:`ROUND` measurements with one host synchronisation per round; arms that are
@@ -382,6 +395,9 @@ class ArmSim:
 
     #: measurements per round of :meth:`advance` between host synchronisations
     ROUND = 2
+    #: the coasting floor, in contact tolerances: a motion proven to stay this far from
+    #: everything cannot meet a contact and is not measured (see :meth:`_advance_iteration`)
+    COAST = 2.0
     #: a guard that is never reached: the measurements of a motion are finite (see
     #: :meth:`_advance_iteration`)
     MAX_ROUNDS = 1 << 22
@@ -413,17 +429,18 @@ class ArmSim:
         return end, final[2 * n + 5].bool().reshape(shape[:-1])
 
     def _advance_start(self, q: Tensor, dq: Tensor, count: Tensor) -> Tensor:
-        """The packed state ``(2n + 6, A)`` of :meth:`_advance`, one arm per column: rows
+        """The packed state ``(2n + 7, A)`` of :meth:`_advance`, one arm per column: rows
         ``q`` (start of the current motion), ``dq``, ``t``, ``room`` and ``nearest`` (the
         measurement at ``t``), motions ``left`` after this one, ``phase`` (0: measure the
-        start, 1: advancing, 2: done) and ``blocked``.  An arm with a non-finite state or
-        motion is done at once, blocked, where it is."""
+        start, 1: advancing, 2: done), ``blocked`` and ``ahead`` (the motion parameter up
+        to which the arm is proven to stay beyond the coasting floor).  An arm with a
+        non-finite state or motion is done at once, blocked, where it is."""
         finite = torch.isfinite(q).all(-1) & torch.isfinite(dq).all(-1)
         dq = torch.where(finite[:, None], dq, 0.0)
         zero = torch.zeros_like(count)[None]
         phase = torch.where(finite, 0.0, 2.0)[None]
         rows = [q.T, dq.T, zero, zero, zero, (count - 1)[None], phase]
-        return torch.cat(rows + [(~finite).to(q)[None]]).contiguous()
+        return torch.cat(rows + [(~finite).to(q)[None], zero]).contiguous()
 
     def _advance_round(self, state: Tensor) -> Tensor:
         """:attr:`ROUND` measurements."""
@@ -440,18 +457,28 @@ class ArmSim:
         measurement."""
         n, tolerance = self.n_joints, self.params.contact_tolerance
         q, dq = state[:n], state[n : 2 * n]
-        t, room, nearest, left, phase, blocked = (state[2 * n + i] for i in range(6))
+        t, room, nearest, left, phase, blocked, ahead = (state[2 * n + i] for i in range(7))
         # a motion whose room reaches its end is done without another measurement; the
         # next motion, if any, starts there and is measured now
         ends = (phase == 1) & (t + room >= 1)
         more = ends & (left > 0)
         q = torch.where(more, wrap_angle(q + dq), q)  # = q + dq · t at t = 1, as step ends
+        left, ahead = left - more.to(left), ahead - more.to(ahead)
+        # coasting: a whole motion proven to stay beyond the coasting floor (farther than
+        # the tolerance from everything) ends where it is aimed, unblocked, whatever it
+        # would measure on the way — it is skipped without a measurement
+        coast = more & (ahead >= 1) & (left > 0)
+        while bool(coast.any()):
+            q = torch.where(coast, wrap_angle(q + dq), q)
+            left, ahead = left - coast.to(left), ahead - coast.to(ahead)
+            coast &= (ahead >= 1) & (left > 0)
+        last = more & (ahead >= 1) & (left == 0)  # the last motion, proven clear to its end
+        ends, more = ends & ~more | last, more & ~last
         t = torch.where(more, 0.0, torch.where(ends, 1.0, t))
-        left = left - more.to(left)
         phase = torch.where(more, 0.0, torch.where(ends, 2.0, phase))
         init, moving = phase == 0, phase == 1
         t_try = torch.where(moving, t + room, 0.0)
-        hits, near_new, room_new = self._measure(q + dq * t_try, dq)
+        hits, near_new, (room_new, coast_new) = self._measure(q + dq * t_try, dq)
         # a start that touches (or is within rounding of) an obstacle cannot move
         stuck = init & (hits | ~(near_new > 0))
         begin = init & ~stuck
@@ -464,15 +491,20 @@ class ArmSim:
         t = torch.where(accept, t_try, t)
         room = torch.where(accept, room_new, room)
         nearest = torch.where(accept, near_new, nearest)
+        ahead = torch.where(accept, torch.maximum(ahead, t_try + coast_new), ahead)
         stopped = stuck | back | arrive
+        # a motion stopped where it began starts the next one from the same configuration,
+        # which then stops there too, and so on: the remaining motions are done at once
+        again = stopped & (t == 0) & (wrap_angle(q) == q).all(0)
+        left = torch.where(again, 0.0, left)
         more = stopped & (left > 0)  # the next motion starts where this one stopped
         q = torch.where(more, wrap_angle(q + dq * t), q)
-        t = torch.where(more, 0.0, t)
+        t, ahead = torch.where(more, 0.0, t), torch.where(more, 0.0, ahead)
         left = left - more.to(left)
         phase = torch.where(begin, 1.0, phase)
         phase = torch.where(more, 0.0, torch.where(stopped, 2.0, phase))
         blocked = torch.where(stopped, 1.0, blocked)
-        rows = [q, dq] + [v[None] for v in (t, room, nearest, left, phase, blocked)]
+        rows = [q, dq] + [v[None] for v in (t, room, nearest, left, phase, blocked, ahead)]
         return torch.cat(rows)
 
     #: joints this far (cells) or farther from the map edge in every configuration leave
@@ -482,51 +514,53 @@ class ArmSim:
     def _measure(self, q: Tensor, dq: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """Configurations in columns ``q`` ``(n, A)`` moving by ``dq`` per unit of the
         motion parameter → ``hits`` ``(A,)`` (the exact test of :meth:`collides`), the
-        clearance to the obstacles and the map edge less a rounding margin, and the room
-        (see :meth:`advance`).  Elementwise, one segment at a time."""
-        h, w, margin = self.height, self.width, self.margin
-        floor = self.params.contact_tolerance / 2
-        reserve = margin + floor
-        zero = torch.zeros_like(q[0])
-        inf = torch.full_like(zero, math.inf)
-        omega = phi = x0 = y0 = vx0 = vy0 = acc0 = speed = zero
-        edge0, edge_room0 = inf, inf  # the base, at the centre, never nears the edge
-        hits = torch.zeros_like(zero, dtype=torch.bool)
-        nearest = room = inf
-        for j, length in enumerate(self.params.lengths):
-            omega, phi = omega + dq[j], phi + q[j]  # segment j's turn rate and angle
-            cos, sin = phi.cos(), phi.sin()
-            turn = omega * length
-            x1, y1 = x0 + cos * length, y0 + sin * length
-            vx1, vy1 = vx0 - sin * turn, vy0 + cos * turn
-            acc1, speed = acc0 + turn.abs() * omega.abs(), speed + turn.abs()
-            if self._edge_reachable[j]:
-                # the map's inside is convex: a segment leaves it only at an end
-                edge1 = torch.minimum(w / 2 - x1.abs(), h / 2 - y1.abs())
-                hits = hits | (edge1 <= 0)
-                edge_room1 = torch.minimum(
-                    torch.minimum(
-                        _parabola_room(w / 2 - reserve - x1, -vx1, acc1),
-                        _parabola_room(w / 2 - reserve + x1, vx1, acc1),
-                    ),
-                    torch.minimum(
-                        _parabola_room(h / 2 - reserve - y1, -vy1, acc1),
-                        _parabola_room(h / 2 - reserve + y1, vy1, acc1),
-                    ),
-                )
-            else:
-                edge1, edge_room1 = inf, inf
-            edge = torch.minimum(edge0, edge1)
-            edge_room = torch.maximum(
-                _first_order_room(edge - reserve, speed), torch.minimum(edge_room0, edge_room1)
-            )
-            segment = Segments(x0, y0, x1, y1, vx0, vy0, vx1, vy1, acc0, acc1, speed)
-            meets, distance, box_room = self.obstacles.clearance(segment, floor, margin)
-            hits = hits | meets
-            nearest = torch.minimum(nearest, torch.minimum(distance, edge) - margin)
-            room = torch.minimum(room, torch.minimum(box_room, edge_room))
-            x0, y0, vx0, vy0, acc0, edge0, edge_room0 = x1, y1, vx1, vy1, acc1, edge1, edge_room1
-        return hits, nearest, room
+        clearance to the obstacles and the map edge less a rounding margin, and the rooms
+        ``(2, A)`` (see :meth:`advance`) to the contact floor and to the coasting floor.
+
+        All segments (and, in :meth:`ObstacleIndex.clearance`, all obstacle boxes) are
+        measured by one broadcast expression: a measurement is a fixed number of tensor
+        operations whatever the arm and the map, which is what it costs for the few arms
+        left in the last rounds of a motion."""
+        h, w, margin, floors = self.height, self.width, self.margin, self._floors
+        lengths = self.lengths[:, None]  # (n, 1)
+        phi, omega = q.cumsum(0), dq.cumsum(0)  # (n, A) absolute angles and turn rates
+        cos, sin = phi.cos(), phi.sin()
+        turn = omega * lengths  # each segment's far end about its near end
+        start = torch.zeros_like(q[:1])
+        inf = torch.full_like(start, math.inf)
+
+        def chain(step: Tensor) -> Tensor:  # (n, A) per segment → (n + 1, A) per point
+            return torch.cat([start, step.cumsum(0)])
+
+        # base, joints and tip: positions, velocities, acceleration bounds (n + 1, A)
+        x, y = chain(cos * lengths), chain(sin * lengths)
+        vx, vy = chain(-sin * turn), chain(cos * turn)
+        acc = chain(turn.abs() * omega.abs())
+        speed = turn.abs().cumsum(0)  # (n, A) bounds the speed of every point of a segment
+        # the map's inside is convex: a segment leaves it only at an end; the base never
+        # does, nor a joint that cannot come within EDGE_CLEAR of the edge
+        px, py, reach = x[1:], y[1:], self._edge_reachable[:, None]
+        edge = torch.where(reach, torch.minimum(w / 2 - px.abs(), h / 2 - py.abs()), math.inf)
+        hits = (edge <= 0).any(0)
+        sides = torch.stack(
+            [w / 2 - margin - px, w / 2 - margin + px, h / 2 - margin - py, h / 2 - margin + py]
+        )
+        rates = torch.stack([-vx[1:], vx[1:], -vy[1:], vy[1:]])  # (4, n, A)
+        edge = torch.minimum(torch.cat([inf, edge[:-1]]), edge)  # (n, A) per segment
+        segments = Segments(
+            x[:-1], y[:-1], x[1:], y[1:], vx[:-1], vy[:-1], vx[1:], vy[1:], acc[:-1], acc[1:], speed
+        )
+        meets, distance, box_rooms = self.obstacles.clearance(segments, floors, margin)
+        hits = hits | meets.any(0)
+        nearest = (torch.minimum(distance, edge) - margin).amin(0)
+        floor = floors.view(-1, 1, 1, 1)  # (F, 1, 1, 1) against (4, n, A)
+        point_room = _parabola_room(sides - floor, rates, acc[1:]).amin(1)  # (F, n, A)
+        point_room = torch.where(reach, point_room, math.inf)
+        line_room = torch.minimum(
+            torch.cat([inf.expand_as(point_room[:, :1]), point_room[:, :-1]], 1), point_room
+        )
+        edge_room = torch.maximum(_first_order_room(edge - margin - floor[:, 0], speed), line_room)
+        return hits, nearest, torch.minimum(box_rooms, edge_room).amin(1)  # rooms (F, A)
 
     def sample_free(
         self,

@@ -160,3 +160,35 @@ def test_move_stops_at_the_map_edge():
     assert 10 - float(tip[2, 1]) <= tolerance + 1e-9
     torch.testing.assert_close(moved[1], start[1] + torch.tensor([0.0, 0.0, -1.0]).double())
     assert not bool(sim.collides(moved).any())
+
+
+def _counting_measurements(sim):
+    calls = []
+    measure = sim._measure
+
+    def counted(q, dq):
+        calls.append(q.shape[1])
+        return measure(q, dq)
+
+    sim._measure = counted
+    return calls
+
+
+def test_move_coasts_through_clear_steps_and_ends_a_repeating_stop():
+    # three cells from the wall, a sweep of 20 control steps needs far fewer measurements
+    # than steps (coasting: 6 here, 20 without) and ends where the 20 steps end; one that
+    # stops where it begins is done in one round of measurements
+    sim = ArmSim("wall", dtype=torch.float64)
+    calls = _counting_measurements(sim)
+    q = torch.tensor([[-math.pi / 2, 0.3, -0.3]], dtype=torch.float64)
+    sweep = torch.tensor([[0.0, 20 * sim.max_step, 0.0]], dtype=torch.float64)
+    moved, blocked = sim.move(q, sweep)
+    assert not bool(blocked) and len(calls) < 10
+    stepped = q
+    for _ in range(20):
+        stepped = sim.step(stepped, sweep / 20).q
+    assert torch.equal(moved, stepped)
+    calls.clear()
+    stuck = torch.tensor([[math.pi / 2, 0.0, 0.0]], dtype=torch.float64)  # crosses the wall
+    moved, blocked = sim.move(stuck, torch.full_like(stuck, 20 * sim.max_step))
+    assert bool(blocked) and torch.equal(moved, stuck) and len(calls) <= sim.ROUND

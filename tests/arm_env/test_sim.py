@@ -329,7 +329,7 @@ def test_obstacle_index_tests_and_distances_directly(method):
     zero = torch.zeros(5, dtype=torch.float64)
     right = zero + 1  # every segment slides rightwards at unit speed, no acceleration
     moving = Segments(x0, y0, x1, y1, right, zero, right, zero, zero, zero, right)
-    hits, distance, room = index.clearance(moving, 0.0, 0.0)
+    hits, distance, (room,) = index.clearance(moving, t([0.0]), 0.0)
     assert hits.tolist() == [True, False, False, False, False]
     torch.testing.assert_close(distance, t([0.0, 1.0, 1.0, 1.0, 1.0]))
     # touching: no room; sliding past below or above, or moving away on the right: the
@@ -339,6 +339,6 @@ def test_obstacle_index_tests_and_distances_directly(method):
     # is capped at the first-order room for a distance of 1
     cap = 1.0 if method == "window" else math.inf
     torch.testing.assert_close(room, t([0.0, cap, cap, 1.0, cap]))
-    floor = index.clearance(moving, 0.25, 0.0)[2]
+    floor = index.clearance(moving, t([0.25]), 0.0)[2][0]
     cap = 0.75 if method == "window" else math.inf
     torch.testing.assert_close(floor, t([0.0, cap, cap, 0.75, cap]))
