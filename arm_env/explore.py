@@ -4,8 +4,8 @@ them into control steps; datasets keep the result with its provenance.
 
 - :func:`effort`: eq 7.1, ``Σ_{i,j} (n + 1 - i) · j · |g_ij|`` (joint ``i`` from the base,
   action ``j`` in the sequence; ``n + 1 - i`` is the thesis's ``4 - i`` for three joints).
-- :func:`execute`: the actions one after another, each executed as its control steps
-  under the simulator's continuous collision (:meth:`ArmSim.move`).
+- :func:`~arm_env.motion.execute`: the actions one after another, each executed as its
+  control steps under the simulator's continuous collision.
 - :func:`explore_global`: 9-gene chromosomes (3 actions × 3 joints in ``[-π, π]``), fitness
   eq 7.2 ``1 / (effort + 8 · dist²)`` with the smoothed obstacle-aware distance after the
   sequence.
@@ -24,6 +24,7 @@ from pathlib import Path
 import torch
 from torch import Tensor
 
+from arm_env.motion import execute, move
 from arm_env.sim import ArmSim, wrap_angle
 from torchfuzzy.ga import GAResult, GeneticAlgorithm
 
@@ -37,18 +38,6 @@ def effort(genes: Tensor, n_joints: int) -> Tensor:
     joint_weight = torch.arange(n_joints, 0, -1, device=genes.device, dtype=genes.dtype)
     action_weight = torch.arange(1, actions + 1, device=genes.device, dtype=genes.dtype)
     return (g * joint_weight * action_weight[:, None]).sum((-1, -2))
-
-
-def execute(sim: ArmSim, q0: Tensor, actions: Tensor) -> tuple[Tensor, Tensor]:
-    """Run ``actions`` ``(..., A, n)`` from ``q0`` ``(..., n)`` one after another; returns the
-    state after each action ``(..., A, n)`` and whether each was blocked ``(..., A)``."""
-    states, blocked = [], []
-    q = q0.expand(*actions.shape[:-2], q0.shape[-1])
-    for a in range(actions.shape[-2]):
-        q, stopped = sim.move(q, actions[..., a, :])
-        states.append(q)
-        blocked.append(stopped)
-    return torch.stack(states, -2), torch.stack(blocked, -1)
 
 
 def fitness_value(effort_value: Tensor, distance: Tensor) -> Tensor:
@@ -139,7 +128,7 @@ def explore_local(
     def fitness(chromosomes: Tensor, index: Tensor) -> Tensor:
         p, m, _ = chromosomes.shape
         start = starts[index].repeat_interleave(m, 0)
-        final, _ = sim.move(start, chromosomes.reshape(p * m, n))
+        final, _ = move(sim, start, chromosomes.reshape(p * m, n))
         tip = sim.forward_kinematics(final)[:, -1]
         distance = (tip - targets[index].repeat_interleave(m, 0)).norm(dim=-1)
         return fitness_value(effort(chromosomes, n), distance.reshape(p, m))
@@ -211,7 +200,7 @@ class Fractured:
 def fracture(sim: ArmSim, starts: Tensor, actions: Tensor, goal: Tensor | None = None) -> Fractured:
     """Cut every action ``(P, A, n)`` into its :meth:`ArmSim.control_steps` (``k =
     ⌈max_j |g_j| / max_step⌉`` equal steps) and execute them with :meth:`ArmSim.step` from
-    ``starts`` ``(P, n)``.  :meth:`ArmSim.move` executes an action as exactly these steps,
+    ``starts`` ``(P, n)``.  :func:`arm_env.motion.execute` runs an action as exactly these steps,
     so the fractured paths end where :func:`execute` ends, bit for bit.
 
     All paths advance together, one control step per round; a path whose current action has

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import torch
 from torch import Tensor
@@ -72,6 +73,34 @@ class StepResult:
     distance: Tensor
     effort: Tensor
     reward: Tensor
+
+
+class _Advance(NamedTuple):
+    """The state of continuous collision (:meth:`ArmSim._advance`), one arm per column.
+
+    ``q`` ``(n, A)`` the start of the current step, ``dq`` the step; ``t``, ``room`` and
+    ``nearest`` ``(A,)`` the last measurement (motion parameter, room, clearance);
+    ``left`` steps after this one in the current action; ``phase`` (0: measure the step's
+    start, 1: advancing, 2: done, 4: the action stopped, to be recorded); ``blocked`` (the
+    current action stopped short); ``ahead`` (the motion parameter up to which the arm is
+    proven to stay beyond the coasting floor); ``action`` (its index).  ``pieces``
+    ``(M, n, A)`` and ``counts`` ``(M, A)`` every action's step and number of steps;
+    ``ends`` ``(M, n, A)`` and ``stops`` ``(M, A)`` the results of the actions done."""
+
+    q: Tensor
+    dq: Tensor
+    t: Tensor
+    room: Tensor
+    nearest: Tensor
+    left: Tensor
+    phase: Tensor
+    blocked: Tensor
+    ahead: Tensor
+    action: Tensor
+    pieces: Tensor
+    counts: Tensor
+    ends: Tensor
+    stops: Tensor
 
 
 class ArmSim:
@@ -289,7 +318,8 @@ class ArmSim:
         :meth:`advance`).  A non-finite ``q`` or ``dq`` leaves the arm where it is,
         ``blocked``: a controller's NaN never spreads into the batch."""
         q, dq = self._check_action(q, dq)
-        end, blocked = self._advance(q, dq)
+        end, blocked = self._advance(q, dq[..., None, :])
+        end, blocked = end[..., 0, :], blocked[..., 0]
         effort = (end - q).abs().sum(-1)
         effort = torch.where(torch.isfinite(effort), effort, 0.0)
         new_q = wrap_angle(end)
@@ -304,42 +334,19 @@ class ArmSim:
     def blocked(self, q: Tensor, dq: Tensor) -> Tensor:
         """``(...)``: would the step from ``q`` by ``dq`` stop short (the collision rule of
         :meth:`step` alone, for planners)?"""
-        return self._advance(*self._check_action(q, dq))[1]
+        q, dq = self._check_action(q, dq)
+        return self._advance(q, dq[..., None, :])[1][..., 0]
 
     def control_steps(self, dq: Tensor) -> tuple[Tensor, Tensor]:
         """How a motion ``dq`` of any size is executed: ``k = ⌈max_j |dq_j| / max_step⌉``
         equal control steps (at least one) of ``dq / k`` each (clipped to ``±max_step``
         against rounding).  Returns ``k`` ``(...)`` as a float tensor and the step
-        ``(..., n)``; :meth:`move` and :func:`arm_env.explore.fracture` both cut motions
-        this way."""
+        ``(..., n)``; :func:`arm_env.motion.execute` and :func:`arm_env.explore.fracture`
+        both cut motions this way."""
         dq = self.check_state(dq, "dq")
         count = torch.ceil(dq.abs().amax(-1) / self.max_step * (1 - 1e-6)).clamp_min(1)
         count = torch.where(torch.isfinite(count), count, 1.0)
         return count, (dq / count[..., None]).clamp(-self.max_step, self.max_step)
-
-    def move(self, q: Tensor, dq: Tensor) -> tuple[Tensor, Tensor]:
-        """One motion by ``dq`` of any size, executed as its :meth:`control_steps`, each
-        exactly as :meth:`step` executes it (a step that stops at a contact ends there, and
-        the next step starts from where it stopped).  The result is therefore bit for bit
-        what stepping the arm through the same control steps gives — what an exploration
-        solution does is what its fractured control steps do.
-
-        Returns:
-            the new ``q`` (wrapped) and whether any of the steps was ``blocked``, with
-            ``q``'s leading shape.
-        """
-        q, dq = self._motion(q, dq)
-        count, piece = self.control_steps(dq)
-        if q.numel() and float(count.max()) > self.MAX_CONTROL_STEPS:
-            raise ValueError(
-                f"dq is too large: a motion of {float(count.max()):.3g} control steps "
-                f"(at most {self.MAX_CONTROL_STEPS})"
-            )
-        end, blocked = self._advance(q, piece, count)
-        return wrap_angle(end), blocked
-
-    #: the longest motion :meth:`move` accepts, in control steps
-    MAX_CONTROL_STEPS = 1 << 20
 
     def _motion(self, q: Tensor, dq: Tensor) -> tuple[Tensor, Tensor]:
         """Checked states and motions, broadcast against each other."""
@@ -380,8 +387,8 @@ class ArmSim:
           an arm resting against a wall can leave it but not push into or slide along it;
         - a start that touches an obstacle (or lies within rounding of one) cannot move.
 
-        A motion of several control steps (:meth:`move`) skips, without a measurement,
-        every whole step that a measurement has proven to stay beyond :attr:`COAST`
+        A motion of several control steps (:func:`arm_env.motion.execute`) skips, without a
+        measurement, every whole step that a measurement has proven to stay beyond :attr:`COAST`
         tolerances of everything (such a step cannot meet a contact, so it ends where it is
         aimed, as :meth:`step` ends it), and a step that stopped where it began ends the
         motion (every later step would repeat it).
@@ -391,7 +398,9 @@ class ArmSim:
         :attr:`ROUND` measurements with one host synchronisation per round; arms that are
         done leave the batch.
         """
-        return self._advance(*self._motion(q, dq))
+        q, dq = self._motion(q, dq)
+        end, blocked = self._advance(q, dq[..., None, :])
+        return end[..., 0, :], blocked[..., 0]
 
     #: measurements per round of :meth:`advance` between host synchronisations
     ROUND = 2
@@ -403,68 +412,104 @@ class ArmSim:
     MAX_ROUNDS = 1 << 22
 
     def _advance(self, q: Tensor, dq: Tensor, count: Tensor | None = None) -> tuple[Tensor, Tensor]:
-        """``count`` (default 1) consecutive motions by ``dq`` from ``q`` (each as
-        :meth:`advance`, the next from where the last stopped, wrapped) → end configuration
-        (not wrapped) and whether any stopped short.  ``q``, ``dq`` ``(..., n)``, ``count``
-        ``(...)``."""
-        shape, n = q.shape, self.n_joints
+        """Actions one after another from ``q`` ``(..., n)``: action ``m`` is ``count[..., m]``
+        (default 1) consecutive steps by ``dq[..., m, :]`` ``(..., M, n)``, each as
+        :meth:`advance`, the next from where the last stopped, wrapped.  Returns the end
+        configuration of every action ``(..., M, n)`` (not wrapped) and whether any of its
+        steps stopped short ``(..., M)``.
+
+        All actions of all arms advance in one loop (an arm goes on to its next action as
+        soon as it ends one), so a batch pays the few last measurements of its slowest arm
+        once, not once per action."""
+        shape, n = dq.shape, self.n_joints
         if count is None:
             count = torch.ones(shape[:-1], device=self.device, dtype=self.dtype)
-        state = self._advance_start(q.reshape(-1, n), dq.reshape(-1, n), count.reshape(-1))
-        final = state.clone()
-        idx = torch.arange(state.shape[1], device=self.device)  # arms in state's columns
+        pieces = dq.reshape(-1, *shape[-2:]).permute(1, 2, 0)  # (M, n, A)
+        state = self._advance_start(q.reshape(-1, n).T, pieces, count.reshape(-1, shape[-2]).T)
+        final = state
+        idx = torch.arange(pieces.shape[-1], device=self.device)  # arms in state's columns
         rounds = 0
         while idx.numel():
             state = self._advance_round(state)
-            done = state[2 * n + 4] == 2
+            done = state.phase == 2
             if bool(done.any()):
-                final.index_copy_(1, idx, state)
+                final = _Advance(*(f.index_copy(-1, idx, g) for f, g in zip(final, state)))
                 keep = (~done).nonzero().squeeze(-1)
-                idx, state = idx[keep], state.index_select(1, keep)
+                idx = idx[keep]
+                state = _Advance(*(f.index_select(-1, keep) for f in state))
             rounds += 1
             if rounds > self.MAX_ROUNDS:
                 raise RuntimeError("continuous collision did not converge (please report)")
-        q, dq, t = final[:n], final[n : 2 * n], final[2 * n]
-        end = (q + dq * t).T.reshape(shape)
-        return end, final[2 * n + 5].bool().reshape(shape[:-1])
+        ends = final.ends.permute(2, 0, 1).reshape(shape)
+        return ends, final.stops.T.bool().reshape(shape[:-1])
 
-    def _advance_start(self, q: Tensor, dq: Tensor, count: Tensor) -> Tensor:
-        """The packed state ``(2n + 7, A)`` of :meth:`_advance`, one arm per column: rows
-        ``q`` (start of the current motion), ``dq``, ``t``, ``room`` and ``nearest`` (the
-        measurement at ``t``), motions ``left`` after this one, ``phase`` (0: measure the
-        start, 1: advancing, 2: done), ``blocked`` and ``ahead`` (the motion parameter up
-        to which the arm is proven to stay beyond the coasting floor).  An arm with a
-        non-finite state or motion is done at once, blocked, where it is."""
-        finite = torch.isfinite(q).all(-1) & torch.isfinite(dq).all(-1)
-        dq = torch.where(finite[:, None], dq, 0.0)
-        zero = torch.zeros_like(count)[None]
-        phase = torch.where(finite, 0.0, 2.0)[None]
-        rows = [q.T, dq.T, zero, zero, zero, (count - 1)[None], phase]
-        return torch.cat(rows + [(~finite).to(q)[None], zero]).contiguous()
+    def _advance_start(self, q: Tensor, pieces: Tensor, counts: Tensor) -> _Advance:
+        """The state of :meth:`_advance` (see :class:`_Advance`) before its first action."""
+        zero = torch.zeros_like(q[0])
+        state = _Advance(
+            q, pieces[0], zero, zero, zero, counts[0] - 1, zero, zero, zero, zero,
+            pieces, counts, torch.zeros_like(pieces), torch.zeros_like(counts),
+        )  # fmt: skip
+        return self._begin_action(state, torch.ones_like(zero, dtype=torch.bool))
 
-    def _advance_round(self, state: Tensor) -> Tensor:
+    def _begin_action(self, s: _Advance, mask: Tensor) -> _Advance:
+        """Where ``mask``: the current action begins from ``s.q``, to be measured first.  A
+        non-finite step becomes no motion, blocked (a controller's NaN never spreads); a
+        non-finite start is stuck where it is, blocked, at its first measurement."""
+        bad = mask & ~torch.isfinite(s.dq).all(0)  # a non-finite start is stuck anyway
+        zero = torch.zeros_like(s.t)
+        return s._replace(
+            dq=torch.where(bad, 0.0, s.dq),
+            t=torch.where(mask, zero, s.t),
+            ahead=torch.where(mask, zero, s.ahead),
+            blocked=torch.where(mask, bad.to(zero), s.blocked),
+            phase=torch.where(mask, zero, s.phase),
+        )
+
+    def _finish_action(self, s: _Advance, mask: Tensor) -> _Advance:
+        """Where ``mask``: record the current action's end (``q + dq·t``) and whether it was
+        blocked; begin the next action from there (wrapped), or be done."""
+        m = s.action.long()
+        end = s.q + s.dq * s.t
+        slot = mask & (torch.arange(s.stops.shape[0], device=m.device)[:, None] == m)  # (M, A)
+        s = s._replace(
+            ends=torch.where(slot[:, None], end, s.ends),
+            stops=torch.where(slot, s.blocked, s.stops),
+        )
+        nxt = mask & (m + 1 < s.stops.shape[0])
+        m = (m + 1).clamp_max(s.stops.shape[0] - 1)
+        piece = s.pieces.gather(0, m.expand(1, *s.q.shape))[0]
+        s = s._replace(
+            q=torch.where(nxt, wrap_angle(end), s.q),
+            dq=torch.where(nxt, piece, s.dq),
+            left=torch.where(nxt, s.counts.gather(0, m[None])[0] - 1, s.left),
+            action=torch.where(nxt, m.to(s.action), s.action),
+            phase=torch.where(mask & ~nxt, 2.0, s.phase),
+        )
+        return self._begin_action(s, nxt)
+
+    def _advance_round(self, state: _Advance) -> _Advance:
         """:attr:`ROUND` measurements."""
         for _ in range(self.ROUND):
             state = self._advance_iteration(state)
         return state
 
-    def _advance_iteration(self, state: Tensor) -> Tensor:
-        """One measurement for every arm of the packed state (see :meth:`_advance_start`).
+    def _advance_iteration(self, s: _Advance) -> _Advance:
+        """One measurement for every arm (see :class:`_Advance`).
 
-        Finitely many per motion: an advancing arm more than ``tolerance`` from every
+        Finitely many per step: an advancing arm more than ``tolerance`` from every
         obstacle has room of at least ``tolerance / (2 b)`` (``b`` its speed bound), and
         one within ``tolerance`` goes on only while it gains ``tolerance / 64`` per
         measurement."""
-        n, tolerance = self.n_joints, self.params.contact_tolerance
-        q, dq = state[:n], state[n : 2 * n]
-        t, room, nearest, left, phase, blocked, ahead = (state[2 * n + i] for i in range(7))
-        # a motion whose room reaches its end is done without another measurement; the
-        # next motion, if any, starts there and is measured now
+        tolerance = self.params.contact_tolerance
+        q, dq, t, room, nearest, left, phase, blocked, ahead = s[:9]
+        # a step whose room reaches its end is done without another measurement; the
+        # next step, if any, starts there and is measured now
         ends = (phase == 1) & (t + room >= 1)
         more = ends & (left > 0)
         q = torch.where(more, wrap_angle(q + dq), q)  # = q + dq · t at t = 1, as step ends
         left, ahead = left - more.to(left), ahead - more.to(ahead)
-        # coasting: a whole motion proven to stay beyond the coasting floor (farther than
+        # coasting: a whole step proven to stay beyond the coasting floor (farther than
         # the tolerance from everything) ends where it is aimed, unblocked, whatever it
         # would measure on the way — it is skipped without a measurement
         coast = more & (ahead >= 1) & (left > 0)
@@ -472,10 +517,14 @@ class ArmSim:
             q = torch.where(coast, wrap_angle(q + dq), q)
             left, ahead = left - coast.to(left), ahead - coast.to(ahead)
             coast &= (ahead >= 1) & (left > 0)
-        last = more & (ahead >= 1) & (left == 0)  # the last motion, proven clear to its end
+        last = more & (ahead >= 1) & (left == 0)  # the last step, proven clear to its end
         ends, more = ends & ~more | last, more & ~last
         t = torch.where(more, 0.0, torch.where(ends, 1.0, t))
-        phase = torch.where(more, 0.0, torch.where(ends, 2.0, phase))
+        phase = torch.where(more, 0.0, phase)
+        # actions that end here or stopped at the last measurement: the next one begins
+        finish = ends | (phase == 4)
+        s = self._finish_action(s._replace(q=q, t=t, left=left, phase=phase, ahead=ahead), finish)
+        q, dq, t, room, nearest, left, phase, blocked, ahead = s[:9]
         init, moving = phase == 0, phase == 1
         t_try = torch.where(moving, t + room, 0.0)
         hits, near_new, (room_new, coast_new) = self._measure(q + dq * t_try, dq)
@@ -493,19 +542,21 @@ class ArmSim:
         nearest = torch.where(accept, near_new, nearest)
         ahead = torch.where(accept, torch.maximum(ahead, t_try + coast_new), ahead)
         stopped = stuck | back | arrive
-        # a motion stopped where it began starts the next one from the same configuration,
-        # which then stops there too, and so on: the remaining motions are done at once
-        again = stopped & (t == 0) & (wrap_angle(q) == q).all(0)
+        # a step stopped where it began starts the next one from the same configuration,
+        # which then stops there too, and so on: the action's remaining steps are done
+        again = stopped & (t == 0) & ((wrap_angle(q) == q) | ~torch.isfinite(q)).all(0)
         left = torch.where(again, 0.0, left)
-        more = stopped & (left > 0)  # the next motion starts where this one stopped
+        more = stopped & (left > 0)  # the next step starts where this one stopped
         q = torch.where(more, wrap_angle(q + dq * t), q)
         t, ahead = torch.where(more, 0.0, t), torch.where(more, 0.0, ahead)
         left = left - more.to(left)
         phase = torch.where(begin, 1.0, phase)
-        phase = torch.where(more, 0.0, torch.where(stopped, 2.0, phase))
+        phase = torch.where(more, 0.0, torch.where(stopped, 4.0, phase))  # 4: to finish
         blocked = torch.where(stopped, 1.0, blocked)
-        rows = [q, dq] + [v[None] for v in (t, room, nearest, left, phase, blocked, ahead)]
-        return torch.cat(rows)
+        return s._replace(
+            q=q, t=t, room=room, nearest=nearest, left=left, phase=phase, blocked=blocked,
+            ahead=ahead,
+        )  # fmt: skip
 
     #: joints this far (cells) or farther from the map edge in every configuration leave
     #: the edge out of the clearance

@@ -7,7 +7,6 @@ from arm_env import ArmSim
 from arm_env.explore import (
     default_ga,
     effort,
-    execute,
     explore_global,
     explore_local,
     fitness_value,
@@ -15,6 +14,7 @@ from arm_env.explore import (
     load_dataset,
     save_dataset,
 )
+from arm_env.motion import execute, move
 
 
 def test_effort_and_fitness_by_hand():
@@ -45,10 +45,10 @@ def test_execute_equals_three_sequential_moves_on_wall():
     states, blocked = execute(sim, starts, actions)
     q = starts
     for j in range(3):  # every intermediate state and blocked flag
-        q, stopped = sim.move(q, actions[:, j])
+        q, stopped = move(sim, q, actions[:, j])
         assert torch.equal(states[:, j], q) and torch.equal(blocked[:, j], stopped)
     # one straight move to the summed target is a different motion
-    straight, _ = sim.move(starts, actions.sum(1))
+    straight, _ = move(sim, starts, actions.sum(1))
     assert int((straight != states[:, -1]).any(-1).sum()) > 50
     assert 20 < int(blocked.any(-1).sum()) < 180
 
@@ -132,17 +132,17 @@ def test_move_from_a_colliding_start_stays_and_is_blocked():
     sim = ArmSim("wall")
     q = torch.tensor([[math.pi / 2, 0.0, 0.0], [0.0, 0.0, 0.0]])  # the first crosses the wall
     assert sim.collides(q).tolist() == [True, False]
-    moved, blocked = sim.move(q, torch.full_like(q, 0.1))
+    moved, blocked = move(sim, q, torch.full_like(q, 0.1))
     assert blocked.tolist() == [True, False]
     torch.testing.assert_close(moved[0], q[0])
 
 
 def test_move_rejects_a_motion_too_long():
     sim = ArmSim("open")
-    with pytest.raises(ValueError, match="dq is too large"):
-        sim.move(torch.zeros(1, 3), torch.full((1, 3), 1e7))
+    with pytest.raises(ValueError, match="an action is too large"):
+        move(sim, torch.zeros(1, 3), torch.full((1, 3), 1e7))
     with pytest.raises(ValueError, match="last dimension 3"):
-        sim.move(torch.zeros(1, 2), torch.zeros(1, 2))
+        move(sim, torch.zeros(1, 2), torch.zeros(1, 2))
 
 
 def test_move_stops_at_the_map_edge():
@@ -150,7 +150,7 @@ def test_move_stops_at_the_map_edge():
     sim = ArmSim("open", lengths=(3.0, 3.0, 4.0), dtype=torch.float64)
     start = torch.tensor([[0.0, 0.0, 0.5], [0.0, 0.0, -0.5], [math.pi / 2, 0.0, 0.4]])
     start = start.double()
-    moved, blocked = sim.move(start, torch.tensor([0.0, 0.0, -1.0], dtype=torch.float64))
+    moved, blocked = move(sim, start, torch.tensor([0.0, 0.0, -1.0], dtype=torch.float64))
     # the first sweeps through straight (x = 10): it stops at the edge; the second turns
     # away from it; the third points up (y = 10 is the edge too) and turns through it
     assert blocked.tolist() == [True, False, True]
@@ -182,7 +182,7 @@ def test_move_coasts_through_clear_steps_and_ends_a_repeating_stop():
     calls = _counting_measurements(sim)
     q = torch.tensor([[-math.pi / 2, 0.3, -0.3]], dtype=torch.float64)
     sweep = torch.tensor([[0.0, 20 * sim.max_step, 0.0]], dtype=torch.float64)
-    moved, blocked = sim.move(q, sweep)
+    moved, blocked = move(sim, q, sweep)
     assert not bool(blocked) and len(calls) < 10
     stepped = q
     for _ in range(20):
@@ -190,5 +190,5 @@ def test_move_coasts_through_clear_steps_and_ends_a_repeating_stop():
     assert torch.equal(moved, stepped)
     calls.clear()
     stuck = torch.tensor([[math.pi / 2, 0.0, 0.0]], dtype=torch.float64)  # crosses the wall
-    moved, blocked = sim.move(stuck, torch.full_like(stuck, 20 * sim.max_step))
+    moved, blocked = move(sim, stuck, torch.full_like(stuck, 20 * sim.max_step))
     assert bool(blocked) and torch.equal(moved, stuck) and len(calls) <= sim.ROUND

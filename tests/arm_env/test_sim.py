@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 from arm_env import ArmSim, from_text, load_map, random_map, wrap_angle
 from arm_env import reference as ref
 from arm_env.collision import ObstacleIndex, Segments, obstacle_rectangles
+from arm_env.motion import move
 
 PI = math.pi
 
@@ -195,7 +196,7 @@ def test_no_executed_motion_collides_at_any_resolution(dtype, method):
             assert not bool(dense_collides(sim, q, unwrapped(q, result.q)).any())
             blocked += int(result.blocked.sum())
             q = result.q
-        moved, stopped = sim.move(q, (torch.rand(q.shape, generator=g, dtype=dtype) * 2 - 1) * 3)
+        moved, stopped = move(sim, q, (torch.rand(q.shape, generator=g, dtype=dtype) * 2 - 1) * 3)
         assert not bool(sim.collides(moved).any())
         assert blocked > 20 and int(stopped.sum()) > 20  # contacts happened
 
