@@ -1,25 +1,45 @@
 """arm_env: a torch-native, batched simulator of an n-segment planar arm in a grid-world
 (SPEC §5, thesis chapter 4): maps, obstacle-aware distance fields, collision, stepping,
-rendering, an exact joint-space planner and a Gymnasium adapter."""
+rendering, an exact joint-space planner, the episode API and the control plant, the
+evaluation harness and a Gymnasium adapter (``arm_env.vector_env``, the ``[gym]`` extra)."""
 
 from arm_env.collision import ObstacleIndex, obstacle_rectangles
 from arm_env.distance import UNREACHABLE, bfs_distance, corner_table, smooth_distance
+from arm_env.episode import ArmEpisodes, ArmState, EpisodeStep
+from arm_env.evaluate import Evaluation, evaluate, planner_controller, replay_trajectories
 from arm_env.maps import GridMap, MapFormatError, from_text, load_map, random_map, shipped_maps
+from arm_env.motion import execute, move
+from arm_env.planner import Plan, plan
+from arm_env.plant import ArmPlant, arm_reward, plant_state
 from arm_env.sim import ArmParams, ArmSim, StepResult, wrap_angle
 
 __all__ = [
     "UNREACHABLE",
+    "ArmEpisodes",
     "ArmParams",
+    "ArmPlant",
     "ArmSim",
+    "ArmState",
+    "EpisodeStep",
+    "Evaluation",
+    "Plan",
     "GridMap",
     "MapFormatError",
     "ObstacleIndex",
     "StepResult",
+    "arm_reward",
     "bfs_distance",
     "corner_table",
+    "evaluate",
+    "execute",
     "from_text",
     "load_map",
+    "move",
+    "plan",
+    "plant_state",
+    "planner_controller",
     "random_map",
+    "replay_trajectories",
     "obstacle_rectangles",
     "shipped_maps",
     "smooth_distance",

@@ -127,17 +127,29 @@ def plan(
     states = wrap_angle(index.to(sim.dtype) * resolution)
     # free: clear of every obstacle by more than rounding (a state that touches one within
     # rounding cannot move under the simulator's rule)
-    free = torch.cat([sim.clearance(part) > 0 for part in states.split(chunk)])
+    clearance = torch.cat([sim.clearance(part) for part in states.split(chunk)])
+    free = clearance > 0
     reached = torch.cat([sim.reached(part, goal_cell) for part in states.split(chunk)])
     goal_states = free & reached
 
     moves = [v for v in itertools.product((-1, 0, 1), repeat=n) if any(v)]
     moves = torch.tensor(moves, device=sim.device)
     allowed = torch.zeros(len(moves), states.shape[0], dtype=torch.bool, device=sim.device)
+    lengths = torch.tensor(sim.params.lengths, dtype=torch.float64, device=sim.device)
+    tolerance = sim.params.contact_tolerance
     for k, move in enumerate(moves):  # 26 moves for 3 joints; each checks every state
         dq = move.to(sim.dtype) * resolution
-        ok = [~sim.blocked(part, dq) for part in states.split(chunk)]
-        allowed[k] = torch.cat(ok) & free
+        # no point of the arm moves farther than the speed bound of the simulator's
+        # measurement (Σ_i L_i |ω_i|, ω_i the absolute turn of segment i): a state that
+        # much plus twice the contact tolerance clear of everything cannot meet a contact
+        # on this move, so only the others are checked (the same verdict, far fewer steps)
+        bound = float((lengths * (move.double() * resolution).cumsum(0).abs()).sum())
+        sure = clearance > bound + 2 * tolerance
+        ok = sure.clone()
+        check = (~sure & free).nonzero().squeeze(-1)
+        for part in check.split(chunk):
+            ok[part] = ~sim.blocked(states[part], dq)
+        allowed[k] = ok & free
     shape = (m,) * n
     allowed = allowed.reshape(len(moves), *shape)
     free, goal_states = free.reshape(shape), goal_states.reshape(shape)

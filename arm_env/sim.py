@@ -624,7 +624,7 @@ class ArmSim:
         (rejection sampling), optionally with the tip outside the goal cell."""
         if isinstance(n, bool) or not isinstance(n, int) or n < 0:
             raise ValueError(f"n must be a non-negative int, got {n!r}")
-        kept, total, tries = [], 0, 0
+        kept, total, tries = [self.lengths.new_zeros(0, self.n_joints)], 0, 0
         while total < n:
             tries += 1
             if tries > 1000:

@@ -6,18 +6,15 @@ python benchmarks/anfis.py [--quick] [--device cpu|cuda] [--epochs E]
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _harness import median_seconds, parse_args, report  # noqa: E402
-
-from torchfuzzy import ANFIS  # noqa: E402
-from torchfuzzy.anfis import JangStepRule  # noqa: E402
-from torchfuzzy.datasets import load_jang_file, mackey_glass_dataset  # noqa: E402
-from torchfuzzy.reference import anfis_hybrid_epoch_reference  # noqa: E402
+from torchfuzzy import ANFIS
+from torchfuzzy.anfis import JangStepRule
+from torchfuzzy.benchmark import median_seconds, parse_args, report
+from torchfuzzy.datasets import load_jang_file, mackey_glass_dataset
+from torchfuzzy.reference import anfis_hybrid_epoch_reference
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "jang" / "mackey_glass.trn"
 

@@ -13,16 +13,12 @@ Both runs use the same simulator, warmed up before the timing starts.
 from __future__ import annotations
 
 import statistics
-import sys
-from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _harness import median_seconds, parse_args, report  # noqa: E402
-
-from arm_env import ArmSim  # noqa: E402
-from arm_env.explore import default_ga, explore_global  # noqa: E402
+from arm_env import ArmSim
+from arm_env.explore import default_ga, explore_global
+from torchfuzzy.benchmark import median_seconds, parse_args, report
 
 
 def main() -> None:

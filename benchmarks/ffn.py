@@ -5,16 +5,11 @@ python benchmarks/ffn.py [--quick] [--device cpu|cuda] [--batch B] [--rules R]
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _harness import median_seconds, parse_args, report  # noqa: E402
-
-from torchfuzzy import GaussianFFN  # noqa: E402
-from torchfuzzy.reference import ffn_reference  # noqa: E402
+from torchfuzzy import GaussianFFN
+from torchfuzzy.benchmark import median_seconds, parse_args, report
+from torchfuzzy.reference import ffn_reference
 
 
 def main() -> None:

@@ -10,16 +10,12 @@ thesis's largest NNC (801 clusters).
 from __future__ import annotations
 
 import math
-import sys
-from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _harness import median_seconds, parse_args, report  # noqa: E402
-
-from torchfuzzy import NNC  # noqa: E402
-from torchfuzzy.reference import nnc_fit_per_sample  # noqa: E402
+from torchfuzzy import NNC
+from torchfuzzy.benchmark import median_seconds, parse_args, report
+from torchfuzzy.reference import nnc_fit_per_sample
 
 
 def main() -> None:

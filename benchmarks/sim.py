@@ -7,18 +7,14 @@ python benchmarks/sim.py [--quick] [--device cpu|cuda]
 from __future__ import annotations
 
 import resource
-import sys
-from pathlib import Path
 
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _harness import median_seconds, parse_args, report  # noqa: E402
-
-from arm_env import ArmSim  # noqa: E402
-from arm_env import reference as ref  # noqa: E402
-from arm_env.collision import obstacle_rectangles  # noqa: E402
+from arm_env import ArmSim
+from arm_env import reference as ref
+from arm_env.collision import obstacle_rectangles
+from torchfuzzy.benchmark import median_seconds, parse_args, report
 
 
 def peak_memory_mb(device: str) -> float:

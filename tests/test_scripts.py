@@ -40,7 +40,7 @@ def test_demo_writes_curves_rules_and_summary(tmp_path):
 
 
 def test_benchmarks_print_the_json_convention():
-    for name in ("nnc", "ffn", "anfis", "sim", "explore"):
+    for name in ("nnc", "ffn", "anfis", "sim", "explore", "evaluate"):
         last = _run(f"benchmarks/{name}.py", "--quick", "--repeats", "1").strip().splitlines()[-1]
         result = json.loads(last)
         assert result["benchmark"] == name and result["ratio"] > 0 and result["device"] == "cpu"
@@ -145,3 +145,38 @@ def test_local_explore_quick_run(tmp_path):
     summary = json.loads((tmp_path / "s.json").read_text())
     assert summary["kind"] == "local" and summary["map"] == "open"
     assert summary["reached_fraction"] >= 0.75
+
+
+def test_global_control_quick_run_reports_the_harness_and_its_trajectories_replay(tmp_path):
+    from arm_env.evaluate import replay_trajectories
+
+    _run(
+        "train/global_control.py",
+        "--quick",
+        "--model",
+        "nnc",
+        "--logdir",
+        str(tmp_path / "run"),
+        "--summary-json",
+        str(tmp_path / "s.json"),
+        "--save-trajectories",
+        str(tmp_path / "t.pt"),
+    )
+    summary = json.loads((tmp_path / "s.json").read_text())
+    keys = (
+        "success_rate", "mean_final_distance", "median_final_distance", "reachable_fraction",
+        "reachable_success_rate", "path_ratio", "trials", "horizon", "train_seconds", "seconds",
+    )  # fmt: skip
+    assert set(keys) <= set(summary) and summary["trials"] == 16 and summary["horizon"] == 50
+    assert summary["reachable_fraction"] == 1.0  # every free start on wall can reach the goal
+    assert summary["thesis_success_rate"] == 0.28
+    # what the harness reports is what the saved trajectories show under the rules
+    replayed = replay_trajectories(tmp_path / "t.pt")
+    assert replayed["trials"] == 16 and replayed["success_rate"] == summary["success_rate"]
+    assert (tmp_path / "run" / "sigma_sweep.png").read_bytes()[:4] == b"\x89PNG"
+    events = EventAccumulator(str(tmp_path / "run")).Reload()
+    assert {"nnc/rmse_train", "nnc/rmse_test", "sigma_sweep/rmse_test"} <= set(
+        events.Tags()["scalars"]
+    )
+    assert "evaluation/success_rate" in events.Tags()["scalars"]
+    assert "evaluation/final_distance_histogram" in events.Tags()["images"]

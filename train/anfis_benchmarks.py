@@ -18,7 +18,6 @@ summary JSON holds ``train_rmse``, ``check_rmse``, ``ndei`` and ``seconds`` at t
 
 from __future__ import annotations
 
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,12 +25,10 @@ from pathlib import Path
 import torch
 from tqdm import tqdm
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import finish_run, parse, start_run  # noqa: E402
-
-from torchfuzzy import ANFIS  # noqa: E402
-from torchfuzzy import datasets as jang  # noqa: E402
-from torchfuzzy.anfis import rmse  # noqa: E402
+from torchfuzzy import ANFIS
+from torchfuzzy import datasets as jang
+from torchfuzzy.anfis import rmse
+from torchfuzzy.experiment import finish_run, parse, start_run
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ("sinc", "three-input", "mackey-glass", "mackey-glass-generated")

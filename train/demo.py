@@ -9,18 +9,14 @@ Target: f(x1, x2) = sin(x1) cos(x2) on [-π, π]².
 from __future__ import annotations
 
 import math
-import sys
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import torch
 from tqdm import tqdm
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import finish_run, parse, start_run  # noqa: E402
-
-from torchfuzzy import NNC, GaussianFFN  # noqa: E402
+from torchfuzzy import NNC, GaussianFFN
+from torchfuzzy.experiment import finish_run, parse, start_run
 
 
 @dataclass

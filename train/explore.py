@@ -13,20 +13,15 @@ towards a random target point, Euclidean distance.
 
 from __future__ import annotations
 
-import sys
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 import torch
 from tqdm import tqdm
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import finish_run, parse, start_run  # noqa: E402
-
-from arm_env import ArmSim, wrap_angle  # noqa: E402
-from arm_env.explore import (  # noqa: E402
+from arm_env import ArmSim, wrap_angle
+from arm_env.explore import (
     consistency,
     default_ga,
     explore_global,
@@ -34,7 +29,8 @@ from arm_env.explore import (  # noqa: E402
     fracture,
     save_dataset,
 )
-from arm_env.render import log_image, render, save_png  # noqa: E402
+from arm_env.render import log_image, render, save_png
+from torchfuzzy.experiment import finish_run, parse, start_run
 
 
 @dataclass

@@ -6,18 +6,14 @@ optimal path from a random start (SPEC §5 "exact planner", §7 exact values).
 
 from __future__ import annotations
 
-import sys
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import finish_run, parse, start_run  # noqa: E402
-
-from arm_env import ArmSim  # noqa: E402
-from arm_env.planner import plan  # noqa: E402
-from arm_env.render import log_image, render, save_png  # noqa: E402
+from arm_env import ArmSim
+from arm_env.planner import plan
+from arm_env.render import log_image, render, save_png
+from torchfuzzy.experiment import finish_run, parse, start_run
 
 
 @dataclass

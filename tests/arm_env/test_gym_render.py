@@ -3,8 +3,8 @@ import torch
 
 from arm_env import ArmSim
 from arm_env import reference as ref
-from arm_env.gym import ArmVectorEnv
 from arm_env.render import COLORS, log_image, render, save_png
+from arm_env.vector_env import ArmVectorEnv
 
 
 def test_vector_env_contract():

@@ -1,4 +1,5 @@
-"""A Gymnasium vector environment over :class:`~arm_env.sim.ArmSim` (the ``[gym]`` extra).
+"""A Gymnasium vector environment (the ``[gym]`` extra): a thin layer over the episode API
+(:class:`~arm_env.episode.ArmEpisodes`) that the harness and the control plant also use.
 
 Observation (Table 1.1), per arm: the ``n`` joint angles, the x-y of every joint after the
 base and of the tip (``2n``), and the smoothed distance to the goal — ``3n + 1`` floats.
@@ -21,8 +22,11 @@ try:
     from gymnasium import spaces
     from gymnasium.vector import AutoresetMode, VectorEnv
 except ImportError as err:  # pragma: no cover - exercised only without the extra
-    raise ImportError("arm_env.gym needs gymnasium: pip install 'torchfuzzy-control[gym]'") from err
+    raise ImportError(
+        "arm_env.vector_env needs gymnasium: pip install 'torchfuzzy-control[gym]'"
+    ) from err
 
+from arm_env.episode import ArmEpisodes
 from arm_env.maps import GridMap
 from arm_env.sim import ArmSim
 
@@ -72,19 +76,17 @@ class ArmVectorEnv(VectorEnv):
             self.single_observation_space, num_envs
         )
         self.action_space = gymnasium.vector.utils.batch_space(self.single_action_space, num_envs)
-        self._q = torch.zeros(num_envs, n, device=self.sim.device, dtype=self.sim.dtype)
-        self._elapsed = np.zeros(num_envs, dtype=np.int64)
+        self.episodes = ArmEpisodes(self.sim, max_episode_steps)
+        self._state = None
         self._needs_reset = np.zeros(num_envs, dtype=bool)
         self._generator = torch.Generator()
 
-    def _observe(self, q: torch.Tensor) -> np.ndarray:
-        points = self.sim.forward_kinematics(q)[:, 1:].flatten(1)
-        distance = self.sim.distance(q)[:, None]
-        return torch.cat([q, points, distance], 1).cpu().numpy().astype(np.float32)
+    @property
+    def _q(self) -> torch.Tensor:
+        return self._state.q
 
-    def _fresh(self, count: int) -> torch.Tensor:
-        state = self.sim.sample_free(count, generator=self._generator, outside_goal=True)
-        return state.to(self.sim.device)
+    def _fresh(self, count: int):
+        return self.episodes.reset(count, self._generator)
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -94,16 +96,20 @@ class ArmVectorEnv(VectorEnv):
         super().reset(seed=seed)
         if seed is not None:
             self._generator.manual_seed(seed)
+        q = None
         if options and "q" in options:
             q = torch.as_tensor(options["q"], dtype=self.sim.dtype, device=self.sim.device)
-            self._q = self.sim.check_state(q).expand(self.num_envs, -1).clone()
-        else:
-            self._q = self._fresh(self.num_envs)
-        self._elapsed[:] = 0
+        self._state = self.episodes.reset(self.num_envs, self._generator, q=q)
         self._needs_reset[:] = False
-        return self._observe(self._q), {}
+        return self._numpy(self.episodes.observe(self._state)), {}
+
+    @staticmethod
+    def _numpy(observation: torch.Tensor) -> np.ndarray:
+        return observation.cpu().numpy().astype(np.float32)
 
     def step(self, actions):
+        if self._state is None:
+            raise RuntimeError("call reset() before step()")
         actions = np.asarray(actions, dtype=np.float32)
         if actions.shape != self.action_space.shape:
             raise ValueError(
@@ -112,27 +118,29 @@ class ArmVectorEnv(VectorEnv):
         if not np.isfinite(actions).all():
             raise ValueError("actions contain NaN or Inf")
         dq = torch.from_numpy(actions).to(self.sim.device, self.sim.dtype)
-        result = self.sim.step(self._q, dq)
-        q = result.q
-        self._elapsed += 1
-        reward = result.reward.cpu().numpy().astype(np.float64)
-        terminated = result.reached.cpu().numpy()
-        truncated = (self._elapsed >= self.max_episode_steps) & ~terminated
+        state, out = self.episodes.step(self._state, dq)
+        reward = out.reward.cpu().numpy().astype(np.float64)
+        terminated = out.terminated.cpu().numpy()
+        truncated = out.truncated.cpu().numpy()
+        blocked = out.blocked.cpu().numpy()
+        observation = out.observation
         restart = self._needs_reset
         if restart.any():  # NEXT_STEP autoreset: these arms start a new episode now
             mask = torch.from_numpy(restart).to(self.sim.device)
-            q = torch.where(mask[:, None], self._fresh(self.num_envs), q)
+            fresh = self._fresh(self.num_envs)
+            state = state.replace(
+                q=torch.where(mask[:, None], fresh.q, state.q),
+                elapsed=torch.where(mask, 0, state.elapsed),
+            )
+            observation = self.episodes.observe(state)
             reward[restart], terminated[restart], truncated[restart] = 0.0, False, False
-            self._elapsed[restart] = 0
-        self._q = q
+            blocked = blocked & ~restart
+        self._state = state
         self._needs_reset = terminated | truncated
-        info = {
-            "blocked": result.blocked.cpu().numpy() & ~restart,
-            "distance": self.sim.distance(q).cpu().numpy(),
-        }
-        return self._observe(q), reward, terminated, truncated, info
+        info = {"blocked": blocked, "distance": observation[:, -1].cpu().numpy()}
+        return self._numpy(observation), reward, terminated, truncated, info
 
     def render(self):
         from arm_env.render import render
 
-        return render(self.sim, self._q)
+        return render(self.sim, self._state.q if self._state is not None else None)

@@ -1,0 +1,158 @@
+"""Episodes on the arm in the gymnax shape (SPEC §5, Table 1.1): a torch state with a
+leading batch dimension and pure functions ``reset``, ``observe`` and ``step``.
+
+The stateless simulator (:class:`~arm_env.sim.ArmSim`: ``step(q, dq)``, ``collides``,
+``forward_kinematics``, ``distance``, ``sample_free``) is the physics; an episode adds a
+goal per arm and a clock, and tells ``terminated`` (the tip reached the goal cell) from
+``truncated`` (the time limit).  The evaluation harness, the Gymnasium adapter and the
+control plant all run on this one API.
+
+Example:
+    >>> sim = ArmSim("wall")
+    >>> episodes = ArmEpisodes(sim, horizon=50)
+    >>> state = episodes.reset(4, torch.Generator().manual_seed(0))
+    >>> state, out = episodes.step(state, torch.zeros(4, 3))
+    >>> out.terminated.shape, out.observation.shape
+    (torch.Size([4]), torch.Size([4, 10]))
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from arm_env.sim import ArmSim
+from torchfuzzy.records import TensorRecord
+
+
+@dataclass
+class ArmState(TensorRecord):
+    """One state per arm.
+
+    Attributes:
+        q: ``(B, n)`` joint angles.
+        goal: ``(B, 2)`` long goal cells ``(row, col)``.
+        elapsed: ``(B,)`` long control steps taken in the episode.
+    """
+
+    q: Tensor
+    goal: Tensor
+    elapsed: Tensor
+
+
+@dataclass
+class EpisodeStep(TensorRecord):
+    """What :meth:`ArmEpisodes.step` reports, per arm (Table 1.1 and the episode's end).
+
+    Attributes:
+        observation: ``(B, 3n + 1)`` after the step (see :meth:`ArmEpisodes.observe`).
+        reward: ``(B,)`` ``-(distance + effort_weight · effort)``.
+        terminated: ``(B,)`` the tip is in the goal cell.
+        truncated: ``(B,)`` the time limit was reached first.
+        blocked: ``(B,)`` the step stopped short at a contact (or did not move).
+        distance: ``(B,)`` smoothed obstacle-aware distance to the goal (cells).
+        effort: ``(B,)`` ``Σ |Δq|`` executed.
+    """
+
+    observation: Tensor
+    reward: Tensor
+    terminated: Tensor
+    truncated: Tensor
+    blocked: Tensor
+    distance: Tensor
+    effort: Tensor
+
+
+class ArmEpisodes:
+    """Episodes of at most ``horizon`` control steps on ``sim``.
+
+    Args:
+        sim: the simulator.
+        horizon: the time limit (control steps); ``truncated`` when it is reached.
+    """
+
+    def __init__(self, sim: ArmSim, horizon: int = 50) -> None:
+        if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
+            raise ValueError(f"horizon must be a positive int, got {horizon!r}")
+        self.sim, self.horizon = sim, horizon
+
+    @property
+    def observation_size(self) -> int:
+        return 3 * self.sim.n_joints + 1
+
+    def default_goal(self, batch: int) -> Tensor:
+        if self.sim.goal is None:
+            raise ValueError(f"map {self.sim.map.name!r} has no goal; pass goal=(row, col) cells")
+        return self.sim.goal.expand(batch, 2).clone()
+
+    def reset(
+        self,
+        batch: int,
+        generator: torch.Generator | None = None,
+        goal: Tensor | None = None,
+        q: Tensor | None = None,
+    ) -> ArmState:
+        """``batch`` episodes from uniformly random collision-free states with the tip
+        outside the goal cell (or from ``q``), goals ``goal`` ``(batch, 2)`` (default the
+        map's)."""
+        if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
+            raise ValueError(f"batch must be a positive int, got {batch!r}")
+        goal = self.default_goal(batch) if goal is None else self._check_goal(goal, batch)
+        if q is None:
+            q = self._sample_outside(goal, generator)
+        else:
+            q = self.sim.check_state(q).expand(batch, self.sim.n_joints).clone()
+        elapsed = torch.zeros(batch, dtype=torch.long, device=self.sim.device)
+        return ArmState(q=q, goal=goal, elapsed=elapsed)
+
+    def _sample_outside(self, goal: Tensor, generator) -> Tensor:
+        """Uniform collision-free states with each tip outside its own goal cell (rejection:
+        the states whose tip lies in their goal are drawn again)."""
+        q = self.sim.sample_free(goal.shape[0], generator)
+        for _ in range(1000):
+            inside = self.sim.reached(q, goal)
+            if not bool(inside.any()):
+                return q
+            redo = inside.nonzero().squeeze(-1)
+            q[redo] = self.sim.sample_free(redo.numel(), generator)
+        raise RuntimeError("could not find states with the tip outside the goal cell")
+
+    def _check_goal(self, goal: Tensor, batch: int) -> Tensor:
+        if not isinstance(goal, Tensor) or goal.is_floating_point() or goal.shape[-1:] != (2,):
+            raise ValueError("goal must be an integer tensor of (row, col) cells, shape (..., 2)")
+        goal = goal.to(self.sim.device).long().expand(batch, 2).clone()
+        rows, cols = goal.unbind(-1)
+        if bool(
+            ((rows < 0) | (rows >= self.sim.height) | (cols < 0) | (cols >= self.sim.width)).any()
+        ):
+            raise ValueError(f"goal cells must lie on the {self.sim.height}×{self.sim.width} map")
+        return goal
+
+    def observe(self, state: ArmState) -> Tensor:
+        """Table 1.1: the ``n`` joint angles, the x-y of every joint after the base and of
+        the tip (``2n``) and the smoothed distance to the goal — ``(B, 3n + 1)``."""
+        points = self.sim.forward_kinematics(state.q)[:, 1:].flatten(1)
+        distance = self.sim.distance(state.q, state.goal)[:, None]
+        return torch.cat([state.q, points, distance], 1)
+
+    def step(self, state: ArmState, action: Tensor) -> tuple[ArmState, EpisodeStep]:
+        """One control step of every arm (``action`` ``(B, n)``, clipped to ``±max_step``;
+        a non-finite action leaves its arm where it is, blocked)."""
+        result = self.sim.step(state.q, action, state.goal)
+        elapsed = state.elapsed + 1
+        terminated = result.reached
+        truncated = (elapsed >= self.horizon) & ~terminated
+        nxt = ArmState(q=result.q, goal=state.goal, elapsed=elapsed)
+        points = result.points[:, 1:].flatten(1)
+        observation = torch.cat([result.q, points, result.distance[:, None]], 1)
+        return nxt, EpisodeStep(
+            observation=observation,
+            reward=result.reward,
+            terminated=terminated,
+            truncated=truncated,
+            blocked=result.blocked,
+            distance=result.distance,
+            effort=result.effort,
+        )

@@ -1,0 +1,142 @@
+import math
+
+import pytest
+import torch
+
+from arm_env import ArmSim
+from arm_env.episode import ArmEpisodes
+from arm_env.evaluate import (
+    evaluate,
+    histogram_image,
+    optimal_steps,
+    planner_controller,
+    replay_trajectories,
+)
+from arm_env.planner import plan
+from arm_env.plant import ArmPlant, arm_reward, plant_state
+from torchfuzzy.control import Rewarder, rollout
+
+# a coarse arm (20 grid points per joint) keeps the exact plan to seconds
+STEP = math.pi / 10
+
+
+@pytest.fixture(scope="module")
+def solved():
+    sim = ArmSim("wall", max_step=STEP, dtype=torch.float64)
+    return sim, plan(sim)
+
+
+def _still(state):
+    return torch.zeros(state.shape[0], 3, dtype=state.dtype)
+
+
+def test_a_controller_that_does_nothing_fails_where_it_starts(solved):
+    sim, p = solved
+    ev = evaluate(sim, _still, trials=12, horizon=4, plan=p)
+    s = ev.summary()
+    assert s["success_rate"] == 0.0 and s["mean_path_length"] == 0.0
+    assert torch.equal(ev.final_distance, ev.start_distance)
+    assert ev.steps.tolist() == [4] * 12
+    assert torch.equal(ev.q[:, -1], ev.q[:, 0])
+
+
+def test_the_planner_as_controller_reaches_every_reachable_start_optimally(solved):
+    sim, p = solved
+    ev = evaluate(sim, planner_controller(p), trials=40, horizon=40, plan=p)
+    reachable = torch.isfinite(ev.optimal_steps)
+    assert bool(reachable.all())  # every free state on wall can reach the goal
+    assert torch.equal(ev.reached, reachable)
+    # the reference is a path the arm really takes: nothing here beats it or falls short
+    assert torch.equal(ev.steps[ev.reached].double(), ev.optimal_steps[ev.reached])
+    s = ev.summary()
+    assert s["success_rate"] == 1.0 and s["path_ratio"] == 1.0
+    assert s["reachable_success_rate"] == 1.0
+
+
+def test_optimal_steps_is_sound_for_continuous_starts(solved):
+    # snapping a start to its nearest grid state can land in an obstacle; the reference
+    # goes through a grid state the start can step to, so it is finite for every free start
+    sim, p = solved
+    q = sim.sample_free(300, torch.Generator().manual_seed(3), outside_goal=True)
+    steps = optimal_steps(p, q)
+    assert bool(torch.isfinite(steps).all()) and bool((steps >= 1).all())
+    snapped = p.steps_to_goal(q)
+    assert bool((steps <= snapped + 1).all() | ~torch.isfinite(snapped).any())
+
+
+def test_batched_evaluation_equals_trials_one_by_one(solved):
+    sim, p = solved
+    controller = planner_controller(p)
+    starts = sim.sample_free(6, torch.Generator().manual_seed(5), outside_goal=True)
+    batched = evaluate(sim, controller, trials=6, horizon=12, starts=starts)
+    for i in range(6):
+        alone = evaluate(sim, controller, trials=1, horizon=12, starts=starts[i : i + 1])
+        assert torch.equal(alone.q[0], batched.q[i])
+        assert int(alone.steps) == int(batched.steps[i])
+        assert bool(alone.reached) == bool(batched.reached[i])
+
+
+def test_bad_controllers_and_arguments_get_clear_errors(solved):
+    sim, _ = solved
+    with pytest.raises(ValueError, match="trials must be a positive int"):
+        evaluate(sim, _still, trials=0)
+    with pytest.raises(ValueError, match=r"must return shape \(5, 3\)"):
+        evaluate(sim, lambda s: torch.zeros(s.shape[0], 2, dtype=s.dtype), trials=5)
+
+    def poisoned(state):
+        action = torch.zeros(state.shape[0], 3, dtype=state.dtype)
+        action[1, 0] = math.nan
+        action[3, 2] = math.inf
+        return action
+
+    with pytest.raises(ValueError, match="not finite for trials 1, 3"):
+        evaluate(sim, poisoned, trials=5)
+
+
+def test_saved_trajectories_replay_under_the_rules(solved, tmp_path):
+    sim, p = solved
+    ev = evaluate(sim, planner_controller(p), trials=8, horizon=30)
+    ev.save_trajectories(tmp_path / "t.pt", sim)
+    replayed = replay_trajectories(tmp_path / "t.pt")
+    assert replayed["success_rate"] == ev.summary()["success_rate"] == 1.0
+    data = torch.load(tmp_path / "t.pt")
+    data["reached"][0] = False  # a record that lies is caught
+    torch.save(data, tmp_path / "bad.pt")
+    with pytest.raises(ValueError, match="reached disagrees"):
+        replay_trajectories(tmp_path / "bad.pt")
+    data = torch.load(tmp_path / "t.pt")
+    data["q"][0, 1] += 0.3  # a jump the arm did not make
+    torch.save(data, tmp_path / "jump.pt")
+    with pytest.raises(ValueError, match="trial 0"):
+        replay_trajectories(tmp_path / "jump.pt")
+    assert histogram_image(ev).shape[2] == 3
+
+
+def test_episodes_terminate_and_truncate_and_the_plant_agrees_with_the_simulator():
+    sim = ArmSim("wall", dtype=torch.float64)
+    episodes = ArmEpisodes(sim, horizon=3)
+    state = episodes.reset(4, torch.Generator().manual_seed(0))
+    assert not bool(sim.reached(state.q).any()) and not bool(sim.collides(state.q).any())
+    action = torch.full((4, 3), 0.05, dtype=torch.float64)
+    for t in range(3):
+        state, out = episodes.step(state, action)
+        assert out.truncated.tolist() == [t == 2] * 4 or bool(out.terminated.any())
+    # the observation of Table 1.1 equals observe() of the new state
+    torch.testing.assert_close(out.observation, episodes.observe(state))
+    # the plant is the same step
+    plant = ArmPlant(sim)
+    start = episodes.reset(4, torch.Generator().manual_seed(1))
+    done = rollout(lambda s: action, plant, plant_state(start), 3, Rewarder(arm_reward(sim)))
+    q = start.q
+    for t in range(3):
+        q = sim.step(q, action).q
+        assert torch.equal(done.next_state[t, :, :3], q)
+    assert done.reward.shape == (3, 4) and bool(torch.isfinite(done.reward).all())
+    with pytest.raises(ValueError, match="horizon must be a positive int"):
+        ArmEpisodes(sim, horizon=0)
+    with pytest.raises(ValueError, match="goal cells must lie on"):
+        episodes.reset(2, goal=torch.tensor([[50, 1]]))
+
+
+def test_sample_free_of_zero_states_is_empty():
+    assert ArmSim("wall").sample_free(0).shape == (0, 3)

@@ -1,0 +1,249 @@
+"""The blocks of the modular controller architecture (thesis chapter 6, Fig 6.1).
+
+Every block is a :class:`~torchfuzzy.function.Function` or wraps one, and works on batched
+tensors: a state ``(B, state_size)``, an action ``(B, action_size)``.  Nothing here knows
+the arm: any plant that maps a batch of states and actions to next states fits
+(``arm_env.plant.ArmPlant`` is the arm's).
+
+- :class:`Plant`: ``(state, action) → next state`` (and whether the episode terminated);
+  the real plant, or a *fixed model* (a copy of the simulator) of it.
+- :class:`AdaptiveModel`: a plant model learnt online from the plant's transitions.
+- :class:`Policy`: ``state → action`` through any Function (the actor's reflex).
+- :class:`Evaluator`: ``state → value`` through any Function (the critic).
+- :class:`Rewarder`: ``(state, action, step) → reward``.
+- :class:`BoxSearch`: an *optimiser*: the action whose predicted next state the evaluator
+  values most, among candidates in the box of admissible actions.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import torch
+from torch import Tensor, nn
+
+from torchfuzzy._validation import check_size
+from torchfuzzy.function import Function
+from torchfuzzy.records import TensorRecord
+
+
+@dataclass
+class PlantStep(TensorRecord):
+    """What a plant (or model) reports for a batch of transitions.
+
+    Attributes:
+        next_state: ``(B, state_size)``.
+        terminated: ``(B,)`` bool, the episode ended in a terminal state (the goal).
+        info: extra per-transition tensors the plant knows (e.g. ``blocked``).
+    """
+
+    next_state: Tensor
+    terminated: Tensor
+    info: dict[str, Tensor] = field(default_factory=dict)
+
+
+class Plant(Function):
+    """A batched plant or plant model: a Function from ``cat([state, action], -1)`` to the
+    next state.  Subclasses implement :meth:`transition`.
+
+    Args:
+        state_size: size of a state vector.
+        action_size: size of an action vector.
+    """
+
+    def __init__(self, state_size: int, action_size: int) -> None:
+        super().__init__(check_size(state_size, "state_size") + action_size, state_size)
+        self.state_size = state_size
+        self.action_size = check_size(action_size, "action_size")
+
+    def transition(self, state: Tensor, action: Tensor) -> PlantStep:
+        raise NotImplementedError
+
+    def forward_flat(self, x: Tensor) -> Tensor:
+        return self.transition(x[:, : self.state_size], x[:, self.state_size :]).next_state
+
+    def check_pair(self, state: Tensor, action: Tensor) -> None:
+        if state.dim() != 2 or state.shape[1] != self.state_size:
+            raise ValueError(
+                f"state must have shape (B, {self.state_size}), got {tuple(state.shape)}"
+            )
+        if action.shape != (state.shape[0], self.action_size):
+            raise ValueError(
+                f"action must have shape ({state.shape[0]}, {self.action_size}), got "
+                f"{tuple(action.shape)}"
+            )
+
+
+class AdaptiveModel(Plant):
+    r"""A plant model learnt online: :math:`\hat s' = s + f([s, a])` with ``f`` any
+    differentiable Function (an :class:`~torchfuzzy.mlp.MLP` by default use), trained by
+    :meth:`learn` on the plant's own ``(state, action, next_state)`` data.
+
+    Args:
+        function: ``f``, ``in_features = state_size + action_size``,
+            ``out_features = state_size``.
+        state_size, action_size: as :class:`Plant`.
+        lr: Adam learning rate.
+        terminated: optional ``state → (B,) bool`` for predicted states (default: never).
+    """
+
+    def __init__(
+        self,
+        function: Function,
+        state_size: int,
+        action_size: int,
+        lr: float = 1e-3,
+        terminated: Callable[[Tensor], Tensor] | None = None,
+    ) -> None:
+        super().__init__(state_size, action_size)
+        if function.in_features != state_size + action_size or function.out_features != state_size:
+            raise ValueError(
+                f"the model's function must map {state_size + action_size} inputs to "
+                f"{state_size} outputs, got {function.in_features} → {function.out_features}"
+            )
+        self.function = function
+        self.optimizer = torch.optim.Adam(function.parameters(), lr=lr)
+        self._terminated = terminated
+        self.last_error = float("nan")
+
+    def transition(self, state: Tensor, action: Tensor) -> PlantStep:
+        self.check_pair(state, action)
+        nxt = state + self.function(torch.cat([state, action], -1))
+        done = (
+            self._terminated(nxt)
+            if self._terminated is not None
+            else torch.zeros(state.shape[0], dtype=torch.bool, device=state.device)
+        )
+        return PlantStep(next_state=nxt, terminated=done)
+
+    def prediction_error(self, state: Tensor, action: Tensor, next_state: Tensor) -> float:
+        """Root-mean-square one-step prediction error on a batch."""
+        with torch.no_grad():
+            predicted = self.transition(state, action).next_state
+            return float((predicted - next_state).square().mean().sqrt())
+
+    def learn(self, state: Tensor, action: Tensor, next_state: Tensor) -> float:
+        """One gradient step on the squared one-step error; returns the RMS error before it
+        (the error on data the model had not seen: its online prediction error)."""
+        self.check_pair(state, action)
+        predicted = state + self.function(torch.cat([state, action], -1))
+        loss = (predicted - next_state.detach()).square().mean()
+        self.optimizer.zero_grad()
+        loss.backward()
+        self.optimizer.step()
+        self.last_error = float(loss.detach().sqrt())
+        return self.last_error
+
+
+class Policy(nn.Module):
+    """The actor's policy: ``action = clamp(function(features(state)), low, high)``.
+
+    Args:
+        function: any Function from ``features(state)`` to actions.
+        low, high: action bounds (scalars or ``(action_size,)``).
+        features: ``state → input`` (default: the state itself).
+    """
+
+    def __init__(
+        self,
+        function: Function,
+        low: float | Tensor,
+        high: float | Tensor,
+        features: Callable[[Tensor], Tensor] | None = None,
+    ) -> None:
+        super().__init__()
+        self.function, self.features = function, features
+        self.register_buffer("low", torch.as_tensor(low, dtype=torch.get_default_dtype()))
+        self.register_buffer("high", torch.as_tensor(high, dtype=torch.get_default_dtype()))
+
+    def forward(self, state: Tensor) -> Tensor:
+        x = state if self.features is None else self.features(state)
+        action = self.function(x.to(self.function.dtype)).to(state.dtype)
+        return torch.maximum(torch.minimum(action, self.high.to(action)), self.low.to(action))
+
+
+class Evaluator(nn.Module):
+    """The critic: ``value = function(features(state))[..., 0]``.
+
+    Args:
+        function: any Function with one output.
+        features: ``state → input`` (default: the state itself).
+    """
+
+    def __init__(
+        self, function: Function, features: Callable[[Tensor], Tensor] | None = None
+    ) -> None:
+        super().__init__()
+        if function.out_features != 1:
+            raise ValueError(f"an evaluator's function has one output, got {function.out_features}")
+        self.function, self.features = function, features
+
+    def forward(self, state: Tensor) -> Tensor:
+        x = state if self.features is None else self.features(state)
+        return self.function(x.to(self.function.dtype))[..., 0].to(state.dtype)
+
+
+class Rewarder(nn.Module):
+    """``reward = fn(state, action, step)`` for a batch (``step`` a :class:`PlantStep`)."""
+
+    def __init__(self, fn: Callable[[Tensor, Tensor, PlantStep], Tensor]) -> None:
+        super().__init__()
+        self.fn = fn
+
+    def forward(self, state: Tensor, action: Tensor, step: PlantStep) -> Tensor:
+        return self.fn(state, action, step)
+
+
+class BoxSearch(nn.Module):
+    """An optimiser: for every state, ``candidates`` actions drawn uniformly from the box
+    ``[low, high]`` (plus its centre and its corners), each predicted one step ahead by a
+    model and valued by an evaluator; the best-valued one is taken (action deduction,
+    §8.3.1).  A candidate whose predicted step terminates is valued ``goal_value``.
+
+    Args:
+        low, high: the box (``(action_size,)`` or scalars).
+        action_size: actions' size.
+        candidates: random candidates per state.
+        goal_value: the value of reaching a terminal state.
+        generator: the random stream.
+    """
+
+    def __init__(
+        self,
+        low: float | Tensor,
+        high: float | Tensor,
+        action_size: int,
+        candidates: int = 64,
+        goal_value: float = 100.0,
+        generator: torch.Generator | None = None,
+    ) -> None:
+        super().__init__()
+        self.action_size = check_size(action_size, "action_size")
+        self.candidates = check_size(candidates, "candidates")
+        self.goal_value, self.generator = float(goal_value), generator
+        low = torch.as_tensor(low, dtype=torch.float64).expand(action_size)
+        high = torch.as_tensor(high, dtype=torch.float64).expand(action_size)
+        corners = torch.cartesian_prod(*[torch.tensor([0.0, 1.0])] * action_size)
+        corners = corners.reshape(-1, action_size)
+        self.register_buffer("low", low.clone())
+        self.register_buffer("high", high.clone())
+        fixed = torch.cat([torch.full((1, action_size), 0.5, dtype=torch.float64), corners])
+        self.register_buffer("fixed", fixed)  # box coordinates in [0, 1]
+
+    def forward(self, state: Tensor, model: Plant, evaluator: Evaluator) -> Tensor:
+        b = state.shape[0]
+        u = torch.rand(
+            b, self.candidates, self.action_size, generator=self.generator, dtype=torch.float64
+        ).to(state.device)
+        u = torch.cat([self.fixed.to(state.device).expand(b, -1, -1), u], 1)  # (B, K, n)
+        low, high = self.low.to(state.device), self.high.to(state.device)
+        actions = (low + u * (high - low)).to(state.dtype)
+        k = actions.shape[1]
+        states = state[:, None].expand(b, k, state.shape[1]).reshape(b * k, -1)
+        with torch.no_grad():
+            predicted = model.transition(states, actions.reshape(b * k, -1))
+            value = evaluator(predicted.next_state)
+            value = torch.where(predicted.terminated, self.goal_value, value).reshape(b, k)
+        best = value.argmax(1)
+        return actions[torch.arange(b, device=state.device), best]

@@ -1,0 +1,195 @@
+"""Global control (thesis §8.2, SPEC §7): MLP (Table 8.6), RBF (Table 8.7) and NNC (Table 8.8,
+with the one-sample-per-cluster and winner-takes-all variants) policies learnt from the
+fractured GA solutions of a map, each a configuration of the controller architecture
+(policy → plant) and judged by the evaluation harness.
+
+    python train/global_control.py [--model mlp|rbf|nnc|nnc-first|nnc-wta] [--map wall]
+        [--dataset PATH] [--trials 100] [--horizon 50] [--save-trajectories PATH]
+        [--quick] [--seed 0] [--device cpu] [--logdir DIR] [--summary-json PATH]
+
+Without ``--dataset`` the script explores the map itself first (``--starts`` start states,
+``--ga-trials`` GA trials) and saves the dataset in the run folder.  Inputs are the joint
+angles, outputs the fractured control steps (``±max_step`` per joint; the thesis used
+``±π/100`` with its own step size).  Samples are split into train and test by path, so
+that no test sample comes from a path the model was trained on.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import torch
+
+from arm_env import ArmSim
+from arm_env.evaluate import evaluate, log_evaluation
+from arm_env.explore import default_ga, explore_global, load_dataset, save_dataset
+from arm_env.planner import plan
+from arm_env.plant import ArmPlant
+from arm_env.render import line_chart, log_image, save_png
+from torchfuzzy import MLP, NNC, RBF
+from torchfuzzy.control import Mocca, Policy
+from torchfuzzy.experiment import finish_run, parse, start_run
+
+MODELS = ("mlp", "rbf", "nnc", "nnc-first", "nnc-wta")
+NNC_MODE = {"nnc": "mean", "nnc-first": "first", "nnc-wta": "wta"}
+# the thesis's figure for its own map (ours differs): global NNC, 100 trials, 50 steps
+THESIS = {"nnc": {"success_rate": 0.28, "mean_final_distance": 9.75}}
+
+
+@dataclass
+class Args:
+    model: str = field(default="nnc", metadata={"help": "mlp, rbf, nnc, nnc-first or nnc-wta"})
+    map: str = field(default="wall", metadata={"help": "shipped map name or map file path"})
+    dataset: str = field(default="", metadata={"help": "a saved exploration to learn from"})
+    quick: bool = field(default=False, metadata={"help": "a CI-sized run"})
+    device: str = field(default="cpu", metadata={"help": "torch device"})
+    seed: int = field(default=0, metadata={"help": "random seed"})
+    logdir: str = field(default="", metadata={"help": "TensorBoard folder"})
+    summary_json: str = field(default="", metadata={"help": "write the final figures here"})
+    save_trajectories: str = field(default="", metadata={"help": "save the trials' paths here"})
+    trials: int = field(default=100, metadata={"help": "evaluation trials"})
+    horizon: int = field(default=50, metadata={"help": "control steps per trial"})
+    starts: int = field(default=100, metadata={"help": "starts explored without --dataset"})
+    ga_trials: int = field(default=1, metadata={"help": "GA trials when exploring"})
+    max_generations: int = field(default=300, metadata={"help": "GA generation cap"})
+    sigma: float = field(default=0.8, metadata={"help": "NNC σ (§8.2.3: best near 0.8)"})
+    radius: float = field(default=0.4, metadata={"help": "NNC cluster radius"})
+    hidden: str = field(default="20,12", metadata={"help": "MLP hidden layer sizes"})
+    centers: int = field(default=200, metadata={"help": "RBF hidden units (§8.2.2: 200)"})
+    epochs: int = field(default=200, metadata={"help": "MLP/RBF training epochs"})
+    lr: float = field(default=3e-3, metadata={"help": "MLP/RBF Adam learning rate"})
+    test_fraction: float = field(default=0.2, metadata={"help": "share of paths held out"})
+
+
+def rmse(model, x, y) -> float:
+    with torch.no_grad():
+        return float((model(x) - y).square().mean().sqrt())
+
+
+def fit_gradient(model, x, y, xt, yt, args, writer, tag) -> None:
+    """Adam on the squared error, full batch, train and test RMSE per epoch."""
+    optimizer = torch.optim.Adam(model.parameters(), lr=args.lr)
+    for epoch in range(args.epochs):
+        loss = (model(x) - y).square().mean()
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        writer.add_scalar(f"{tag}/rmse_train", float(loss.detach().sqrt()), epoch)
+        writer.add_scalar(f"{tag}/rmse_test", rmse(model, xt, yt), epoch)
+
+
+def fit_nnc(args, x, y, xt, yt, writer, sigma: float, tag: str | None) -> NNC:
+    """One pass over the samples in chunks, train (seen so far) and test RMSE against the
+    number of samples (Figs 8.22–8.24)."""
+    nnc = NNC(3, 3, radius=args.radius, sigma=sigma, mode=NNC_MODE[args.model], dtype=x.dtype)
+    chunk = max(1, x.shape[0] // 40)
+    for start in range(0, x.shape[0], chunk):
+        nnc.partial_fit(x[start : start + chunk], y[start : start + chunk])
+        if tag is not None:
+            seen = start + chunk
+            writer.add_scalar(f"{tag}/rmse_train", rmse(nnc, x[:seen], y[:seen]), seen)
+            writer.add_scalar(f"{tag}/rmse_test", rmse(nnc, xt, yt), seen)
+            writer.add_scalar(f"{tag}/nodes", nnc.n_nodes, seen)
+    return nnc
+
+
+def main() -> None:
+    args = parse(Args, __doc__.splitlines()[0])
+    if args.model not in MODELS:
+        raise SystemExit(f"--model must be one of {', '.join(MODELS)}, got {args.model!r}")
+    if args.quick:
+        args.starts, args.max_generations, args.trials = (
+            min(args.starts, 12),
+            30,
+            min(args.trials, 16),
+        )
+        args.epochs, args.centers = min(args.epochs, 20), min(args.centers, 20)
+    begin = time.perf_counter()
+    writer, logdir = start_run("global_control", args)
+    sim = ArmSim(args.map, device=args.device)
+    n = sim.n_joints
+    g = torch.Generator().manual_seed(args.seed)
+    if args.dataset:
+        data = load_dataset(args.dataset, sim)
+    else:
+        ga = default_ga(sim, trials=args.ga_trials, max_generations=args.max_generations)
+        starts = sim.sample_free(args.starts, g, outside_goal=True)
+        solutions = explore_global(sim, starts, ga, g)
+        path = save_dataset(logdir / "exploration.pt", sim, solutions, ga, args.seed, "global")
+        data = load_dataset(path, sim)
+    fractured = data["fractured"]
+    x = fractured["state"].to(sim.device, sim.dtype)
+    y = fractured["action"].to(sim.device, sim.dtype)
+    paths = fractured["lengths"].shape[0]
+    order = torch.randperm(paths, generator=g)
+    test_paths = order[: max(1, int(round(args.test_fraction * paths)))] if paths > 1 else order[:0]
+    is_test = torch.isin(fractured["path"], test_paths).to(sim.device)
+    xt, yt, x, y = x[is_test], y[is_test], x[~is_test], y[~is_test]
+
+    train_begin = time.perf_counter()
+    step = sim.max_step
+    if args.model == "mlp":
+        hidden = tuple(int(v) for v in args.hidden.split(",") if v)
+        function = MLP(3, hidden, n, output="sigmoid", output_range=(-step, step), dtype=sim.dtype)
+        fit_gradient(function, x, y, xt, yt, args, writer, "mlp")
+    elif args.model == "rbf":
+        function = RBF(3, min(args.centers, x.shape[0]), n, dtype=sim.dtype)
+        function.fit(x, y, generator=torch.Generator().manual_seed(args.seed))
+        fit_gradient(function, x, y, xt, yt, args, writer, "rbf")
+    else:
+        function = fit_nnc(args, x, y, xt, yt, writer, args.sigma, args.model)
+        # the σ sweep of Fig 8.25: train and test error against σ
+        sigmas = [0.2, 0.4, 0.6, 0.8, 1.0, 1.4] if not args.quick else [0.4, 0.8]
+        errors = {"train": [], "test": []}
+        for s in sigmas:
+            swept = fit_nnc(args, x, y, xt, yt, writer, s, None)
+            errors["train"].append(rmse(swept, x, y))
+            errors["test"].append(rmse(swept, xt, yt) if xt.numel() else math.nan)
+            writer.add_scalar("sigma_sweep/rmse_train", errors["train"][-1], int(round(100 * s)))
+            writer.add_scalar("sigma_sweep/rmse_test", errors["test"][-1], int(round(100 * s)))
+        chart = line_chart(sigmas, errors, "NNC RMSE against sigma (Fig 8.25)")
+        log_image(writer, "sigma_sweep/chart", chart)
+        save_png(chart, logdir / "sigma_sweep.png")
+    train_seconds = time.perf_counter() - train_begin
+
+    # the controller: policy → plant, a configuration of the architecture
+    policy = Policy(function, -step, step, features=lambda state: state[:, :n])
+    controller = Mocca(plant=ArmPlant(sim), policy=policy)
+    solved = plan(sim)
+    evaluation = evaluate(
+        sim,
+        controller.actor("policy"),
+        args.trials,
+        args.horizon,
+        torch.Generator().manual_seed(args.seed + 1),
+        plan=solved,
+    )
+    log_evaluation(writer, "evaluation", sim, evaluation)
+    if args.save_trajectories:
+        evaluation.save_trajectories(args.save_trajectories, sim)
+    figures = evaluation.summary()
+    summary = {
+        "map": sim.map.name,
+        "model": args.model,
+        **{k: figures[k] for k in ("success_rate", "mean_final_distance", "median_final_distance")},
+        **{k: figures[k] for k in ("reachable_fraction", "reachable_success_rate", "path_ratio")},
+        "trials": args.trials,
+        "horizon": args.horizon,
+        "train_samples": int(x.shape[0]),
+        "test_samples": int(xt.shape[0]),
+        "rmse_train": rmse(function, x, y),
+        "rmse_test": rmse(function, xt, yt) if xt.numel() else math.nan,
+        "train_seconds": train_seconds,
+        "seconds": time.perf_counter() - begin,
+    }
+    if isinstance(function, NNC):
+        summary["nodes"] = function.n_nodes
+    for key, value in THESIS.get(args.model, {}).items():
+        summary[f"thesis_{key}"] = value
+    finish_run(writer, logdir, summary, args.summary_json or None)
+
+
+if __name__ == "__main__":
+    main()
