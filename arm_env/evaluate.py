@@ -128,11 +128,14 @@ def evaluate(
     generator: torch.Generator | None = None,
     plan: Plan | None = None,
     starts: Tensor | None = None,
+    goals: Tensor | None = None,
 ) -> Evaluation:
     """Evaluate ``controller`` (plant state ``(B, n + 2)`` → action ``(B, n)``) on ``sim``'s
     map and goal; see the module docstring.  ``starts`` ``(trials, n)`` replaces the random
-    starts.  A controller output of the wrong shape or with a non-finite entry is a
-    ``ValueError`` naming the trials."""
+    starts; ``goals`` ``(trials, 2)`` gives every trial its own goal cell (local control:
+    the plan's figures are then left out, as the plan is for the map's goal).  A controller
+    output of the wrong shape or with a non-finite entry is a ``ValueError`` naming the
+    trials."""
     if isinstance(trials, bool) or not isinstance(trials, int) or trials < 1:
         raise ValueError(f"trials must be a positive int, got {trials!r}")
     episodes = ArmEpisodes(sim, horizon)
@@ -144,9 +147,9 @@ def evaluate(
             raise ValueError(
                 f"starts must have shape ({trials}, {sim.n_joints}), got {tuple(starts.shape)}"
             )
-    state = episodes.reset(trials, generator, q=starts)
+    state = episodes.reset(trials, generator, goal=goals, q=starts)
     if starts is not None:
-        inside = sim.reached(state.q)
+        inside = sim.reached(state.q, state.goal)
         if bool(inside.any()):
             raise ValueError(f"starts {inside.nonzero().squeeze(-1).tolist()} are in the goal cell")
     n = sim.n_joints
@@ -157,7 +160,7 @@ def evaluate(
     blocked_steps = torch.zeros_like(steps)
     reached = torch.zeros_like(live)
     path_length = torch.zeros(trials, dtype=sim.dtype, device=sim.device)
-    start_distance = sim.distance(q)
+    start_distance = sim.distance(q, state.goal)
     for _ in range(horizon):
         index = live.nonzero().squeeze(-1)
         if not index.numel():
@@ -179,7 +182,7 @@ def evaluate(
         history.append(q)
     optimal = (
         optimal_steps(plan, history[0])
-        if plan is not None
+        if plan is not None and goals is None
         else torch.full((trials,), math.nan, dtype=torch.float64, device=sim.device)
     )
     return Evaluation(
@@ -187,7 +190,7 @@ def evaluate(
         goal=state.goal,
         steps=steps,
         reached=reached,
-        final_distance=sim.distance(q),
+        final_distance=sim.distance(q, state.goal),
         start_distance=start_distance,
         path_length=path_length,
         blocked_steps=blocked_steps,

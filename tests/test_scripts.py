@@ -5,6 +5,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -180,3 +181,35 @@ def test_global_control_quick_run_reports_the_harness_and_its_trajectories_repla
     )
     assert "evaluation/success_rate" in events.Tags()["scalars"]
     assert "evaluation/final_distance_histogram" in events.Tags()["images"]
+
+
+@pytest.mark.parametrize("model", ["flc", "ffn"])
+def test_local_control_quick_run_reports_the_success_curve(tmp_path, model):
+    from arm_env.evaluate import replay_trajectories
+
+    _run(
+        "train/local_control.py",
+        "--quick",
+        "--model",
+        model,
+        "--logdir",
+        str(tmp_path / "run"),
+        "--summary-json",
+        str(tmp_path / "s.json"),
+        "--save-trajectories",
+        str(tmp_path / "t.pt"),
+    )
+    summary = json.loads((tmp_path / "s.json").read_text())
+    curve = summary["success_by_start_distance"]
+    assert sum(point["trials"] for point in curve) == summary["trials"] == 16
+    hits = sum(point["trials"] * point["success_rate"] for point in curve)
+    assert hits == pytest.approx(16 * summary["success_rate"])
+    assert replay_trajectories(tmp_path / "t.pt")["success_rate"] == summary["success_rate"]
+    assert "rules.txt" in {p.name for p in (tmp_path / "run").iterdir()}
+    if model == "ffn":
+        tags = set(EventAccumulator(str(tmp_path / "run")).Reload().Tags()["scalars"])
+        assert {
+            "curves/small_5/rmse_test",
+            "curves/large_50/rmse_train",
+            "ffn/all/rmse_test",
+        } <= tags

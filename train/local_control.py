@@ -1,0 +1,231 @@
+"""Local control (thesis §8.1, SPEC §7): the fuzzy logic controller of Table 8.2 through the
+per-joint transform of Fig 8.3, and MLP (Table 8.4) and GaussianFFN (Table 8.5) controllers
+on the Table 8.3 inputs learnt from local exploration (§8.1.2: the open map, random targets,
+one GA action each, fractured into control steps).  Each controller is a configuration of
+the controller architecture (policy → plant) judged by the evaluation harness on local
+tasks: open map, a reachable target cell per trial; the success rate is reported against
+the tip's start distance from the target (a curve).
+
+    python train/local_control.py [--model flc|mlp|ffn] [--starts 2000] [--trials 100]
+        [--horizon 50] [--save-trajectories PATH] [--dataset PATH] [--quick] [--seed 0]
+        [--device cpu] [--logdir DIR] [--summary-json PATH]
+
+The learning curves of Figs 8.5–8.10 (small, medium and large networks on 5, 50 and 500
+samples) go to TensorBoard under ``curves/<size>_<samples>/``; the controller itself is the
+medium network trained on every sample the exploration gave.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import torch
+
+from arm_env import ArmSim
+from arm_env.evaluate import evaluate, log_evaluation
+from arm_env.explore import default_ga, explore_local, fracture, load_dataset, save_dataset
+from arm_env.local_frame import cell_center, fuzzy_joint_controller, local_inputs, point_cell
+from arm_env.plant import ArmPlant, split_state
+from torchfuzzy import FIS, MLP, GaussianFFN
+from torchfuzzy.control import Mocca, Policy
+from torchfuzzy.experiment import finish_run, parse, start_run
+from torchfuzzy.fis import JOINT_CONTROL_RULES
+
+MODELS = ("flc", "mlp", "ffn")
+SIZES = {"mlp": {"small": (5,), "medium": (20, 12), "large": (100, 60)},
+         "ffn": {"small": 5, "medium": 40, "large": 100}}  # fmt: skip
+SAMPLES = (5, 50, 500)
+
+
+@dataclass
+class Args:
+    model: str = field(default="ffn", metadata={"help": "flc, mlp or ffn"})
+    map: str = field(default="open", metadata={"help": "an obstacle-free map"})
+    dataset: str = field(default="", metadata={"help": "a saved local exploration"})
+    quick: bool = field(default=False, metadata={"help": "a CI-sized run"})
+    device: str = field(default="cpu", metadata={"help": "torch device"})
+    seed: int = field(default=0, metadata={"help": "random seed"})
+    logdir: str = field(default="", metadata={"help": "TensorBoard folder"})
+    summary_json: str = field(default="", metadata={"help": "write the final figures here"})
+    save_trajectories: str = field(default="", metadata={"help": "save the trials' paths here"})
+    trials: int = field(default=100, metadata={"help": "evaluation trials"})
+    horizon: int = field(default=50, metadata={"help": "control steps per trial"})
+    starts: int = field(default=2000, metadata={"help": "local exploration starts"})
+    max_generations: int = field(default=100, metadata={"help": "GA generation cap"})
+    epochs: int = field(default=300, metadata={"help": "training epochs"})
+    lr: float = field(default=1e-2, metadata={"help": "Adam learning rate"})
+    test_fraction: float = field(default=0.2, metadata={"help": "share of paths held out"})
+
+
+def random_targets(sim: ArmSim, count: int, g: torch.Generator) -> torch.Tensor:
+    """Goal cells the tip can reach: the cells of the tips of random free states."""
+    tips = sim.forward_kinematics(sim.sample_free(count, g))[:, -1]
+    return point_cell(sim, tips)
+
+
+def local_data(sim, args, g, logdir):
+    """Fractured local solutions as (Table 8.3 inputs, control step) samples, with paths."""
+    if args.dataset:
+        data = load_dataset(args.dataset, sim)
+        starts, actions = data["starts"], data["actions"]
+        targets = data["targets"]
+    else:
+        starts = sim.sample_free(args.starts, g)
+        cells = random_targets(sim, args.starts, g)
+        targets = cell_center(sim, cells)
+        ga = default_ga(sim, 1, trials=1, max_generations=args.max_generations)
+        solutions = explore_local(sim, starts, targets, ga, g)
+        save_dataset(logdir / "exploration.pt", sim, solutions, ga, args.seed, "local")
+        actions = solutions.actions
+    targets = targets.to(sim.device, sim.dtype)
+    steps = fracture(sim, starts.to(sim.device), actions.to(sim.device))
+    x = local_inputs(sim, steps.state, targets[steps.path])
+    return x, steps.action, steps.path, int(steps.lengths.shape[0])
+
+
+def train(model, x, y, xt, yt, epochs, lr, writer=None, tag=None) -> None:
+    optimizer = torch.optim.Adam(model.parameters(), lr=lr)
+    for epoch in range(epochs):
+        loss = (model(x) - y).square().mean()
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        if writer is not None:
+            with torch.no_grad():
+                test = (model(xt) - yt).square().mean().sqrt() if xt.numel() else torch.nan
+            writer.add_scalar(f"{tag}/rmse_train", float(loss.detach().sqrt()), epoch)
+            writer.add_scalar(f"{tag}/rmse_test", float(test), epoch)
+
+
+def make(kind: str, size: str, n: int, step: float, dtype):
+    if kind == "mlp":
+        return MLP(
+            6, SIZES["mlp"][size], n, output="sigmoid", output_range=(-step, step), dtype=dtype
+        )
+    return GaussianFFN(6, SIZES["ffn"][size], n, dtype=dtype)
+
+
+def success_curve(evaluation, start_tip_distance, width: float = 1.0):
+    """Success rate in bins of the tip's start distance from the target (cells)."""
+    top = (
+        int(math.ceil(float(start_tip_distance.max()) / width)) if start_tip_distance.numel() else 0
+    )
+    curve = []
+    for b in range(top):
+        inside = (start_tip_distance >= b * width) & (start_tip_distance < (b + 1) * width)
+        if bool(inside.any()):
+            rate = float(evaluation.reached[inside].float().mean())
+            curve.append(
+                {
+                    "start_distance": (b + 0.5) * width,
+                    "trials": int(inside.sum()),
+                    "success_rate": rate,
+                }
+            )
+    return curve
+
+
+def main() -> None:
+    args = parse(Args, __doc__.splitlines()[0])
+    if args.model not in MODELS:
+        raise SystemExit(f"--model must be one of {', '.join(MODELS)}, got {args.model!r}")
+    if args.quick:
+        args.starts, args.max_generations, args.trials = (
+            min(args.starts, 64),
+            20,
+            min(args.trials, 16),
+        )
+        args.epochs = min(args.epochs, 30)
+    begin = time.perf_counter()
+    writer, logdir = start_run("local_control", args)
+    sim = ArmSim(args.map, device=args.device)
+    if sim.map.occupancy.any():
+        raise SystemExit(f"local control runs on an obstacle-free map; {args.map!r} has obstacles")
+    n, step = sim.n_joints, sim.max_step
+    g = torch.Generator().manual_seed(args.seed)
+    train_seconds, extra = 0.0, {}
+    if args.model == "flc":
+        fis = FIS.from_text(JOINT_CONTROL_RULES)
+        actor = fuzzy_joint_controller(sim, fis)
+        (logdir / "rules.txt").write_text(JOINT_CONTROL_RULES)
+    else:
+        x, y, path, paths = local_data(sim, args, g, logdir)
+        test_paths = torch.randperm(paths, generator=g)[: max(1, round(args.test_fraction * paths))]
+        is_test = torch.isin(path, test_paths.to(path.device))
+        xt, yt, x, y = x[is_test], y[is_test], x[~is_test], y[~is_test]
+        # Figs 8.5–8.10: network size against the number of samples
+        for size in ("small", "medium", "large"):
+            for count in SAMPLES:
+                if count > x.shape[0]:
+                    continue
+                pick = torch.randperm(x.shape[0], generator=g)[:count]
+                model = make(args.model, size, n, step, sim.dtype)
+                train(
+                    model,
+                    x[pick],
+                    y[pick],
+                    xt,
+                    yt,
+                    args.epochs,
+                    args.lr,
+                    writer,
+                    f"curves/{size}_{count}",
+                )
+        train_begin = time.perf_counter()
+        function = make(args.model, "medium", n, step, sim.dtype)
+        train(function, x, y, xt, yt, args.epochs, args.lr, writer, f"{args.model}/all")
+        train_seconds = time.perf_counter() - train_begin
+        with torch.no_grad():
+            extra["rmse_train"] = float((function(x) - y).square().mean().sqrt())
+            extra["rmse_test"] = float((function(xt) - yt).square().mean().sqrt())
+        extra["train_samples"], extra["test_samples"] = int(x.shape[0]), int(xt.shape[0])
+        if isinstance(function, GaussianFFN):
+            (logdir / "rules.txt").write_text(function.rules_text())
+
+        def features(state):
+            q, goal = split_state(state, n)
+            return local_inputs(sim, q, cell_center(sim, goal))
+
+        actor = Policy(function, -step, step, features=features)
+    controller = Mocca(plant=ArmPlant(sim), policy=actor if isinstance(actor, Policy) else None)
+    act = controller.actor("policy") if controller.policy is not None else actor
+    eg = torch.Generator().manual_seed(args.seed + 1)
+    starts = sim.sample_free(args.trials, eg)
+    goals = random_targets(sim, args.trials, eg)
+    inside = sim.reached(starts, goals)
+    while bool(inside.any()):  # a start already in its target cell is no task
+        goals[inside] = random_targets(sim, int(inside.sum()), eg)
+        inside = sim.reached(starts, goals)
+    with torch.no_grad():
+        evaluation = evaluate(sim, act, args.trials, args.horizon, starts=starts, goals=goals)
+    log_evaluation(writer, "evaluation", sim, evaluation)
+    tip = sim.forward_kinematics(starts)[:, -1]
+    start_tip = (tip - cell_center(sim, goals)).norm(dim=-1)
+    curve = success_curve(evaluation, start_tip)
+    for point in curve:
+        writer.add_scalar(
+            "evaluation/success_by_start_distance",
+            point["success_rate"],
+            int(point["start_distance"]),
+        )
+    if args.save_trajectories:
+        evaluation.save_trajectories(args.save_trajectories, sim)
+    figures = evaluation.summary()
+    summary = {
+        "map": sim.map.name,
+        "model": args.model,
+        **{k: figures[k] for k in ("success_rate", "mean_final_distance", "median_final_distance")},
+        "trials": args.trials,
+        "horizon": args.horizon,
+        **extra,
+        "success_by_start_distance": curve,
+        "train_seconds": train_seconds,
+        "seconds": time.perf_counter() - begin,
+    }
+    finish_run(writer, logdir, summary, args.summary_json or None)
+
+
+if __name__ == "__main__":
+    main()
