@@ -18,7 +18,7 @@ them into control steps; datasets keep the result with its provenance.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import torch
@@ -26,7 +26,9 @@ from torch import Tensor
 
 from arm_env.motion import execute, move
 from arm_env.sim import ArmSim, wrap_angle
+from torchfuzzy.control import Transitions
 from torchfuzzy.ga import GAResult, GeneticAlgorithm
+from torchfuzzy.records import TensorRecord
 
 DISTANCE_WEIGHT = 8.0  # eq 7.2
 
@@ -46,7 +48,7 @@ def fitness_value(effort_value: Tensor, distance: Tensor) -> Tensor:
 
 
 @dataclass
-class Solutions:
+class Solutions(TensorRecord):
     """GA solutions for a batch of start states.
 
     Attributes:
@@ -58,6 +60,11 @@ class Solutions:
         reached: ``(P,)`` the tip ends in the goal cell.
         generations: ``(P,)`` GA generations spent (all trials).
         targets: ``(P, 2)`` target points (local exploration) or None.
+        trial_actions: ``(P, trials, A, n)`` the best of every GA trial.
+
+    A :class:`~torchfuzzy.records.TensorRecord`: batches of solutions join with
+    ``Solutions.cat`` and index like one tensor.  (The GA's per-generation fitness history
+    goes to the ``callback`` of :func:`explore_global`.)
     """
 
     starts: Tensor
@@ -68,8 +75,7 @@ class Solutions:
     reached: Tensor
     generations: Tensor
     targets: Tensor | None = None
-    history: dict[str, Tensor] = field(default_factory=dict)
-    trial_actions: Tensor | None = None  # (trials, P, A, n), for solution consistency
+    trial_actions: Tensor | None = None  # (P, trials, A, n): each trial's best, for §7.5
 
 
 def default_ga(sim: ArmSim, actions: int = 3, **overrides) -> GeneticAlgorithm:
@@ -150,43 +156,62 @@ def _solutions(sim, starts, result: GAResult, actions: int, targets) -> Solution
         reached = distance <= 0.5
     trial_actions = result.trial_best.reshape(result.trial_best.shape[0], -1, actions, n)
     return Solutions(
-        starts,
-        best,
-        result.fitness,
-        states,
-        distance,
-        reached,
-        result.generations,
-        targets,
-        result.history,
-        trial_actions,
+        starts=starts,
+        actions=best,
+        fitness=result.fitness,
+        states=states,
+        distance=distance,
+        reached=reached,
+        generations=result.generations,
+        targets=targets,
+        trial_actions=trial_actions.transpose(0, 1),
     )
 
 
 @dataclass
-class Fractured:
-    """Every solution's actions as control steps (§7.2.3), flattened over paths.
+class Fractured(TensorRecord):
+    """Every solution's actions as control steps (§7.2.3), flattened over paths: the
+    :class:`~torchfuzzy.control.Transitions` that critics and replay learn from, with
+    where each came from.
 
     Attributes:
+        transitions: ``(T, ...)`` ``state``, ``action`` (the commanded step), ``reward``
+            (the simulator's), ``next_state``, ``terminated`` (the tip is in the goal cell
+            after the step), ``truncated`` (the path's last step ends short of the goal),
+            ``alive`` (all True).
         path: ``(T,)`` which solution each step belongs to.
         index: ``(T,)`` the step's position in its path (0 first).
-        state, action, next_state: ``(T, n)``; ``action`` is the commanded step.
         distance, next_distance: ``(T,)`` distance to the goal before and after the step.
         blocked: ``(T,)`` the step stopped short.
-        reached: ``(T,)`` the tip is in the goal cell after the step.
-        lengths: ``(P,)`` steps per path.
     """
 
+    transitions: Transitions
     path: Tensor
     index: Tensor
-    state: Tensor
-    action: Tensor
-    next_state: Tensor
     distance: Tensor
     next_distance: Tensor
     blocked: Tensor
-    reached: Tensor
-    lengths: Tensor
+
+    @property
+    def state(self) -> Tensor:
+        return self.transitions.state
+
+    @property
+    def action(self) -> Tensor:
+        return self.transitions.action
+
+    @property
+    def next_state(self) -> Tensor:
+        return self.transitions.next_state
+
+    @property
+    def reached(self) -> Tensor:
+        return self.transitions.terminated
+
+    @property
+    def lengths(self) -> Tensor:
+        """``(P,)`` steps per path (every path has at least one step per action)."""
+        return torch.bincount(self.path)
 
     def paths(self) -> list[Tensor]:
         """Each path's state sequence ``(steps + 1, n)``."""
@@ -231,32 +256,46 @@ def fracture(sim: ArmSim, starts: Tensor, actions: Tensor, goal: Tensor | None =
                     result.distance,
                     result.blocked,
                     result.reached,
+                    result.reward,
                 )
             )
             q = torch.where(live[:, None], result.q, q)
             distance = torch.where(live, result.distance, distance)
             position += live.long()
-    live, index, state, action, nxt, dist, next_dist, blocked, reached = (
+    live, index, state, action, nxt, dist, next_dist, blocked, reached, reward = (
         torch.stack(t, 0) for t in zip(*rows)
     )  # each (rounds, P, …)
     path = torch.arange(p, device=q.device).expand(live.shape)
     order = live.T.nonzero()  # path-major: (path, round)
     pick = (order[:, 1], order[:, 0])
+    path, index = path[pick], index[pick]
+    last = torch.ones_like(path, dtype=torch.bool)
+    last[:-1] = path[1:] != path[:-1]
+    terminated = reached[pick]
+    transitions = Transitions(
+        state=state[pick],
+        action=action[pick],
+        reward=reward[pick],
+        next_state=nxt[pick],
+        terminated=terminated,
+        truncated=last & ~terminated,
+        alive=torch.ones_like(terminated),
+    )
     return Fractured(
-        path[pick],
-        index[pick],
-        state[pick],
-        action[pick],
-        nxt[pick],
-        dist[pick],
-        next_dist[pick],
-        blocked[pick],
-        reached[pick],
-        live.sum(0),
+        transitions=transitions,
+        path=path,
+        index=index,
+        distance=dist[pick],
+        next_distance=next_dist[pick],
+        blocked=blocked[pick],
     )
 
 
 # ---------------------------------------------------------------------- datasets
+#: version 2: solutions and fractured transitions saved as tensor records
+DATASET_FORMAT = "arm_env.exploration/2"
+
+
 @dataclass
 class Provenance:
     """Where an exploration dataset came from."""
@@ -294,20 +333,27 @@ def save_dataset(
         _versions(),
     )
     fractured = fracture(sim, solutions.starts, solutions.actions)
-    tensors = {k: v.cpu() for k, v in asdict(solutions).items() if isinstance(v, Tensor)}
-    tensors["fractured"] = {k: v.cpu() for k, v in asdict(fractured).items()}
-    torch.save(
-        {"format": "arm_env.exploration/1", "provenance": asdict(provenance), **tensors}, path
-    )
+    tensors = {k: v for k, v in solutions.to("cpu").as_dict().items() if v is not None}
+    tensors["fractured"] = fractured.to("cpu").as_dict()
+    torch.save({"format": DATASET_FORMAT, "provenance": asdict(provenance), **tensors}, path)
     return path
 
 
 def load_dataset(path: str | Path, sim: ArmSim | None = None) -> dict:
-    """Reload a dataset; with ``sim``, refuse one made on another map or arm."""
+    """Reload a dataset; with ``sim``, refuse one made on another map or arm.  Its
+    ``"fractured"`` entry rebuilds with ``Fractured.from_dict`` and the solutions with
+    ``Solutions.from_dict`` (without the ``format`` and ``provenance`` keys)."""
     path = Path(path)
     data = torch.load(path, weights_only=True)
-    if not isinstance(data, dict) or data.get("format") != "arm_env.exploration/1":
+    if not isinstance(data, dict) or not str(data.get("format", "")).startswith(
+        "arm_env.exploration/"
+    ):
         raise ValueError(f"{path} is not an arm_env exploration dataset")
+    if data["format"] != DATASET_FORMAT:
+        raise ValueError(
+            f"{path} is an exploration dataset in format {data['format']!r}; this version "
+            f"reads {DATASET_FORMAT!r} (explore again to rebuild it)"
+        )
     if sim is not None:
         prov = data["provenance"]
         if prov["map_text"] != sim.map.to_text():

@@ -12,10 +12,13 @@ discounted value ``100 · γ^steps`` of §7.
 
 from __future__ import annotations
 
+import hashlib
 import itertools
 import math
+import os
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import torch
 from torch import Tensor
@@ -169,3 +172,70 @@ def plan(
     return Plan(
         sim, resolution, steps, free, moves, allowed, goal_cell, time.perf_counter() - start
     )
+
+
+def _rule_fingerprint(sim: ArmSim, resolution: float, goal) -> str:
+    """What a plan depends on: the map, the arm, the collision rule's settings and the
+    source of the code that decides collisions — any change gives another fingerprint."""
+    import arm_env.collision
+    import arm_env.planner
+    import arm_env.sim
+
+    parts = [
+        sim.map.to_text(),
+        repr(tuple(sim.params.lengths)),
+        repr(sim.max_step),
+        repr(sim.params.contact_tolerance),
+        str(sim.dtype),
+        sim.obstacles.method,
+        repr(resolution),
+        repr(None if goal is None else tuple(int(v) for v in goal)),
+    ]
+    for module in (arm_env.sim, arm_env.collision, arm_env.planner):
+        parts.append(Path(module.__file__).read_text())
+    return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:32]
+
+
+def cached_plan(
+    sim: ArmSim,
+    goal: tuple[int, int] | Tensor | None = None,
+    resolution: float | None = None,
+    directory: str | Path | None = None,
+) -> Plan:
+    """:func:`plan`, kept on disk: the solved grid is saved under ``directory`` (default
+    ``$TORCHFUZZY_CACHE`` or ``~/.cache/torchfuzzy``, folder ``plans``) by a fingerprint of
+    everything it depends on (map, arm, collision settings and the source of the collision
+    code), and loaded instead of solved when the fingerprint matches.  A plan that does not
+    load is solved again."""
+    resolution = float(sim.max_step if resolution is None else resolution)
+    root = Path(
+        directory or os.environ.get("TORCHFUZZY_CACHE", Path.home() / ".cache" / "torchfuzzy")
+    )
+    path = root / "plans" / f"{_rule_fingerprint(sim, resolution, goal)}.pt"
+    if path.exists():
+        try:
+            data = torch.load(path, weights_only=True)
+            start = time.perf_counter()
+            return Plan(
+                sim,
+                float(data["resolution"]),
+                data["steps"].to(sim.device),
+                data["free"].to(sim.device),
+                data["moves"].to(sim.device),
+                data["allowed"].to(sim.device),
+                None if data["goal"] is None else data["goal"].to(sim.device),
+                time.perf_counter() - start,
+            )
+        except Exception:  # unreadable or from another layout (torch raises several types)
+            pass  # solve again and overwrite it
+    solved = plan(sim, goal, resolution)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_suffix(f".{os.getpid()}.tmp")
+    fields = ("steps", "free", "moves", "allowed")
+    data = {name: getattr(solved, name).cpu() for name in fields}
+    data.update(
+        resolution=solved.resolution, goal=None if solved.goal is None else solved.goal.cpu()
+    )
+    torch.save(data, partial)
+    os.replace(partial, path)  # atomic: a reader never sees half a file
+    return solved

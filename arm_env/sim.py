@@ -20,6 +20,7 @@ from torch import Tensor
 from arm_env.collision import ObstacleIndex, Segments, _first_order_room, _parabola_room
 from arm_env.distance import bfs_distance, corner_table, smooth_distance
 from arm_env.maps import GridMap, load_map
+from torchfuzzy.records import TensorRecord
 
 
 def wrap_angle(q: Tensor) -> Tensor:
@@ -52,7 +53,7 @@ class ArmParams:
 
 
 @dataclass
-class StepResult:
+class StepResult(TensorRecord):
     """What one control step reports (Table 1.1), every field with the batch's leading shape.
 
     Attributes:
@@ -328,7 +329,13 @@ class ArmSim:
         distance = self._distance(tip, goal)
         reward = -(distance + self.params.effort_weight * effort)
         return StepResult(
-            new_q, points, blocked, self._reached(tip, goal), distance, effort, reward
+            q=new_q,
+            points=points,
+            blocked=blocked,
+            reached=self._reached(tip, goal),
+            distance=distance,
+            effort=effort,
+            reward=reward,
         )
 
     def blocked(self, q: Tensor, dq: Tensor) -> Tensor:

@@ -22,11 +22,14 @@ from tqdm import tqdm
 
 from arm_env import ArmSim, wrap_angle
 from arm_env.explore import (
+    Fractured,
+    Solutions,
     consistency,
     default_ga,
     explore_global,
     explore_local,
     fracture,
+    load_dataset,
     save_dataset,
 )
 from arm_env.render import log_image, render, save_png
@@ -103,11 +106,7 @@ def main() -> None:
         parts.append(explore(starts[chunk], None if targets is None else targets[chunk], g))
     seconds = time.perf_counter() - begin
     bar.close()
-    solutions = parts[0]  # the batches joined into one Solutions, for the dataset
-    for name in ("starts", "actions", "fitness", "states", "distance", "reached", "generations"):
-        setattr(solutions, name, torch.cat([getattr(p, name) for p in parts]))
-    solutions.targets = targets
-    solutions.trial_actions = torch.cat([p.trial_actions for p in parts], 1)
+    solutions = Solutions.cat(parts)  # the batches joined field by field
     reached, distance = solutions.reached, solutions.distance
     generations = solutions.generations.float()
     writer.add_histogram("explore/final_distance", distance.cpu(), 0)
@@ -144,9 +143,9 @@ def main() -> None:
     )
     # the fractured control steps are what a controller learns from: they must end where the
     # solutions end (the simulator executes a solution as exactly these steps)
-    saved = torch.load(dataset, weights_only=True)["fractured"]
-    last = torch.cumsum(saved["lengths"], 0) - 1
-    end_gap = wrap_angle(saved["next_state"][last] - solutions.states[:, -1].cpu()).abs()
+    saved = Fractured.from_dict(load_dataset(dataset, sim)["fractured"])
+    last = torch.cumsum(saved.lengths, 0) - 1
+    end_gap = wrap_angle(saved.next_state[last] - solutions.states[:, -1].cpu()).abs()
     summary = {
         "map": sim.map.name,
         "kind": "local" if args.local else "global",
@@ -161,12 +160,12 @@ def main() -> None:
         "consistency_starts": args.consistency_starts,
         "consistency_repeats": args.consistency_repeats,
         "fractured_end_max_abs_difference": float(end_gap.max()) if end_gap.numel() else 0.0,
-        "fractured_blocked_step_fraction": float(saved["blocked"].float().mean()),
+        "fractured_blocked_step_fraction": float(saved.blocked.float().mean()),
         "dataset": str(dataset),
         "picture": str(picture),
     }
     if not args.local:  # reaching the map's goal (local runs aim at targets instead)
-        summary["fractured_reached_fraction"] = float(saved["reached"][last].float().mean())
+        summary["fractured_reached_fraction"] = float(saved.reached[last].float().mean())
     finish_run(writer, logdir, summary, args.summary_json or None)
 
 

@@ -24,8 +24,8 @@ import torch
 
 from arm_env import ArmSim
 from arm_env.evaluate import evaluate, log_evaluation
-from arm_env.explore import default_ga, explore_global, load_dataset, save_dataset
-from arm_env.planner import plan
+from arm_env.explore import Fractured, default_ga, explore_global, load_dataset, save_dataset
+from arm_env.planner import cached_plan
 from arm_env.plant import ArmPlant
 from arm_env.render import line_chart, log_image, save_png
 from torchfuzzy import MLP, NNC, RBF
@@ -119,13 +119,12 @@ def main() -> None:
         solutions = explore_global(sim, starts, ga, g)
         path = save_dataset(logdir / "exploration.pt", sim, solutions, ga, args.seed, "global")
         data = load_dataset(path, sim)
-    fractured = data["fractured"]
-    x = fractured["state"].to(sim.device, sim.dtype)
-    y = fractured["action"].to(sim.device, sim.dtype)
-    paths = fractured["lengths"].shape[0]
-    order = torch.randperm(paths, generator=g)
+    fractured = Fractured.from_dict(data["fractured"]).to(sim.device)
+    x, y = fractured.state.to(sim.dtype), fractured.action.to(sim.dtype)
+    paths = fractured.lengths.shape[0]
+    order = torch.randperm(paths, generator=g).to(sim.device)
     test_paths = order[: max(1, int(round(args.test_fraction * paths)))] if paths > 1 else order[:0]
-    is_test = torch.isin(fractured["path"], test_paths).to(sim.device)
+    is_test = torch.isin(fractured.path, test_paths)
     xt, yt, x, y = x[is_test], y[is_test], x[~is_test], y[~is_test]
 
     train_begin = time.perf_counter()
@@ -157,7 +156,7 @@ def main() -> None:
     # the controller: policy → plant, a configuration of the architecture
     policy = Policy(function, -step, step, features=lambda state: state[:, :n])
     controller = Mocca(plant=ArmPlant(sim), policy=policy)
-    solved = plan(sim)
+    solved = cached_plan(sim)
     evaluation = evaluate(
         sim,
         controller.actor("policy"),

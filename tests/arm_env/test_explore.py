@@ -5,6 +5,8 @@ import torch
 
 from arm_env import ArmSim
 from arm_env.explore import (
+    Fractured,
+    Solutions,
     default_ga,
     effort,
     explore_global,
@@ -115,7 +117,14 @@ def test_dataset_round_trip_and_provenance_checks(tmp_path):
     prov = data["provenance"]
     assert prov["map_text"] == sim.map.to_text() and prov["seed"] == 5
     assert prov["ga"]["population"] == 100 and "torchfuzzy" in prov["versions"]
-    assert data["fractured"]["state"].shape[1] == 3
+    # the records come back field by field
+    fractured = Fractured.from_dict(data["fractured"])
+    expected = fracture(sim, solutions.starts, solutions.actions)
+    assert torch.equal(fractured.next_state, expected.next_state)
+    assert torch.equal(fractured.transitions.truncated, expected.transitions.truncated)
+    assert torch.equal(fractured.lengths, expected.lengths)
+    keys = {k: v for k, v in data.items() if k not in ("format", "provenance", "fractured")}
+    assert torch.equal(Solutions.from_dict(keys).trial_actions, solutions.trial_actions)
     with pytest.raises(ValueError, match="maps differ"):
         load_dataset(path, ArmSim("open"))
     with pytest.raises(ValueError, match="lengths"):
@@ -123,6 +132,11 @@ def test_dataset_round_trip_and_provenance_checks(tmp_path):
     (tmp_path / "junk.pt").write_bytes(b"not a dataset")
     with pytest.raises(Exception):  # noqa: B017 - torch's own unpickling error
         load_dataset(tmp_path / "junk.pt")
+    old = torch.load(path)
+    old["format"] = "arm_env.exploration/1"
+    torch.save(old, tmp_path / "old.pt")
+    with pytest.raises(ValueError, match="format 'arm_env.exploration/1'"):
+        load_dataset(tmp_path / "old.pt")
     torch.save({"format": "other"}, tmp_path / "other.pt")
     with pytest.raises(ValueError, match="not an arm_env exploration dataset"):
         load_dataset(tmp_path / "other.pt")
@@ -192,3 +206,19 @@ def test_move_coasts_through_clear_steps_and_ends_a_repeating_stop():
     stuck = torch.tensor([[math.pi / 2, 0.0, 0.0]], dtype=torch.float64)  # crosses the wall
     moved, blocked = move(sim, stuck, torch.full_like(stuck, 20 * sim.max_step))
     assert bool(blocked) and torch.equal(moved, stuck) and len(calls) <= sim.ROUND
+
+
+def test_fractured_transitions_mark_goal_and_path_ends():
+    sim = ArmSim("wall")
+    starts = sim.sample_free(3, torch.Generator().manual_seed(2), outside_goal=True)
+    actions = torch.full((3, 2, 3), 0.2)
+    parts = fracture(sim, starts, actions)
+    t = parts.transitions
+    last = torch.cumsum(parts.lengths, 0) - 1
+    # a path's last step is terminated (the goal) or truncated (short of it), no other step
+    ends = torch.zeros_like(t.terminated)
+    ends[last] = True
+    assert torch.equal(t.truncated, ends & ~t.terminated)
+    assert bool(t.alive.all()) and t.batch_size == int(parts.lengths.sum())
+    # the reward is the simulator's for that step
+    torch.testing.assert_close(t.reward, sim.step(t.state, t.action).reward)

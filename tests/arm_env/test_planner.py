@@ -82,3 +82,23 @@ def test_planner_errors():
     solved = plan(ArmSim(from_text(SMALL_MAP), lengths=(1.5, 1.2), max_step=math.pi / 4))
     with pytest.raises(ValueError, match="one state"):
         solved.path(torch.zeros(3, 2))
+
+
+def test_cached_plan_loads_what_it_solved_and_resolves_a_bad_file(tmp_path):
+    import math
+
+    from arm_env.planner import cached_plan
+
+    sim = ArmSim("wall", max_step=math.pi / 4)  # 8 points per joint: a fast grid
+    first = cached_plan(sim, directory=tmp_path)
+    files = list((tmp_path / "plans").glob("*.pt"))
+    assert len(files) == 1
+    again = cached_plan(sim, directory=tmp_path)
+    assert torch.equal(again.steps, first.steps) and torch.equal(again.allowed, first.allowed)
+    # another collision setting is another plan, in another file
+    other = ArmSim("wall", max_step=math.pi / 4, contact_tolerance=2e-3)
+    cached_plan(other, directory=tmp_path)
+    assert len(list((tmp_path / "plans").glob("*.pt"))) == 2
+    files[0].write_bytes(b"garbage")
+    solved = cached_plan(sim, directory=tmp_path)
+    assert torch.equal(solved.steps, first.steps)
