@@ -3,7 +3,8 @@
 :func:`evaluate` runs ``trials`` episodes at once from uniformly random collision-free
 starts (tip outside the goal cell, drawn from a seeded generator) for at most ``horizon``
 control steps: one controller call and one simulator step per control step for all live
-trials.  A trial ends when the tip enters the goal cell (success) or at the horizon.
+trials, through the same :func:`torchfuzzy.control.rollout` every controller runs on.  A
+trial ends when the tip enters the goal cell (success) or at the horizon.
 
 With the exact planner (:func:`arm_env.planner.plan`) it also reports which starts can
 reach the goal at all and how many steps an optimal controller needs
@@ -26,8 +27,9 @@ from torch import Tensor
 
 from arm_env.episode import ArmEpisodes
 from arm_env.planner import Plan
-from arm_env.plant import plant_state, split_state
+from arm_env.plant import ArmPlant, plant_state, split_state
 from arm_env.sim import ArmSim, wrap_angle
+from torchfuzzy.control import rollout
 from torchfuzzy.records import TensorRecord
 
 Controller = Callable[[Tensor], Tensor]  # plant state (B, n + 2) → action (B, n)
@@ -129,13 +131,16 @@ def evaluate(
     plan: Plan | None = None,
     starts: Tensor | None = None,
     goals: Tensor | None = None,
+    on_step=None,
 ) -> Evaluation:
     """Evaluate ``controller`` (plant state ``(B, n + 2)`` → action ``(B, n)``) on ``sim``'s
     map and goal; see the module docstring.  ``starts`` ``(trials, n)`` replaces the random
     starts; ``goals`` ``(trials, 2)`` gives every trial its own goal cell (local control:
     the plan's figures are then left out, as the plan is for the map's goal).  A controller
     output of the wrong shape or with a non-finite entry is a ``ValueError`` naming the
-    trials."""
+    trials.  ``on_step`` is passed on to the rollout (for example
+    :meth:`torchfuzzy.control.Mocca.observe`, so that an adaptive model learns from the
+    trials)."""
     if isinstance(trials, bool) or not isinstance(trials, int) or trials < 1:
         raise ValueError(f"trials must be a positive int, got {trials!r}")
     episodes = ArmEpisodes(sim, horizon)
@@ -153,46 +158,31 @@ def evaluate(
         if bool(inside.any()):
             raise ValueError(f"starts {inside.nonzero().squeeze(-1).tolist()} are in the goal cell")
     n = sim.n_joints
-    q = state.q
-    history = [q]
-    live = torch.ones(trials, dtype=torch.bool, device=sim.device)
-    steps = torch.zeros(trials, dtype=torch.long, device=sim.device)
-    blocked_steps = torch.zeros_like(steps)
-    reached = torch.zeros_like(live)
-    path_length = torch.zeros(trials, dtype=sim.dtype, device=sim.device)
-    start_distance = sim.distance(q, state.goal)
-    for _ in range(horizon):
-        index = live.nonzero().squeeze(-1)
-        if not index.numel():
-            history.append(q)
-            continue
-        sub = state[index] if index.numel() < trials else state
-        sub = sub.replace(q=q[index])
-        action = controller(plant_state(sub))
+    blocked_steps = torch.zeros(trials, dtype=torch.long, device=sim.device)
+
+    def watch(index, live, action, step):
         _check_action(action, index, n)
-        nxt, out = episodes.step(sub, action.to(sim.dtype))
-        moved = wrap_angle(nxt.q - sub.q).norm(dim=-1)
-        q = q.index_copy(0, index, nxt.q)
-        path_length = path_length.index_add(0, index, moved)
-        steps = steps.index_add(0, index, torch.ones_like(index))
-        blocked_steps = blocked_steps.index_add(0, index, out.blocked.long())
-        arrived = torch.zeros_like(live).index_copy(0, index, out.terminated)
-        reached |= arrived
-        live &= ~arrived
-        history.append(q)
+        blocked_steps.index_add_(0, index, step.info["blocked"].long())
+        if on_step is not None:
+            on_step(index, live, action, step)
+
+    done = rollout(controller, ArmPlant(sim), plant_state(state), horizon, on_step=watch)
+    states = torch.cat([done.state[:1], done.next_state])[..., :n]  # (T + 1, N, n)
+    moved = wrap_angle(states[1:] - states[:-1]).norm(dim=-1) * done.alive  # (T, N)
+    q = states[-1]
     optimal = (
-        optimal_steps(plan, history[0])
+        optimal_steps(plan, states[0])
         if plan is not None and goals is None
         else torch.full((trials,), math.nan, dtype=torch.float64, device=sim.device)
     )
     return Evaluation(
-        q=torch.stack(history, 1),
+        q=states.transpose(0, 1).contiguous(),
         goal=state.goal,
-        steps=steps,
-        reached=reached,
+        steps=done.alive.sum(0),
+        reached=done.terminated.any(0),
         final_distance=sim.distance(q, state.goal),
-        start_distance=start_distance,
-        path_length=path_length,
+        start_distance=sim.distance(states[0], state.goal),
+        path_length=moved.sum(0),
         blocked_steps=blocked_steps,
         optimal_steps=optimal.double(),
     )

@@ -22,14 +22,14 @@ from dataclasses import dataclass, field
 
 import torch
 
-from arm_env import ArmSim
+from arm_env import ArmSim, wrap_angle
 from arm_env.evaluate import evaluate, log_evaluation
 from arm_env.explore import Fractured, default_ga, explore_global, load_dataset, save_dataset
 from arm_env.planner import cached_plan
 from arm_env.plant import ArmPlant
 from arm_env.render import line_chart, log_image, save_png
 from torchfuzzy import MLP, NNC, RBF
-from torchfuzzy.control import Mocca, Policy
+from torchfuzzy.control import AdaptiveModel, Mocca, Policy
 from torchfuzzy.experiment import finish_run, parse, start_run
 
 MODELS = ("mlp", "rbf", "nnc", "nnc-first", "nnc-wta")
@@ -155,7 +155,15 @@ def main() -> None:
 
     # the controller: policy → plant, a configuration of the architecture
     policy = Policy(function, -step, step, features=lambda state: state[:, :n])
-    controller = Mocca(plant=ArmPlant(sim), policy=policy)
+
+    # the adaptive model (Fig 6.1) learns the plant from the trials' own transitions
+    def delta(state, nxt):  # joint angles wrap around; the goal does not change
+        return torch.cat([wrap_angle(nxt[:, :n] - state[:, :n]), nxt[:, n:] - state[:, n:]], -1)
+
+    model = AdaptiveModel(
+        MLP(2 * n + 2, (64,), n + 2, dtype=sim.dtype), n + 2, n, lr=3e-3, delta=delta
+    )
+    controller = Mocca(plant=ArmPlant(sim), adaptive_model=model, policy=policy)
     solved = cached_plan(sim)
     evaluation = evaluate(
         sim,
@@ -164,6 +172,15 @@ def main() -> None:
         args.horizon,
         torch.Generator().manual_seed(args.seed + 1),
         plan=solved,
+        on_step=controller.observe,
+    )
+    # its one-step error on the held-out fractured steps (which it never saw)
+    goal = sim.goal.to(sim.dtype).expand(xt.shape[0], 2)
+    held_out = fractured.next_state[is_test].to(sim.dtype)
+    model_error = (
+        model.prediction_error(torch.cat([xt, goal], -1), yt, torch.cat([held_out, goal], -1))
+        if xt.numel()
+        else math.nan
     )
     log_evaluation(writer, "evaluation", sim, evaluation)
     if args.save_trajectories:
@@ -180,6 +197,7 @@ def main() -> None:
         "test_samples": int(xt.shape[0]),
         "rmse_train": rmse(function, x, y),
         "rmse_test": rmse(function, xt, yt) if xt.numel() else math.nan,
+        "adaptive_model_rmse": model_error,
         "train_seconds": train_seconds,
         "seconds": time.perf_counter() - begin,
     }

@@ -74,7 +74,8 @@ def test_exploitation_drives_the_plant_and_ends_episodes_at_the_goal():
     plant = Integrator()
     start = torch.tensor([[1.0, 0.0], [0.0, -0.5]])
     done = _mocca(plant=plant, policy=Towards()).run("exploitation", start, steps=8)
-    assert done.state.shape == (8, 2, 2) and plant.calls == 8
+    # ended episodes leave the batch: once both have ended the plant is not called again
+    assert done.state.shape == (8, 2, 2) and plant.calls == 5
     # arm 0 needs 5 steps of 0.2; arm 1 (float32: -0.5 + 0.2 + 0.2 is -0.10000001) needs 3
     assert done.terminated.float().argmax(0).tolist() == [4, 2]
     assert done.alive.sum(0).tolist() == [5, 3]

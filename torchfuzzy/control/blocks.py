@@ -86,6 +86,8 @@ class AdaptiveModel(Plant):
         state_size, action_size: as :class:`Plant`.
         lr: Adam learning rate.
         terminated: optional ``state → (B,) bool`` for predicted states (default: never).
+        delta: how a next state differs from a state, ``(state, next_state) → (B, S)``
+            (default ``next_state − state``; angles want it wrapped).
     """
 
     def __init__(
@@ -95,8 +97,10 @@ class AdaptiveModel(Plant):
         action_size: int,
         lr: float = 1e-3,
         terminated: Callable[[Tensor], Tensor] | None = None,
+        delta: Callable[[Tensor, Tensor], Tensor] | None = None,
     ) -> None:
         super().__init__(state_size, action_size)
+        self._delta = delta if delta is not None else (lambda state, nxt: nxt - state)
         if function.in_features != state_size + action_size or function.out_features != state_size:
             raise ValueError(
                 f"the model's function must map {state_size + action_size} inputs to "
@@ -120,15 +124,15 @@ class AdaptiveModel(Plant):
     def prediction_error(self, state: Tensor, action: Tensor, next_state: Tensor) -> float:
         """Root-mean-square one-step prediction error on a batch."""
         with torch.no_grad():
-            predicted = self.transition(state, action).next_state
-            return float((predicted - next_state).square().mean().sqrt())
+            predicted = self.function(torch.cat([state, action], -1))
+            return float((predicted - self._delta(state, next_state)).square().mean().sqrt())
 
     def learn(self, state: Tensor, action: Tensor, next_state: Tensor) -> float:
         """One gradient step on the squared one-step error; returns the RMS error before it
         (the error on data the model had not seen: its online prediction error)."""
         self.check_pair(state, action)
-        predicted = state + self.function(torch.cat([state, action], -1))
-        loss = (predicted - next_state.detach()).square().mean()
+        predicted = self.function(torch.cat([state, action], -1))
+        loss = (predicted - self._delta(state, next_state).detach()).square().mean()
         self.optimizer.zero_grad()
         loss.backward()
         self.optimizer.step()

@@ -27,7 +27,15 @@ import torch
 from torch import Tensor, nn
 
 from torchfuzzy._validation import choose
-from torchfuzzy.control.blocks import AdaptiveModel, BoxSearch, Evaluator, Plant, Policy, Rewarder
+from torchfuzzy.control.blocks import (
+    AdaptiveModel,
+    BoxSearch,
+    Evaluator,
+    Plant,
+    PlantStep,
+    Policy,
+    Rewarder,
+)
 from torchfuzzy.control.targets import td_target
 from torchfuzzy.records import TensorRecord
 
@@ -75,38 +83,47 @@ def rollout(
     state: Tensor,
     steps: int,
     rewarder: Rewarder | None = None,
-    on_step: Callable[[Tensor, Tensor, Tensor], None] | None = None,
+    on_step: Callable[[Tensor, Tensor, Tensor, PlantStep], None] | None = None,
 ) -> Transitions:
-    """The batched control loop: ``steps`` times, ``action = actor(state)`` for every live
-    episode and one ``system.transition`` for the whole batch; an episode ends when its
-    next state is terminal (and is then left where it is) or at ``steps`` (truncated).
+    """The batched control loop: ``steps`` times, ``action = actor(state)`` for the live
+    episodes and one ``system.transition`` for all of them; an episode ends when its next
+    state is terminal (it then stays where it is, out of the batch) or at ``steps``
+    (truncated).  Rows of ended episodes repeat their last state with a zero action and a
+    NaN reward, ``alive`` False.
 
-    ``on_step(state, action, next_state)`` sees the real transitions of each step (the
-    adaptive model learns there)."""
+    ``on_step(index, state, action, step)`` sees each step's live episodes (their indices
+    into the batch, states, actions and the system's :class:`PlantStep`): the adaptive model
+    learns there, the harness counts contacts there."""
     if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
         raise ValueError(f"steps must be a positive int, got {steps!r}")
     b = state.shape[0]
     alive = torch.ones(b, dtype=torch.bool, device=state.device)
     rows = []
     for t in range(steps):
-        action = actor(state)
-        if action.shape != (b, system.action_size):
-            raise ValueError(
-                f"the actor must return shape ({b}, {system.action_size}), got "
-                f"{tuple(action.shape)}"
-            )
-        step = system.transition(state, action)
-        nxt = torch.where(alive[:, None], step.next_state, state)
-        reward = (
-            rewarder(state, action, step)
-            if rewarder is not None
-            else torch.full((b,), float("nan"), device=state.device)
-        )
-        terminated = step.terminated & alive
+        index = alive.nonzero().squeeze(-1)
+        action = state.new_zeros(b, system.action_size)
+        reward = state.new_full((b,), float("nan"))
+        terminated = torch.zeros_like(alive)
+        nxt = state
+        if index.numel():
+            live = state[index]
+            act = actor(live)
+            if not isinstance(act, Tensor) or act.shape != (index.numel(), system.action_size):
+                shape = tuple(act.shape) if isinstance(act, Tensor) else type(act).__name__
+                raise ValueError(
+                    f"the actor must return shape ({index.numel()}, {system.action_size}) for "
+                    f"the live episodes, got {shape}"
+                )
+            step = system.transition(live, act)
+            if on_step is not None:
+                on_step(index, live, act, step)
+            action = action.index_copy(0, index, act.to(action.dtype))
+            nxt = state.index_copy(0, index, step.next_state.to(state.dtype))
+            terminated = terminated.index_copy(0, index, step.terminated)
+            if rewarder is not None:
+                reward = reward.index_copy(0, index, rewarder(live, act, step).to(reward.dtype))
         truncated = alive & ~terminated & (t == steps - 1)
         rows.append((state, action, reward, nxt, terminated, truncated, alive))
-        if on_step is not None and bool(alive.any()):
-            on_step(state[alive], action[alive], nxt[alive])
         alive = alive & ~terminated
         state = nxt
     columns = [torch.stack(c) for c in zip(*rows)]
@@ -178,10 +195,12 @@ class Mocca(nn.Module):
             return lambda state: optimiser(state, model, evaluator)
         raise ValueError(f"unknown actor source {source!r}; valid: 'policy', 'optimiser'")
 
-    def _learn_model(self, state: Tensor, action: Tensor, next_state: Tensor) -> None:
+    def observe(self, index: Tensor, state: Tensor, action: Tensor, step: PlantStep) -> None:
+        """Learn from real plant transitions (an ``on_step`` hook of :func:`rollout`): the
+        adaptive model, when there is one, takes a gradient step on them."""
         if self.adaptive_model is not None:
             with torch.enable_grad():
-                self.adaptive_model.learn(state, action, next_state)
+                self.adaptive_model.learn(state, action, step.next_state)
 
     # ------------------------------------------------------------------ modes
     def run(
@@ -211,11 +230,11 @@ class Mocca(nn.Module):
         choose(mode, MODES, "Mocca mode")
         if mode == "exploitation":
             policy, plant = self._need("policy", mode), self._need("plant", mode)
-            return rollout(policy, plant, state, steps, self.rewarder, self._learn_model)
+            return rollout(policy, plant, state, steps, self.rewarder, self.observe)
         if mode == "exploration":
             plant = self._need("plant", mode)
             return rollout(
-                self.actor("optimiser"), plant, state, steps, self.rewarder, self._learn_model
+                self.actor("optimiser"), plant, state, steps, self.rewarder, self.observe
             )
         if mode == "planning":
             return rollout(self.actor("optimiser"), self._model(mode), state, steps, self.rewarder)
