@@ -166,7 +166,8 @@ def evaluate(
         if on_step is not None:
             on_step(index, live, action, step)
 
-    done = rollout(controller, ArmPlant(sim), plant_state(state), horizon, on_step=watch)
+    with torch.no_grad():  # judging, not training (an on_step hook may enable grad)
+        done = rollout(controller, ArmPlant(sim), plant_state(state), horizon, on_step=watch)
     states = torch.cat([done.state[:1], done.next_state])[..., :n]  # (T + 1, N, n)
     moved = wrap_angle(states[1:] - states[:-1]).norm(dim=-1) * done.alive  # (T, N)
     q = states[-1]

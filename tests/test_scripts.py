@@ -148,14 +148,15 @@ def test_local_explore_quick_run(tmp_path):
     assert summary["reached_fraction"] >= 0.75
 
 
-def test_global_control_quick_run_reports_the_harness_and_its_trajectories_replay(tmp_path):
+@pytest.mark.parametrize("model", ["nnc", "mlp"])
+def test_global_control_quick_run_reports_the_harness_and_its_trajectories_replay(tmp_path, model):
     from arm_env.evaluate import replay_trajectories
 
     _run(
         "train/global_control.py",
         "--quick",
         "--model",
-        "nnc",
+        model,
         "--logdir",
         str(tmp_path / "run"),
         "--summary-json",
@@ -170,15 +171,17 @@ def test_global_control_quick_run_reports_the_harness_and_its_trajectories_repla
     )  # fmt: skip
     assert set(keys) <= set(summary) and summary["trials"] == 16 and summary["horizon"] == 50
     assert summary["reachable_fraction"] == 1.0  # every free start on wall can reach the goal
-    assert summary["thesis_success_rate"] == 0.28
+    assert summary.get("thesis_success_rate") == (0.28 if model == "nnc" else None)
     # what the harness reports is what the saved trajectories show under the rules
     replayed = replay_trajectories(tmp_path / "t.pt")
     assert replayed["trials"] == 16 and replayed["success_rate"] == summary["success_rate"]
-    assert (tmp_path / "run" / "sigma_sweep.png").read_bytes()[:4] == b"\x89PNG"
+    assert summary["adaptive_model_rmse"] > 0  # the adaptive model learnt beside the policy
     events = EventAccumulator(str(tmp_path / "run")).Reload()
-    assert {"nnc/rmse_train", "nnc/rmse_test", "sigma_sweep/rmse_test"} <= set(
-        events.Tags()["scalars"]
-    )
+    tags = set(events.Tags()["scalars"])
+    assert {f"{model}/rmse_train", f"{model}/rmse_test"} <= tags
+    if model == "nnc":
+        assert "sigma_sweep/rmse_test" in tags
+        assert (tmp_path / "run" / "sigma_sweep.png").read_bytes()[:4] == b"\x89PNG"
     assert "evaluation/success_rate" in events.Tags()["scalars"]
     assert "evaluation/final_distance_histogram" in events.Tags()["images"]
 

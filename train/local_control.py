@@ -116,7 +116,7 @@ def success_curve(evaluation, start_tip_distance, width: float = 1.0):
     for b in range(top):
         inside = (start_tip_distance >= b * width) & (start_tip_distance < (b + 1) * width)
         if bool(inside.any()):
-            rate = float(evaluation.reached[inside].float().mean())
+            rate = float(evaluation.reached[inside].double().mean())
             curve.append(
                 {
                     "start_distance": (b + 0.5) * width,
@@ -217,6 +217,9 @@ def main() -> None:
         "map": sim.map.name,
         "model": args.model,
         **{k: figures[k] for k in ("success_rate", "mean_final_distance", "median_final_distance")},
+        # NaN: every trial has its own goal and the exact plan is per goal (a minute each);
+        # the targets are cells of tips of free states, reachable by construction
+        **{k: figures[k] for k in ("reachable_fraction", "reachable_success_rate", "path_ratio")},
         "trials": args.trials,
         "horizon": args.horizon,
         **extra,

@@ -2,6 +2,7 @@
 terminal within 0.1 of the origin (the blocks must work for any batched plant)."""
 
 import dataclasses
+import math
 
 import pytest
 import torch
@@ -194,3 +195,15 @@ def test_tensor_records_index_join_and_round_trip():
         _Pair.from_dict({"x": a.x})
     t = Transitions(*(torch.zeros(2, 3, 1) for _ in range(7)))
     assert t.batch_size == 2
+
+
+def test_the_adaptive_model_learns_beside_a_differentiable_policy():
+    # the policy's graph must not leak into the model's update (nor be kept by the rollout)
+    torch.manual_seed(0)
+    policy = Policy(MLP(2, (8,), 2), -0.2, 0.2)
+    model = AdaptiveModel(MLP(4, (8,), 2), 2, 2)
+    mocca = Mocca(plant=Integrator(), adaptive_model=model, policy=policy)
+    for _ in range(3):
+        mocca.run("exploitation", torch.rand(16, 2), steps=4)
+    assert math.isfinite(model.last_error)
+    assert all(p.grad is None for p in policy.parameters())

@@ -131,8 +131,9 @@ class AdaptiveModel(Plant):
         """One gradient step on the squared one-step error; returns the RMS error before it
         (the error on data the model had not seen: its online prediction error)."""
         self.check_pair(state, action)
-        predicted = self.function(torch.cat([state, action], -1))
-        loss = (predicted - self._delta(state, next_state).detach()).square().mean()
+        state, action, next_state = state.detach(), action.detach(), next_state.detach()
+        predicted = self.function(torch.cat([state, action], -1))  # learns f alone
+        loss = (predicted - self._delta(state, next_state)).square().mean()
         self.optimizer.zero_grad()
         loss.backward()
         self.optimizer.step()
