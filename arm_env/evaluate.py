@@ -77,10 +77,10 @@ class Evaluation(TensorRecord):
         reachable = torch.isfinite(self.optimal_steps)
         planned = not bool(torch.isnan(self.optimal_steps).any())
         out = {
-            "success_rate": float(reached.float().mean()),
+            "success_rate": float(reached.double().mean()),
             "mean_final_distance": float(self.final_distance.mean()),
             "median_final_distance": float(self.final_distance.median()),
-            "mean_steps": float(self.steps.float().mean()),
+            "mean_steps": float(self.steps.double().mean()),
             "mean_path_length": float(self.path_length.mean()),
             "blocked_step_fraction": float(
                 self.blocked_steps.sum() / self.steps.sum().clamp_min(1)
@@ -91,7 +91,7 @@ class Evaluation(TensorRecord):
         nan = float("nan")
         if planned:
             hit = reached & reachable
-            out["reachable_fraction"] = float(reachable.float().mean())
+            out["reachable_fraction"] = float(reachable.double().mean())
             out["reachable_success_rate"] = (
                 float(hit.sum() / reachable.sum()) if bool(reachable.any()) else nan
             )
@@ -385,4 +385,8 @@ def replay_trajectories(path: str | Path, atol: float = 1e-3) -> dict[str, float
         (q == q.gather(1, steps[:, None, None].expand(-1, 1, sim.n_joints))).all(-1)[after].all()
     ):
         raise ValueError("states after a trial's end do not repeat its last state")
-    return {"trials": trials, "success_rate": float(last.float().mean()), "max_replay_error": worst}
+    return {
+        "trials": trials,
+        "success_rate": float(last.double().mean()),
+        "max_replay_error": worst,
+    }
