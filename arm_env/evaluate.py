@@ -315,18 +315,32 @@ def trajectory_images(sim: ArmSim, evaluation: Evaluation, count: int = 4) -> li
     return images
 
 
-def log_evaluation(writer, tag: str, sim: ArmSim, evaluation: Evaluation, step: int = 0) -> None:
+def log_evaluation(
+    writer,
+    tag: str,
+    sim: ArmSim,
+    evaluation: Evaluation,
+    step: int = 0,
+    folder: str | Path | None = None,
+) -> None:
     """Scalars, the final-distance histogram (as a histogram and a picture) and a few
-    trials to TensorBoard under ``tag/``."""
-    from arm_env.render import log_image
+    trials to TensorBoard under ``tag/``; with ``folder``, the pictures also as PNG files
+    (``final_distance_histogram.png``, ``trials.png``)."""
+    from arm_env.render import log_image, save_png
 
     for key, value in evaluation.summary().items():
         if isinstance(value, float) and math.isfinite(value):
             writer.add_scalar(f"{tag}/{key}", value, step)
     writer.add_histogram(f"{tag}/final_distance", evaluation.final_distance.cpu(), step)
-    log_image(writer, f"{tag}/final_distance_histogram", histogram_image(evaluation), step)
-    for i, image in enumerate(trajectory_images(sim, evaluation)):
+    histogram = histogram_image(evaluation)
+    log_image(writer, f"{tag}/final_distance_histogram", histogram, step)
+    trials = trajectory_images(sim, evaluation)
+    for i, image in enumerate(trials):
         log_image(writer, f"{tag}/trial_{i}", image, step)
+    if folder is not None:
+        save_png(histogram, Path(folder) / "final_distance_histogram.png")
+        if trials:
+            save_png(np.concatenate(trials, 1), Path(folder) / "trials.png")
 
 
 # ---------------------------------------------------------------------- replay

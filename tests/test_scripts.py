@@ -176,6 +176,8 @@ def test_global_control_quick_run_reports_the_harness_and_its_trajectories_repla
     replayed = replay_trajectories(tmp_path / "t.pt")
     assert replayed["trials"] == 16 and replayed["success_rate"] == summary["success_rate"]
     assert summary["adaptive_model_rmse"] > 0  # the adaptive model learnt beside the policy
+    for picture in ("final_distance_histogram.png", "trials.png"):
+        assert (tmp_path / "run" / picture).read_bytes()[:4] == b"\x89PNG"
     events = EventAccumulator(str(tmp_path / "run")).Reload()
     tags = set(events.Tags()["scalars"])
     assert {f"{model}/rmse_train", f"{model}/rmse_test"} <= tags

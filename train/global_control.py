@@ -182,7 +182,7 @@ def main() -> None:
         if xt.numel()
         else math.nan
     )
-    log_evaluation(writer, "evaluation", sim, evaluation)
+    log_evaluation(writer, "evaluation", sim, evaluation, folder=logdir)
     if args.save_trajectories:
         evaluation.save_trajectories(args.save_trajectories, sim)
     figures = evaluation.summary()

@@ -200,7 +200,7 @@ def main() -> None:
         inside = sim.reached(starts, goals)
     with torch.no_grad():
         evaluation = evaluate(sim, act, args.trials, args.horizon, starts=starts, goals=goals)
-    log_evaluation(writer, "evaluation", sim, evaluation)
+    log_evaluation(writer, "evaluation", sim, evaluation, folder=logdir)
     tip = sim.forward_kinematics(starts)[:, -1]
     start_tip = (tip - cell_center(sim, goals)).norm(dim=-1)
     curve = success_curve(evaluation, start_tip)
