@@ -239,6 +239,11 @@ def fracture(sim: ArmSim, starts: Tensor, actions: Tensor, goal: Tensor | None =
     q = starts
     distance = sim.distance(q, goal)
     position = torch.zeros(p, dtype=torch.long, device=q.device)
+    if p == 0 or a == 0:
+        raise ValueError(
+            f"fracture needs at least one solution and one action, got actions of shape "
+            f"{tuple(actions.shape)}"
+        )
     for j in range(a):
         count = steps[:, j]
         delta = deltas[:, j]

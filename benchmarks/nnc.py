@@ -5,6 +5,12 @@
 Data: N samples uniform in the joint box [-π, π]^3 with a scalar target (the global
 controller's state space, §8.2.3).  The default radius gives about 1,400 nodes, more than the
 thesis's largest NNC (801 clusters).
+
+Inference for control (``inference_ratio``): an evaluator on ``(sin q, cos q)`` with about
+12,000 nodes, queried for 64 candidates in a box of ±2 control steps around 512 states
+(32,768 queries, one search round of evaluator-based control): the local sum over nearby
+nodes against the sum over every node (``NNC.forward_dense``), same outputs within
+``NNC.LOCAL_TOLERANCE``.
 """
 
 from __future__ import annotations
@@ -41,6 +47,23 @@ def main() -> None:
 
     probe = ((torch.rand(n, 3, generator=g) * 2 - 1) * math.pi).to(args.device)
     infer = median_seconds(lambda: model(probe), args.repeats, args.device)
+
+    # the evaluator's case: sin/cos features, many nodes, clustered queries
+    m, states = (3_000, 64) if args.quick else (24_000, 512)
+    q = (torch.rand(m, 3, generator=g, dtype=torch.float64) * 2 - 1) * math.pi
+    features = lambda q: torch.cat([q.sin(), q.cos()], -1)  # noqa: E731
+    value = NNC(6, 1, radius=0.1, sigma=0.1, mode="max", bias=1e-6, dtype=torch.float64)
+    value = value.to(args.device).fit(
+        features(q).to(args.device),
+        100 * torch.rand(m, 1, generator=g, dtype=torch.float64).to(args.device),
+    )
+    box = (torch.rand(states, 64, 3, generator=g, dtype=torch.float64) * 2 - 1) * 2 * math.pi / 20
+    queries = features((q[:states, None] + box).reshape(-1, 3)).to(args.device)
+    local = median_seconds(lambda: value(queries), args.repeats, args.device)
+    dense = median_seconds(lambda: value.forward_dense(queries), args.repeats, args.device)
+    gap = float((value(queries) - value.forward_dense(queries)).abs().max())
+    if gap > NNC.LOCAL_TOLERANCE * float(value.values.abs().max()):
+        raise SystemExit(f"local and dense NNC inference differ by {gap}; not reporting")
     report(
         "nnc",
         baseline,
@@ -53,6 +76,12 @@ def main() -> None:
         fit_samples_per_second=n / ours,
         baseline_samples_per_second=n / baseline,
         inference_samples_per_second=n / infer,
+        inference_ratio=dense / local,
+        inference_nodes=value.n_nodes,
+        inference_queries=int(queries.shape[0]),
+        inference_dense_seconds=dense,
+        inference_local_seconds=local,
+        inference_max_difference=gap,
     )
 
 

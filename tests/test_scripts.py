@@ -218,3 +218,42 @@ def test_local_control_quick_run_reports_the_success_curve(tmp_path, model):
             "curves/large_50/rmse_train",
             "ffn/all/rmse_test",
         } <= tags
+
+
+@pytest.mark.parametrize("critic", ["nnc-antq-walls", "td-mlp"])
+def test_evaluator_control_quick_run_reports_the_critic_and_its_trajectories_replay(
+    tmp_path, critic
+):
+    from arm_env.evaluate import replay_trajectories
+
+    _run(
+        "train/evaluator_control.py",
+        "--quick",
+        "--critic",
+        critic,
+        "--logdir",
+        str(tmp_path / "run"),
+        "--summary-json",
+        str(tmp_path / "s.json"),
+        "--save-trajectories",
+        str(tmp_path / "t.pt"),
+    )
+    summary = json.loads((tmp_path / "s.json").read_text())
+    keys = (
+        "success_rate", "mean_final_distance", "median_final_distance", "reachable_fraction",
+        "reachable_success_rate", "path_ratio", "trials", "horizon", "train_seconds", "seconds",
+        "value_rmse", "value_rmse_near_obstacles", "critic_seconds",
+    )  # fmt: skip
+    assert set(keys) <= set(summary) and summary["trials"] == 16
+    assert 0 < summary["value_rmse"] < 100
+    replayed = replay_trajectories(tmp_path / "t.pt")
+    assert replayed["trials"] == 16 and replayed["success_rate"] == summary["success_rate"]
+    assert (tmp_path / "run" / "value_slice.png").read_bytes()[:4] == b"\x89PNG"
+    events = EventAccumulator(str(tmp_path / "run")).Reload()
+    assert "critic/value_slice" in events.Tags()["images"]
+    if critic == "td-mlp":
+        assert {"td/td_error_train", "td/td_error_test", "td/value_rmse"} <= set(
+            events.Tags()["scalars"]
+        )
+    else:
+        assert summary["wall_nodes"] == 100 and summary["antq_sweeps"] >= 1

@@ -160,9 +160,13 @@ class NNC(RuleText, Function):
     instead of extrapolating the nearest node.  :meth:`add_nodes` adds fixed-value nodes with
     their own ``σ`` (the zero-value wall nodes of §8.3.5); they take no samples.
 
-    The fast path is exact: per chunk of samples it finds the nearest existing node for all of
-    them at once and runs the only sequential part — which of the uncovered samples become
-    leaders of new nodes — over a precomputed boolean neighbourhood matrix.
+    Inference sums each query's nearby nodes only (``cutoff``), found with scikit-learn's
+    ball tree on the CPU; on other devices, and for small problems, it sums every node.
+
+    The fast training path is exact: per chunk of samples it finds the nearest existing
+    node for all of them at once and runs the only sequential part — which of the
+    uncovered samples become leaders of new nodes — over a precomputed boolean
+    neighbourhood matrix.
 
     Args:
         in_features: input size.
@@ -172,6 +176,13 @@ class NNC(RuleText, Function):
         mode: ``"mean"``, ``"first"``, ``"wta"`` or ``"max"``.
         bias: added to the total activation (0 reproduces eq 2.11 exactly).
         chunk_size: the most samples per vectorised step of ``partial_fit``.
+        cutoff: inference sums, for each query, the nodes within ``cutoff · σ_l`` of it and
+            leaves out the rest, each of activation below ``e^{-cutoff²}`` (2.3e-16 at the
+            default 6); a query for which the left-out nodes together could move the output
+            by more than ``1e-6 · max |v|`` (:attr:`LOCAL_TOLERANCE`: a query far from every
+            node) is summed over every node.  So every output lies within ``1e-6 · max |v|``
+            of eq 2.11 over all nodes.  ``None``: always every node.  Small problems (under
+            512 nodes or 64 queries) are always summed densely.
 
     Shape:
         ``(*, in_features)`` → ``(*, out_features)``
@@ -199,6 +210,7 @@ class NNC(RuleText, Function):
         mode: str = "mean",
         bias: float = 0.0,
         chunk_size: int = 16384,
+        cutoff: float | None = 6.0,
         device=None,
         dtype=None,
     ) -> None:
@@ -209,6 +221,7 @@ class NNC(RuleText, Function):
         self.mode = mode
         self.bias = check_positive(bias, "bias", allow_zero=True)
         self.chunk_size = check_size(chunk_size, "chunk_size")
+        self.cutoff = None if cutoff is None else check_positive(cutoff, "cutoff")
         dtype = dtype or torch.get_default_dtype()
         kw = {"device": device, "dtype": dtype}
         self.register_buffer("centers", torch.empty(0, in_features, **kw))
@@ -377,10 +390,89 @@ class NNC(RuleText, Function):
     def forward_flat(self, x: Tensor) -> Tensor:
         if self.n_nodes == 0:
             raise NotFittedError("NNC has no nodes yet; call fit(x, y) or partial_fit(x, y) first")
+        small = self.n_nodes < 512 or x.shape[0] < 64
+        if self.cutoff is None or small or x.device.type != "cpu":
+            return self.forward_dense(x)
+        return self._forward_local(x)
+
+    def forward_dense(self, x: Tensor) -> Tensor:
+        """Eq 2.11 over every node (the exact reference of the local evaluation)."""
         rows = max(1, (1 << 24) // self.n_nodes)  # bound the (N, M) working set
         if x.shape[0] <= rows:
             return self._combine(self.node_logits(x))
         return torch.cat([self._combine(self.node_logits(c)) for c in x.split(rows)])
+
+    #: the local evaluation's guarantee: each output lies within this share of ``max |v|``
+    #: of the sum over every node
+    LOCAL_TOLERANCE = 1e-6
+
+    def _neighbours(self):
+        """A ball tree over the nodes (scikit-learn), rebuilt when the nodes change."""
+        from sklearn.neighbors import NearestNeighbors
+
+        key = (self.centers.data_ptr(), self.n_nodes, float(self.sigmas.max()), self.cutoff)
+        cached = getattr(self, "_tree", None)
+        if cached is None or cached[0] != key:
+            radius = self.cutoff * key[2]
+            points = self.centers.detach().cpu().double().numpy()
+            tree = NearestNeighbors(radius=radius, algorithm="ball_tree").fit(points)
+            self._tree = (key, tree)
+        return self._tree[1]
+
+    def _forward_local(self, x: Tensor) -> Tensor:
+        """Eq 2.11 over the nodes within ``cutoff · max σ`` of each query (see ``cutoff`` in
+        the class docstring), found by scikit-learn's ball tree as one sparse neighbour
+        graph.  A row whose left-out nodes could move its output by more than
+        :attr:`LOCAL_TOLERANCE` of ``max |v|`` — a query far from every node — is summed over
+        every node instead.
+        """
+        n, m = x.shape[0], self.n_nodes
+        graph = self._neighbours().radius_neighbors_graph(
+            x.detach().cpu().double().numpy(), mode="connectivity"
+        )
+        indptr = torch.from_numpy(graph.indptr).to(x.device)
+        node = torch.from_numpy(graph.indices).to(device=x.device, dtype=torch.long)
+        per_row = indptr[1:] - indptr[:-1]
+        row = torch.repeat_interleave(torch.arange(n, device=x.device), per_row)
+        dist2 = (x[row] - self.centers[node]).square().sum(-1)
+        logits = -dist2 / self.sigmas[node].square()
+        if self.mode == "mean":
+            logits = logits + self.counts[node].log()
+        out = x.new_zeros(n, self.out_features)
+        if self.mode == "wta":
+            # the winner: the most activated neighbour (σ-scaled), weighted with its count
+            best = x.new_full((n,), -torch.inf).scatter_reduce(0, row, logits, "amax")
+            is_best = logits == best[row]
+            winner = torch.full((n,), m, dtype=torch.long, device=x.device)
+            winner = winner.scatter_reduce(0, row[is_best], node[is_best], "amin")
+            found = winner < m
+            w = (best[found] + self.counts[winner[found]].log()).exp()
+            scale = w / (w + self.bias)
+            out[found] = scale[:, None] * self.values[winner[found]]
+            kept = torch.zeros(n, dtype=x.dtype, device=x.device)
+            kept[found] = w
+            # the winner must lie within the cutoff of its own σ to be the dense winner
+            loose = ~found | (best < -(self.cutoff**2))
+        else:
+            # a softmax per row over its neighbours (and the bias), shifted by the row's max
+            top = x.new_full((n,), -torch.inf).scatter_reduce(0, row, logits, "amax")
+            top = torch.where(torch.isfinite(top), top, 0.0)
+            g = (logits - top[row]).exp()
+            total = x.new_zeros(n).index_add_(0, row, g)
+            numerator = out.index_add_(0, row, g[:, None] * self.values[node])
+            shifted_bias = self.bias * (-top).exp()
+            denominator = total + shifted_bias
+            out = numerator / torch.where(denominator > 0, denominator, 1.0)[:, None]
+            kept = total * top.exp()
+            loose = per_row == 0
+        # what the left-out nodes (each beyond cutoff · σ) could add to the total activation
+        weight = float(self.counts.sum()) if self.mode == "mean" else float(m)
+        left_out = weight * float(np.exp(-(self.cutoff**2)))
+        loose |= 2 * left_out > self.LOCAL_TOLERANCE * (kept + self.bias)
+        if bool(loose.any()):
+            rows = loose.nonzero().squeeze(1)
+            out[rows] = self.forward_dense(x[rows])
+        return out
 
     def nearest(self, x: Tensor) -> Tensor:
         """Index ``(*,)`` of the most activated node for each input."""

@@ -13,6 +13,7 @@ towards a random target point, Euclidean distance.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -112,22 +113,28 @@ def main() -> None:
     writer.add_histogram("explore/final_distance", distance.cpu(), 0)
 
     # solution consistency (§7.5): the same starts explored again with other seeds
-    picked = starts[: args.consistency_starts]
-    repeats = picked.repeat(args.consistency_repeats, 1)
-    again = explore(
-        repeats,
-        None
-        if targets is None
-        else targets[: args.consistency_starts].repeat(args.consistency_repeats, 1),
-        torch.Generator().manual_seed(args.seed + 1),
-    )
-    runs = list(again.actions.reshape(args.consistency_repeats, args.consistency_starts, -1))
-    spread = consistency(runs)
+    # (--consistency-starts 0 or --consistency-repeats below 2 skip it: NaN)
+    spread = math.nan
+    if args.consistency_starts > 0 and args.consistency_repeats > 1:
+        picked = starts[: args.consistency_starts]
+        repeats = picked.repeat(args.consistency_repeats, 1)
+        again = explore(
+            repeats,
+            None
+            if targets is None
+            else targets[: args.consistency_starts].repeat(args.consistency_repeats, 1),
+            torch.Generator().manual_seed(args.seed + 1),
+        )
+        runs = list(again.actions.reshape(args.consistency_repeats, args.consistency_starts, -1))
+        spread = consistency(runs)
 
-    fractured = fracture(sim, solutions.starts[: args.pictures], solutions.actions[: args.pictures])
-    pictures = [
-        render(sim, q=path[-1], trajectory=path, cell_pixels=16) for path in fractured.paths()
-    ]
+    pictures = []
+    if args.pictures > 0:
+        shown = slice(0, args.pictures)
+        fractured = fracture(sim, solutions.starts[shown], solutions.actions[shown])
+        pictures = [
+            render(sim, q=path[-1], trajectory=path, cell_pixels=16) for path in fractured.paths()
+        ]
     picture = None
     if pictures:
         strip = np.concatenate(pictures, 1)

@@ -27,6 +27,7 @@ from arm_env import ArmSim
 from arm_env.evaluate import evaluate, log_evaluation
 from arm_env.explore import default_ga, explore_local, fracture, load_dataset, save_dataset
 from arm_env.local_frame import cell_center, fuzzy_joint_controller, local_inputs, point_cell
+from arm_env.planner import cached_plan
 from arm_env.plant import ArmPlant, split_state
 from torchfuzzy import FIS, MLP, GaussianFFN
 from torchfuzzy.control import Mocca, Policy
@@ -57,6 +58,10 @@ class Args:
     epochs: int = field(default=300, metadata={"help": "training epochs"})
     lr: float = field(default=1e-2, metadata={"help": "Adam learning rate"})
     test_fraction: float = field(default=0.2, metadata={"help": "share of paths held out"})
+    eval_map: str = field(
+        default="",
+        metadata={"help": "judge on this map's goal instead of local tasks (train/compare.py)"},
+    )
 
 
 def random_targets(sim: ArmSim, count: int, g: torch.Generator) -> torch.Tensor:
@@ -127,6 +132,20 @@ def success_curve(evaluation, start_tip_distance, width: float = 1.0):
     return curve
 
 
+def local_actor_on(sim: ArmSim, function):
+    """The local controller acting on ``sim`` (its own goals): the Table 8.3 inputs through
+    ``function``, or the fuzzy controller rebuilt for ``sim``."""
+    n, step = sim.n_joints, sim.max_step
+    if function is None:
+        return fuzzy_joint_controller(sim, FIS.from_text(JOINT_CONTROL_RULES))
+
+    def features(state):
+        q, goal = split_state(state, n)
+        return local_inputs(sim, q, cell_center(sim, goal))
+
+    return Policy(function, -step, step, features=features)
+
+
 def main() -> None:
     args = parse(Args, __doc__.splitlines()[0])
     if args.model not in MODELS:
@@ -192,24 +211,35 @@ def main() -> None:
     controller = Mocca(plant=ArmPlant(sim), policy=actor if isinstance(actor, Policy) else None)
     act = controller.actor("policy") if controller.policy is not None else actor
     eg = torch.Generator().manual_seed(args.seed + 1)
-    starts = sim.sample_free(args.trials, eg)
-    goals = random_targets(sim, args.trials, eg)
-    inside = sim.reached(starts, goals)
-    while bool(inside.any()):  # a start already in its target cell is no task
-        goals[inside] = random_targets(sim, int(inside.sum()), eg)
+    curve = []
+    if args.eval_map:
+        # the same trials as every other controller of the map (train/compare.py): the
+        # harness's random starts, the map's goal, the exact plan's figures
+        task = ArmSim(args.eval_map, device=args.device)
+        act = local_actor_on(task, function if args.model != "flc" else None)
+        with torch.no_grad():
+            evaluation = evaluate(task, act, args.trials, args.horizon, eg, plan=cached_plan(task))
+        log_evaluation(writer, "evaluation", task, evaluation, folder=logdir)
+        sim = task
+    else:
+        starts = sim.sample_free(args.trials, eg)
+        goals = random_targets(sim, args.trials, eg)
         inside = sim.reached(starts, goals)
-    with torch.no_grad():
-        evaluation = evaluate(sim, act, args.trials, args.horizon, starts=starts, goals=goals)
-    log_evaluation(writer, "evaluation", sim, evaluation, folder=logdir)
-    tip = sim.forward_kinematics(starts)[:, -1]
-    start_tip = (tip - cell_center(sim, goals)).norm(dim=-1)
-    curve = success_curve(evaluation, start_tip)
-    for point in curve:
-        writer.add_scalar(
-            "evaluation/success_by_start_distance",
-            point["success_rate"],
-            int(point["start_distance"]),
-        )
+        while bool(inside.any()):  # a start already in its target cell is no task
+            goals[inside] = random_targets(sim, int(inside.sum()), eg)
+            inside = sim.reached(starts, goals)
+        with torch.no_grad():
+            evaluation = evaluate(sim, act, args.trials, args.horizon, starts=starts, goals=goals)
+        log_evaluation(writer, "evaluation", sim, evaluation, folder=logdir)
+        tip = sim.forward_kinematics(starts)[:, -1]
+        start_tip = (tip - cell_center(sim, goals)).norm(dim=-1)
+        curve = success_curve(evaluation, start_tip)
+        for point in curve:
+            writer.add_scalar(
+                "evaluation/success_by_start_distance",
+                point["success_rate"],
+                int(point["start_distance"]),
+            )
     if args.save_trajectories:
         evaluation.save_trajectories(args.save_trajectories, sim)
     figures = evaluation.summary()
@@ -223,7 +253,7 @@ def main() -> None:
         "trials": args.trials,
         "horizon": args.horizon,
         **extra,
-        "success_by_start_distance": curve,
+        **({"success_by_start_distance": curve} if curve else {}),
         "train_seconds": train_seconds,
         "seconds": time.perf_counter() - begin,
     }

@@ -116,7 +116,7 @@ def test_gradient_is_finite_at_a_node_centre():
 
 def test_large_inference_is_chunked_and_equal():
     x, y = _data(3000, seed=7, dtype=torch.float32)
-    nnc = NNC(3, 2, radius=0.2, sigma=0.3).fit(x, y)
+    nnc = NNC(3, 2, radius=0.2, sigma=0.3, cutoff=None).fit(x, y)  # dense, in chunks
     probe = torch.rand(40000, 3) * 2 - 1
     full = nnc(probe)
     rows = (1 << 24) // nnc.n_nodes  # the chunk forward_flat uses
@@ -203,3 +203,50 @@ def test_state_dict_loads_into_an_unfitted_nnc_and_reproduces_outputs():
     assert empty.n_nodes == fitted.n_nodes
     probe = torch.rand(50, 3, dtype=x.dtype) * 2 - 1
     torch.testing.assert_close(empty(probe), fitted(probe), rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("mode", list(NNC_MODES))
+@pytest.mark.parametrize("bias", [0.0, 0.05])
+def test_local_inference_stays_within_its_bound_of_the_dense_sum(mode, bias, monkeypatch):
+    # a value function on a 3-torus as (sin, cos) features, with wall nodes of another σ;
+    # queries near the data (a search box around states) and far from it
+    g = torch.Generator().manual_seed(5)
+    q = (torch.rand(1500, 3, generator=g, dtype=torch.float64) * 2 - 1) * 3.1416
+    feats = lambda q: torch.cat([q.sin(), q.cos()], -1)  # noqa: E731
+    y = torch.rand(1500, 1, generator=g, dtype=torch.float64) * 100
+    nnc = NNC(6, 1, radius=0.15, sigma=0.12, mode=mode, bias=bias, dtype=torch.float64)
+    nnc.fit(feats(q), y)
+    walls = (torch.rand(50, 3, generator=g, dtype=torch.float64) * 2 - 1) * 3.1416
+    nnc.add_nodes(feats(walls), torch.zeros(50, 1, dtype=torch.float64), sigma=0.06)
+    near = q[:200, None] + (torch.rand(200, 8, 3, generator=g, dtype=torch.float64) - 0.5)
+    far = torch.full((64, 6), 3.0, dtype=torch.float64)  # beyond every node
+    x = torch.cat([feats(near.reshape(-1, 3)), far])
+    dense_rows = []
+    dense = NNC.forward_dense
+
+    def spy(self, rows):
+        dense_rows.append(rows.shape[0])
+        return dense(self, rows)
+
+    monkeypatch.setattr(NNC, "forward_dense", spy)
+    local = nnc(x)
+    assert sum(dense_rows) < x.shape[0] // 4  # the local sum did most of the work
+    exact = dense(nnc, x)
+    bound = NNC.LOCAL_TOLERANCE * float(nnc.values.abs().max())
+    assert float((local - exact).abs().max()) <= bound
+    if mode == "wta":  # the same winner: equal to rounding
+        torch.testing.assert_close(local, exact, rtol=1e-12, atol=1e-12)
+
+
+def test_local_inference_keeps_the_gradient_and_can_be_turned_off():
+    x, y = _data(3000, d=3, o=1)
+    nnc = NNC(3, 1, radius=0.1, sigma=0.1, dtype=torch.float64).fit(x, y)
+    assert nnc.n_nodes > 512
+    probe = x[:200].clone().requires_grad_(True)
+    nnc(probe).sum().backward()
+    local_grad = probe.grad.clone()
+    probe.grad = None
+    nnc.forward_dense(probe).sum().backward()
+    torch.testing.assert_close(local_grad, probe.grad, rtol=1e-6, atol=1e-6)
+    off = NNC(3, 1, radius=0.1, sigma=0.1, cutoff=None, dtype=torch.float64).fit(x, y)
+    torch.testing.assert_close(off(x[:500]), nnc.forward_dense(x[:500]), rtol=0, atol=0)

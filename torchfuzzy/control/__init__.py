@@ -10,9 +10,12 @@ from torchfuzzy.control.blocks import (
     PlantStep,
     Policy,
     Rewarder,
+    StateSearch,
 )
 from torchfuzzy.control.mocca import MODES, Mocca, Transitions, rollout
 from torchfuzzy.control.targets import polyak_update, td_target
+from torchfuzzy.control.td import TDCritic, join_paths, lambda_returns, path_major
+from torchfuzzy.control.values import ant_q_values, path_values, value_samples
 
 __all__ = [
     "MODES",
@@ -24,8 +27,16 @@ __all__ = [
     "PlantStep",
     "Policy",
     "Rewarder",
+    "StateSearch",
+    "TDCritic",
     "Transitions",
+    "ant_q_values",
+    "join_paths",
+    "lambda_returns",
+    "path_major",
+    "path_values",
     "polyak_update",
     "rollout",
     "td_target",
+    "value_samples",
 ]

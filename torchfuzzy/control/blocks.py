@@ -13,6 +13,8 @@ the arm: any plant that maps a batch of states and actions to next states fits
 - :class:`Rewarder`: ``(state, action, step) → reward``.
 - :class:`BoxSearch`: an *optimiser*: the action whose predicted next state the evaluator
   values most, among candidates in the box of admissible actions.
+- :class:`StateSearch`: an *optimiser* by action evolution (§8.3.1–8.3.2): the state the
+  evaluator values most in a box around the current one, reached by action deduction.
 """
 
 from __future__ import annotations
@@ -252,3 +254,119 @@ class BoxSearch(nn.Module):
             value = torch.where(predicted.terminated, self.goal_value, value).reshape(b, k)
         best = value.argmax(1)
         return actions[torch.arange(b, device=state.device), best]
+
+
+class StateSearch(nn.Module):
+    r"""Action evolution with action deduction (thesis §8.3.1–8.3.2): for every state, a
+    batched search for the *target state* of highest value in a box around it; the action
+    is the difference between target and state, scaled down to the action bound.
+
+    A state's first ``action_size`` entries are what an action moves (the joint angles; the
+    rest, a goal for instance, is carried along).  Candidates are drawn uniformly in the box
+    ``state ± width``; with ``rounds > 1`` each later round draws from a normal fitted to the
+    ``elite`` best of all candidates so far (a cross-entropy search), clamped to the box.
+    The best candidate ever drawn is the target — the search always moves, since a
+    controller that stays where it is stays there for good.  With ``width`` above the action
+    bound the search looks past the next step and can leap across the dips between the
+    nodes of a clustering critic (Fig 8.29); the arm then moves the first part of the way.
+
+    The action is ``d · min(1, bound / max_j |d_j|)`` for ``d = difference(target, state)``:
+    scaled rather than clipped per joint, so that the arm moves along the straight line to
+    the target, the line ``feasible`` checked.
+
+    Args:
+        width: the box's half-width, a scalar or ``(action_size,)``.
+        bound: the largest action per coordinate (the plant's step size).
+        action_size: how many leading state entries an action moves.
+        candidates: candidates per state and round.
+        rounds: search rounds (1: random search).
+        elite: share of the candidates that fit the next round's normal.
+        feasible: optional ``(state (B, S), target (B, K, action_size)) → (B, K)`` bool; an
+            infeasible candidate (its straight move collides, say) is never chosen unless no
+            candidate of its state is feasible.
+        terminal: optional ``states (N, S) → (N,)`` bool; a terminal candidate is valued
+            ``goal_value``.
+        difference: ``(target, state) → d`` (default ``target − state``; angles want it
+            wrapped), both ``(..., action_size)``.
+        goal_value: see ``terminal``.
+        generator: the random stream.
+    """
+
+    needs_model = False  # action deduction stands in for the model
+
+    def __init__(
+        self,
+        width: float | Tensor,
+        bound: float,
+        action_size: int,
+        candidates: int = 64,
+        rounds: int = 1,
+        elite: float = 0.1,
+        feasible: Callable[[Tensor, Tensor], Tensor] | None = None,
+        terminal: Callable[[Tensor], Tensor] | None = None,
+        difference: Callable[[Tensor, Tensor], Tensor] | None = None,
+        goal_value: float = 100.0,
+        generator: torch.Generator | None = None,
+    ) -> None:
+        super().__init__()
+        self.action_size = check_size(action_size, "action_size")
+        self.candidates = check_size(candidates, "candidates")
+        self.rounds = check_size(rounds, "rounds")
+        if not 0 < elite <= 1:
+            raise ValueError(f"elite must lie in (0, 1], got {elite}")
+        if not bound > 0:
+            raise ValueError(f"bound must be positive, got {bound}")
+        width = torch.as_tensor(width, dtype=torch.float64).expand(action_size).clone()
+        if not bool((width > 0).all()):
+            raise ValueError(f"width must be positive, got {width.tolist()}")
+        self.register_buffer("width", width)
+        self.bound, self.elite = float(bound), float(elite)
+        self.feasible, self.terminal, self.goal_value = feasible, terminal, float(goal_value)
+        self.difference = difference if difference is not None else (lambda t, s: t - s)
+        self.generator = generator
+
+    def _draw(self, b: int, mean: Tensor | None, std: Tensor | None, like: Tensor) -> Tensor:
+        shape = (b, self.candidates, self.action_size)
+        if mean is None:  # uniform in the box, as offsets in [-1, 1]
+            u = torch.rand(shape, generator=self.generator, dtype=torch.float64) * 2 - 1
+        else:
+            z = torch.randn(shape, generator=self.generator, dtype=torch.float64)
+            u = (mean[:, None].cpu() + std[:, None].cpu() * z).clamp(-1, 1)
+        return u.to(device=like.device, dtype=like.dtype)
+
+    def _value(self, state: Tensor, target: Tensor, evaluator) -> Tensor:
+        b, k, n = target.shape
+        rest = state[:, None, n:].expand(b, k, state.shape[1] - n)
+        full = torch.cat([target, rest], -1).reshape(b * k, -1)
+        value = evaluator(full).reshape(b, k)
+        if self.terminal is not None:
+            value = torch.where(self.terminal(full).reshape(b, k), self.goal_value, value)
+        if self.feasible is not None:
+            ok = self.feasible(state, target)
+            # an infeasible candidate loses to every feasible one
+            value = torch.where(ok, value, value - 2 * (abs(self.goal_value) + 1) * 1e6)
+        return value
+
+    @torch.no_grad()
+    def forward(self, state: Tensor, model=None, evaluator=None) -> Tensor:
+        if evaluator is None:
+            raise ValueError("StateSearch needs an evaluator")
+        b, n = state.shape[0], self.action_size
+        here = state[:, :n]
+        width = self.width.to(state)
+        offsets, values = [], []
+        mean = std = None
+        for _ in range(self.rounds):
+            u = self._draw(b, mean, std, state)  # (B, K, n) in box units
+            offsets.append(u)
+            values.append(self._value(state, here[:, None] + u * width, evaluator))
+            if self.rounds > 1:
+                pool, pool_value = torch.cat(offsets, 1), torch.cat(values, 1)
+                top = pool_value.topk(max(2, int(self.elite * pool.shape[1])), 1).indices
+                chosen = pool.gather(1, top[..., None].expand(-1, -1, n))
+                mean, std = chosen.mean(1), chosen.std(1).clamp_min(1e-3)
+        pool, pool_value = torch.cat(offsets, 1), torch.cat(values, 1)
+        best = pool[torch.arange(b, device=state.device), pool_value.argmax(1)]
+        d = self.difference(here + best * width, here)
+        scale = (self.bound / d.abs().amax(-1).clamp_min(1e-12)).clamp_max(1.0)
+        return d * scale[:, None]

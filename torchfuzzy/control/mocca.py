@@ -35,6 +35,7 @@ from torchfuzzy.control.blocks import (
     PlantStep,
     Policy,
     Rewarder,
+    StateSearch,
 )
 from torchfuzzy.control.targets import td_target
 from torchfuzzy.records import TensorRecord
@@ -153,7 +154,7 @@ class Mocca(nn.Module):
         model: Plant | None = None,
         adaptive_model: AdaptiveModel | None = None,
         policy: Policy | None = None,
-        optimiser: BoxSearch | None = None,
+        optimiser: BoxSearch | StateSearch | None = None,
         evaluator: Evaluator | None = None,
         rewarder: Rewarder | None = None,
         gamma: float = 0.97,
@@ -191,7 +192,9 @@ class Mocca(nn.Module):
         if source == "optimiser":
             optimiser = self._need("optimiser", "exploration")
             evaluator = self._need("evaluator", "exploration")
-            model = self._model("exploration")
+            # an optimiser by action deduction (StateSearch) needs no model
+            needs = getattr(optimiser, "needs_model", True)
+            model = self._model("exploration") if needs else self.model
             return lambda state: optimiser(state, model, evaluator)
         raise ValueError(f"unknown actor source {source!r}; valid: 'policy', 'optimiser'")
 

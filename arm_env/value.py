@@ -1,0 +1,185 @@
+"""The arm's side of the critics (thesis §8.3, SPEC §7): features, the value of a path
+that ends short, collision states for wall nodes, the candidate check of the action search,
+and the value error against the exact planner.
+
+- :func:`angle_features`: ``(sin q, cos q)``; a state at +π and one at −π are the same
+  point, so every critic sees the joint space's wrap-around.
+- :func:`end_values`: the value of each path's final state (§8.3.3 leaves it open).
+- :func:`path_dataset`: fractured GA paths → the single-pass samples of
+  :func:`torchfuzzy.control.values.value_samples`.
+- :func:`collision_states`: random colliding states (the zero-value wall nodes of §8.3.5).
+- :func:`straight_move_clear`: the search's ``feasible``: the straight move to a candidate
+  does not stop at a contact.
+- :func:`value_error`: the critic's RMSE against the planner's exact value over the
+  reachable free grid states, and near obstacles separately.
+- :func:`value_slice_image`: a slice of a value function beside the exact one.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from arm_env.explore import Fractured
+from arm_env.planner import Plan
+from arm_env.sim import ArmSim, wrap_angle
+from torchfuzzy.control.values import path_values, value_samples
+
+#: states whose arm lies within this many cells of an obstacle count as near obstacles
+NEAR_OBSTACLE_CELLS = 1.0
+
+
+def angle_features(q: Tensor) -> Tensor:
+    """``(..., n)`` joint angles → ``(..., 2n)`` ``[sin q, cos q]``."""
+    return torch.cat([q.sin(), q.cos()], -1)
+
+
+def tip_speed(sim: ArmSim) -> float:
+    """The farthest the tip can travel in one control step (cells): every joint turning by
+    ``max_step`` moves the tip by at most ``max_step`` times the joint's reach."""
+    lengths = list(sim.params.lengths)
+    reach = sum(sum(lengths[j:]) for j in range(len(lengths)))
+    return sim.max_step * reach
+
+
+def end_values(
+    sim: ArmSim, fractured: Fractured, gamma: float = 0.97, goal_value: float = 100.0
+) -> Tensor:
+    """``(P,)`` the value of each path's final state, used where a path ends short of the
+    goal: ``goal_value · γ^k`` with ``k = max(1, ⌈D / s⌉)``, ``D`` the final smoothed
+    distance to the goal (cells) and ``s`` the tip's top speed (:func:`tip_speed`) — as if the
+    tip could close the remaining distance in a straight line at full speed, at least one
+    step away.  Falls with the final distance, never reaches ``goal_value``, and is 0 (to
+    rounding) where the goal cannot be reached (distance ``H · W``)."""
+    last = torch.ones_like(fractured.path, dtype=torch.bool)
+    last[:-1] = fractured.path[1:] != fractured.path[:-1]
+    distance = torch.zeros(int(fractured.path.max()) + 1 if fractured.path.numel() else 0)
+    distance = distance.to(fractured.next_distance)
+    distance[fractured.path[last]] = fractured.next_distance[last]
+    k = torch.ceil(distance / tip_speed(sim)).clamp_min(1)
+    return goal_value * gamma**k
+
+
+def path_dataset(
+    sim: ArmSim, fractured: Fractured, gamma: float = 0.97, goal_value: float = 100.0
+) -> tuple[Tensor, Tensor, Tensor]:
+    """Fractured paths → ``(states (S, n), values (S,), path (S,))``: each path walked from
+    its final state to its start, states valued by :func:`~torchfuzzy.control.values.path_values`
+    with :func:`end_values` for paths that end short."""
+    end = end_values(sim, fractured, gamma, goal_value)
+    values = path_values(fractured.transitions, fractured.path, end, gamma, goal_value)
+    return value_samples(fractured.transitions, fractured.path, values, end, gamma, goal_value)
+
+
+def collision_states(sim: ArmSim, count: int, generator: torch.Generator | None = None) -> Tensor:
+    """``(count, n)`` states drawn uniformly from the colliding configurations."""
+    if isinstance(count, bool) or not isinstance(count, int) or count < 0:
+        raise ValueError(f"count must be a non-negative int, got {count!r}")
+    kept, total = [], 0
+    for _ in range(1000):
+        if total >= count:
+            break
+        q = torch.rand(max(64, 4 * (count - total)), sim.n_joints, generator=generator)
+        q = wrap_angle((q.to(dtype=sim.dtype, device=sim.device) * 2 - 1) * math.pi)
+        q = q[sim.collides(q)]
+        kept.append(q)
+        total += q.shape[0]
+    else:
+        raise RuntimeError("could not find colliding states (is the map empty?)")
+    return torch.cat(kept)[:count] if kept else sim.lengths.new_zeros(0, sim.n_joints)
+
+
+def straight_move_clear(sim: ArmSim) -> Callable[[Tensor, Tensor], Tensor]:
+    """The search's ``feasible`` (:class:`torchfuzzy.control.StateSearch`): ``(state (B, S),
+    target (B, K, n)) → (B, K)`` the straight joint-space move from the state's joint angles
+    to the target does not stop at a contact (the simulator's continuous collision)."""
+    n = sim.n_joints
+
+    def feasible(state: Tensor, target: Tensor) -> Tensor:
+        b, k, _ = target.shape
+        q = state[:, None, :n].expand(b, k, n)
+        return ~sim.advance(q, wrap_angle(target - q))[1]
+
+    return feasible
+
+
+def _grid(plan: Plan, gamma: float, goal_value: float) -> tuple[Tensor, Tensor]:
+    """The reachable free grid states ``(G, n)`` and their exact values."""
+    states = plan.grid_state((plan.steps >= 0).nonzero())
+    return states, plan.value(states, gamma, goal_value)
+
+
+def value_error(
+    plan: Plan,
+    value: Callable[[Tensor], Tensor],
+    gamma: float = 0.97,
+    goal_value: float = 100.0,
+    chunk: int = 1 << 15,
+) -> dict[str, float]:
+    """RMSE of ``value`` (joint angles ``(N, n)`` → ``(N,)``) against the exact value
+    ``goal_value · γ^steps`` over the reachable free grid states, over those whose arm lies
+    within :data:`NEAR_OBSTACLE_CELLS` of an obstacle or the map edge (``near``), and over the
+    rest (``far``)."""
+    states, exact = _grid(plan, gamma, goal_value)
+    with torch.no_grad():
+        guess = torch.cat([value(part).reshape(-1) for part in states.split(chunk)])
+    clearance = torch.cat([plan.sim.clearance(part) for part in states.split(chunk)])
+    near = clearance < NEAR_OBSTACLE_CELLS
+    error = (guess.double() - exact.double()).square()
+
+    def rmse(mask):
+        return float(error[mask].mean().sqrt()) if bool(mask.any()) else math.nan
+
+    everything = torch.ones_like(near)
+    return {
+        "value_rmse": rmse(everything),
+        "value_rmse_near_obstacles": rmse(near),
+        "value_rmse_far_from_obstacles": rmse(~near),
+        "value_states": int(states.shape[0]),
+        "value_states_near_obstacles": int(near.sum()),
+    }
+
+
+def _colour(v: np.ndarray, scale: float) -> np.ndarray:
+    """Values in [0, scale] → RGB (dark blue → teal → yellow); NaN black."""
+    stops = np.array([[20, 20, 90], [30, 150, 140], [250, 230, 60]], dtype=np.float64)
+    t = np.clip(np.nan_to_num(v / scale, nan=0.0), 0, 1) * (len(stops) - 1)
+    low = np.floor(t).astype(int).clip(0, len(stops) - 2)
+    frac = (t - low)[..., None]
+    rgb = stops[low] * (1 - frac) + stops[low + 1] * frac
+    rgb[np.isnan(v)] = 0
+    return rgb.astype(np.uint8)
+
+
+def value_slice_image(
+    plan: Plan,
+    value: Callable[[Tensor], Tensor],
+    last_joint: float = 0.0,
+    goal_value: float = 100.0,
+    pixels: int = 4,
+) -> np.ndarray:
+    """The value over the grid's ``(q1, q2)`` plane at the grid value of the last joints
+    nearest ``last_joint``: the critic's (left) beside the exact one (right), ``(H, W, 3)``
+    uint8; states that collide are black; the critic is shown everywhere else."""
+    sim = plan.sim
+    m = plan.points_per_joint
+    fixed = int(round(last_joint / plan.resolution)) % m
+    i, j = torch.meshgrid(torch.arange(m), torch.arange(m), indexing="ij")
+    index = torch.stack([i, j] + [torch.full_like(i, fixed)] * (sim.n_joints - 2), -1)
+    index = index.reshape(-1, sim.n_joints).to(sim.device)
+    states = plan.grid_state(index)
+    free = plan.free[tuple(index.unbind(-1))]
+    with torch.no_grad():
+        guess = value(states).reshape(-1).double().cpu()
+    exact = plan.value(states).double().cpu()
+    guess[~free.cpu()] = math.nan
+    exact[~free.cpu()] = math.nan
+    left = _colour(guess.reshape(m, m).numpy(), goal_value)
+    right = _colour(exact.reshape(m, m).numpy(), goal_value)
+    gap = np.full((m, 2, 3), 255, dtype=np.uint8)
+    image = np.concatenate([left, gap, right], 1)
+    return np.kron(image, np.ones((pixels, pixels, 1), dtype=np.uint8))

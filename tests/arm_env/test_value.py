@@ -1,0 +1,133 @@
+"""The arm's side of the critics: end values, datasets, wall states, the candidate check,
+the value error against the planner, and evaluator-based control with the exact value."""
+
+import math
+
+import pytest
+import torch
+
+from arm_env import ArmSim, wrap_angle
+from arm_env.evaluate import evaluate
+from arm_env.explore import fracture
+from arm_env.planner import plan
+from arm_env.plant import ArmPlant, split_state
+from arm_env.value import (
+    angle_features,
+    collision_states,
+    end_values,
+    path_dataset,
+    straight_move_clear,
+    tip_speed,
+    value_error,
+    value_slice_image,
+)
+from torchfuzzy.control import Mocca, StateSearch
+
+STEP = math.pi / 10  # a coarse arm keeps the exact plan to seconds
+
+
+@pytest.fixture(scope="module")
+def solved():
+    sim = ArmSim("wall", max_step=STEP, dtype=torch.float64)
+    return sim, plan(sim)
+
+
+def test_angle_features_join_the_two_ends_of_the_circle():
+    a = angle_features(torch.tensor([[math.pi - 1e-9, 0.0, 0.0]], dtype=torch.float64))
+    b = angle_features(torch.tensor([[-math.pi + 1e-9, 0.0, 0.0]], dtype=torch.float64))
+    assert float((a - b).norm()) < 1e-8
+
+
+def test_path_values_on_fractured_paths(solved):
+    sim, p = solved
+    # two paths: the planner's optimal one (reaches the goal) and a standing one (ends short)
+    start = sim.sample_free(1, torch.Generator().manual_seed(0), outside_goal=True)[0]
+    route = p.path(start)
+    steps = wrap_angle(route[1:] - route[:-1])
+    starts = torch.stack([route[0], route[0]])
+    actions = torch.stack([steps, torch.zeros_like(steps)])
+    fractured = fracture(sim, starts, actions)
+    states, values, path = path_dataset(sim, fractured, gamma=0.9)
+    k = steps.shape[0]
+    reached = values[path == 0]
+    # walking the optimal path back from the goal: 100, 100 γ, …, 100 γ^k
+    expected = torch.tensor([100 * 0.9**i for i in range(k + 1)], dtype=torch.float64)
+    torch.testing.assert_close(reached, expected)
+    # the path that ends short ends at the distance rule's value, below the goal's
+    end = end_values(sim, fractured, gamma=0.9)
+    distance = float(sim.distance(route[0]))
+    assert float(end[1]) == pytest.approx(100 * 0.9 ** max(1, math.ceil(distance / tip_speed(sim))))
+    assert float(values[path == 1][0]) == pytest.approx(float(end[1]))
+
+
+def test_end_values_fall_with_the_final_distance(solved):
+    sim, _ = solved
+    q = sim.sample_free(64, torch.Generator().manual_seed(1), outside_goal=True)
+    fractured = fracture(sim, q, torch.zeros(64, 1, 3, dtype=torch.float64))
+    end = end_values(sim, fractured)
+    order = fractured.next_distance.argsort()
+    assert bool((end[order][1:] <= end[order][:-1]).all())
+    assert bool((end < 100).all())
+
+
+def test_collision_states_collide(solved):
+    sim, _ = solved
+    q = collision_states(sim, 50, torch.Generator().manual_seed(2))
+    assert q.shape == (50, 3) and bool(sim.collides(q).all())
+    assert collision_states(sim, 0).shape == (0, 3)
+
+
+def test_straight_move_clear_is_the_simulators_continuous_collision(solved):
+    sim, _ = solved
+    g = torch.Generator().manual_seed(3)
+    q = sim.sample_free(32, g)
+    target = q[:, None] + (torch.rand(32, 8, 3, generator=g, dtype=torch.float64) * 2 - 1) * 0.6
+    ok = straight_move_clear(sim)(torch.cat([q, torch.zeros(32, 2, dtype=q.dtype)], -1), target)
+    expected = ~sim.advance(q[:, None].expand(32, 8, 3), target - q[:, None])[1]
+    assert torch.equal(ok, expected)
+    assert 0 < int(ok.sum()) < ok.numel()  # both kinds occur
+
+
+def test_value_error_is_zero_for_the_exact_value_and_the_rms_for_zero(solved):
+    sim, p = solved
+    exact = value_error(p, lambda q: p.value(q))
+    assert exact["value_rmse"] == 0.0 and exact["value_rmse_near_obstacles"] == 0.0
+    zero = value_error(p, lambda q: torch.zeros(q.shape[0], dtype=q.dtype))
+    states = p.grid_state((p.steps >= 0).nonzero())
+    assert zero["value_rmse"] == pytest.approx(float(p.value(states).square().mean().sqrt()))
+    assert 0 < zero["value_states_near_obstacles"] < zero["value_states"]
+
+
+def test_value_slice_image_shows_both_values(solved):
+    _, p = solved
+    image = value_slice_image(p, lambda q: p.value(q), pixels=2)
+    m = p.points_per_joint
+    assert image.shape == (2 * m, 2 * (2 * m + 2), 3)
+    left, right = image[:, : 2 * m], image[:, 2 * m + 4 :]
+    assert (left == right).all()  # the exact value beside itself
+
+
+def test_the_exact_value_evaluator_reaches_the_goal_from_reachable_starts(solved):
+    sim, p = solved
+    n = sim.n_joints
+
+    def terminal(state):
+        q, goal = split_state(state, n)
+        return sim.reached(q, goal)
+
+    search = StateSearch(
+        width=2 * sim.max_step,
+        bound=sim.max_step,
+        action_size=n,
+        candidates=64,
+        feasible=straight_move_clear(sim),
+        terminal=terminal,
+        difference=lambda t, s: wrap_angle(t - s),
+        generator=torch.Generator().manual_seed(4),
+    )
+    controller = Mocca(plant=ArmPlant(sim), optimiser=search, evaluator=lambda s: p.value(s[:, :n]))
+    ev = evaluate(sim, controller.actor("optimiser"), trials=40, horizon=40, plan=p)
+    reachable = torch.isfinite(ev.optimal_steps)
+    assert bool(reachable.all())
+    assert bool(ev.reached.all())
+    assert ev.summary()["path_ratio"] < 1.5

@@ -1,0 +1,211 @@
+"""A TD(λ) critic for any differentiable Function (SPEC §7, thesis §2.5.2).
+
+The critic learns the same value as single-pass value assignment
+(:mod:`torchfuzzy.control.values`): ``V(s) = goal_value · γ^k``, ``k`` the control steps
+to the goal — zero reward on every step, a terminal state worth ``goal_value``.  It learns
+from path-major transitions (each path's steps in order, one path after another, with path
+ids): the fractured GA paths offline, its own rollouts online.
+
+The λ-return of a step (the forward view of TD(λ), recomputed with the current critic
+before each pass over the data) is, walking each path backwards,
+
+- ``G_t = γ · goal_value`` where the next state is terminal (the goal): no bootstrapping
+  past it;
+- ``G_t = γ · V(s'_t)`` at the path's last step when it is not terminal — truncated by a
+  time limit or by the end of the data: the value goes on beyond it;
+- ``G_t = γ · ((1 − λ) V(s'_t) + λ G_{t+1})`` otherwise.
+
+``λ = 0`` is one-step TD; ``λ = 1`` the Monte-Carlo return where a path reaches the goal.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+from torch import Tensor, nn
+
+from torchfuzzy.control.mocca import Transitions
+from torchfuzzy.function import Function
+
+
+def path_major(transitions: Transitions) -> tuple[Transitions, Tensor]:
+    """Time-major rollout transitions ``(T, B, ...)`` → the live steps as path-major flat
+    transitions ``(N, ...)`` and their path ids ``(N,)`` (one path per episode)."""
+    episode, step = transitions.alive.T.nonzero(as_tuple=True)  # episode-major, in time
+    flat = Transitions(
+        **{
+            name: getattr(transitions, name)[step, episode]
+            for name in transitions.__dataclass_fields__
+        }
+    )
+    return flat, episode
+
+
+def join_paths(parts: list[tuple[Transitions, Tensor]]) -> tuple[Transitions, Tensor]:
+    """Several path-major sets as one, path ids renumbered so that they stay apart."""
+    flats, paths, offset = [], [], 0
+    for flat, path in parts:
+        if path.numel():
+            _, path = torch.unique_consecutive(path, return_inverse=True)
+            paths.append(path + offset)
+            offset += int(path.max()) + 1
+            flats.append(flat)
+    if not flats:
+        return parts[0] if parts else (None, None)
+    return Transitions.cat(flats), torch.cat(paths)
+
+
+def _walk_columns(path: Tensor) -> list[Tensor]:
+    """Row indices by distance from their path's end: column 0 the last steps, column 1
+    the steps before them, …"""
+    t = path.shape[0]
+    last = torch.ones(t, dtype=torch.bool, device=path.device)
+    last[:-1] = path[1:] != path[:-1]
+    index = torch.arange(t, device=path.device)
+    end = torch.where(last, index, t).flip(0).cummin(0).values.flip(0)
+    from_end = end - index
+    if t == 0:
+        return []
+    return [(from_end == k).nonzero().squeeze(1) for k in range(int(from_end.max()) + 1)]
+
+
+def lambda_returns(
+    next_value: Tensor,
+    terminated: Tensor,
+    path: Tensor,
+    gamma: float,
+    lam: float,
+    goal_value: float = 100.0,
+) -> Tensor:
+    """``(N,)`` λ-returns of path-major steps (see the module docstring).
+
+    Args:
+        next_value: ``(N,)`` the critic's value of each step's next state.
+        terminated: ``(N,)`` the next state is terminal.
+        path: ``(N,)`` path ids, non-decreasing.
+        gamma, lam: discount and trace decay, both in ``[0, 1]``.
+        goal_value: a terminal state's value.
+    """
+    if not 0 <= gamma <= 1 or not 0 <= lam <= 1:
+        raise ValueError(f"gamma and lam must lie in [0, 1], got {gamma} and {lam}")
+    if next_value.shape != terminated.shape or next_value.shape != path.shape:
+        raise ValueError(
+            f"next_value, terminated and path must have one shape, got {tuple(next_value.shape)}, "
+            f"{tuple(terminated.shape)} and {tuple(path.shape)}"
+        )
+    if path.numel() > 1 and bool((path[1:] < path[:-1]).any()):
+        raise ValueError("steps must be path-major: path ids non-decreasing")
+    terminated = terminated.to(torch.bool)
+    target = torch.where(terminated, goal_value, next_value)
+    returns = torch.empty_like(next_value)
+    for k, rows in enumerate(_walk_columns(path)):
+        if k == 0:
+            returns[rows] = gamma * target[rows]
+        else:
+            later = returns[rows + 1]
+            mixed = (1 - lam) * next_value[rows] + lam * later
+            returns[rows] = gamma * torch.where(terminated[rows], goal_value, mixed)
+    return returns
+
+
+class TDCritic(nn.Module):
+    """``V(s) = goal_value · f(features(s))`` for any differentiable Function ``f`` with
+    one output, learnt by TD(λ) (see the module docstring): ``f`` learns the value in units
+    of ``goal_value``, so that its natural output range (about ``[0, 1]``) fits.
+
+    Call it like an evaluator: ``critic(state) → (B,)`` values.
+
+    Args:
+        function: ``f``, one output.
+        features: ``state → input`` (default the state itself).
+        gamma: discount per control step.
+        lam: the trace decay λ.
+        goal_value: a terminal state's value.
+        lr: Adam learning rate.
+        batch_size: steps per gradient step.
+    """
+
+    def __init__(
+        self,
+        function: Function,
+        features: Callable[[Tensor], Tensor] | None = None,
+        gamma: float = 0.97,
+        lam: float = 0.8,
+        goal_value: float = 100.0,
+        lr: float = 3e-3,
+        batch_size: int = 1024,
+    ) -> None:
+        super().__init__()
+        if function.out_features != 1:
+            raise ValueError(f"a critic's function has one output, got {function.out_features}")
+        if not 0 < gamma <= 1 or not 0 <= lam <= 1:
+            raise ValueError(f"gamma must lie in (0, 1] and lam in [0, 1], got {gamma}, {lam}")
+        if batch_size < 1:
+            raise ValueError(f"batch_size must be positive, got {batch_size}")
+        self.function, self.features = function, features
+        self.gamma, self.lam, self.goal_value = float(gamma), float(lam), float(goal_value)
+        self.batch_size = int(batch_size)
+        self.optimizer = torch.optim.Adam(function.parameters(), lr=lr)
+
+    def _raw(self, state: Tensor) -> Tensor:
+        x = state if self.features is None else self.features(state)
+        return self.function(x.to(self.function.dtype))[..., 0]
+
+    def forward(self, state: Tensor) -> Tensor:
+        return (self.goal_value * self._raw(state)).to(state.dtype)
+
+    @torch.no_grad()
+    def returns(self, transitions: Transitions, path: Tensor) -> Tensor:
+        """The λ-returns of path-major ``transitions`` under the current critic."""
+        next_value = (
+            torch.cat([self(part) for part in transitions.next_state.split(1 << 15)])
+            if transitions.next_state.shape[0]
+            else transitions.next_state.new_zeros(0)
+        )
+        return lambda_returns(
+            next_value, transitions.terminated, path, self.gamma, self.lam, self.goal_value
+        )
+
+    @torch.no_grad()
+    def td_error(self, transitions: Transitions) -> float:
+        """RMS one-step TD error ``γ · V(s') − V(s)`` (``γ · goal_value`` past a terminal
+        state) over the transitions."""
+        if not transitions.state.shape[0]:
+            return float("nan")
+        target = torch.where(
+            transitions.terminated.to(torch.bool),
+            self.gamma * self.goal_value,
+            self.gamma * self(transitions.next_state),
+        )
+        return float((target - self(transitions.state)).square().mean().sqrt())
+
+    def fit(
+        self,
+        transitions: Transitions,
+        path: Tensor,
+        epochs: int = 1,
+        generator: torch.Generator | None = None,
+    ) -> float:
+        """``epochs`` passes: λ-returns recomputed with the current critic, then shuffled
+        minibatches of ``(V(s) − G)²``.  Returns the last pass's RMS error to the returns
+        (value units)."""
+        if epochs < 1:
+            raise ValueError(f"epochs must be positive, got {epochs}")
+        n = transitions.state.shape[0]
+        if n == 0:
+            raise ValueError("no transitions to learn from")
+        last = float("nan")
+        for _ in range(epochs):
+            target = self.returns(transitions, path) / self.goal_value
+            order = torch.randperm(n, generator=generator).to(path.device)
+            total = 0.0
+            for rows in order.split(self.batch_size):
+                loss = self._raw(transitions.state[rows]) - target[rows].to(self.function.dtype)
+                loss = loss.square().mean()
+                self.optimizer.zero_grad()
+                loss.backward()
+                self.optimizer.step()
+                total += float(loss.detach()) * rows.numel()
+            last = (total / n) ** 0.5 * self.goal_value
+        return last

@@ -1,0 +1,171 @@
+"""Single-pass value assignment (thesis §8.3.3–8.3.5, SPEC §7): the values a critic learns
+from solution paths, before any learning.
+
+The value of a state is the discounted goal value ``V = goal_value · γ^k``, ``k`` the
+control steps left to the goal along the path.  Paths come as path-major
+:class:`~torchfuzzy.control.Transitions` (every path's steps in order, one after another,
+as :func:`arm_env.explore.fracture` writes them) with ``path`` ids; a step whose next state
+is terminal is an *anchor* of value ``goal_value`` one step on, and so is a path's last step
+when the path ends short (truncated): its final state is worth the caller's ``end_value``.
+
+- :func:`path_values`: each state's value, walking every path from its last state back to
+  its first (§8.3.3).
+- :func:`value_samples`: the states and values in that walking order, terminal and final
+  states included — what an :class:`~torchfuzzy.nnc.NNC` learns in one pass.
+- :func:`ant_q_values`: the Ant-Q continuation (§8.3.4): a path that meets a node of
+  higher value continues from that value.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from torchfuzzy.control.mocca import Transitions
+
+
+def _check_gamma(gamma: float) -> float:
+    if not 0 < gamma <= 1:
+        raise ValueError(f"gamma must lie in (0, 1], got {gamma}")
+    return float(gamma)
+
+
+def _anchors(transitions: Transitions, path: Tensor) -> tuple[Tensor, Tensor]:
+    """``last`` (the step ends its path) and, per step, the position of its anchor (the first
+    step at or after it whose next state is terminal or that ends the path)."""
+    t = path.shape[0]
+    if transitions.state.shape[0] != t:
+        raise ValueError(f"path has {t} entries for {transitions.state.shape[0]} transitions")
+    if t and bool((path[1:] < path[:-1]).any()):
+        raise ValueError("transitions must be path-major: path ids non-decreasing")
+    last = torch.ones(t, dtype=torch.bool, device=path.device)
+    last[:-1] = path[1:] != path[:-1]
+    anchor = transitions.terminated.to(torch.bool) | last
+    position = torch.arange(t, device=path.device)
+    big = torch.full_like(position, t)
+    anchor_at = torch.where(anchor, position, big).flip(0).cummin(0).values.flip(0)
+    return last, anchor_at
+
+
+def path_values(
+    transitions: Transitions,
+    path: Tensor,
+    end_value: Tensor,
+    gamma: float = 0.97,
+    goal_value: float = 100.0,
+) -> Tensor:
+    """``(T,)`` the value of each transition's *state*.
+
+    Walking a path from its end: the state before a terminal next state is worth
+    ``γ · goal_value``; the state before a path's final (non-terminal) state is worth
+    ``γ · end_value[path]``; every earlier state ``γ`` times the next one's value.  So a
+    state ``k`` steps before the goal is worth ``goal_value · γ^k``.
+
+    Args:
+        transitions: path-major transitions (``state``, ``terminated``).
+        path: ``(T,)`` each transition's path id (non-decreasing).
+        end_value: ``(P,)`` the value of each path's final state when the path ends short
+            of the goal (ignored for paths whose last step terminates).
+        gamma: discount per control step.
+        goal_value: the value of a terminal state.
+    """
+    gamma = _check_gamma(gamma)
+    _, anchor_at = _anchors(transitions, path)
+    terminal = transitions.terminated.to(torch.bool)[anchor_at]
+    end_value = end_value.to(transitions.state.dtype)
+    anchor_value = torch.where(terminal, goal_value, end_value[path[anchor_at]])
+    steps = (anchor_at - torch.arange(path.shape[0], device=path.device) + 1).to(anchor_value)
+    return anchor_value * gamma**steps
+
+
+def value_samples(
+    transitions: Transitions,
+    path: Tensor,
+    values: Tensor,
+    end_value: Tensor,
+    gamma: float = 0.97,
+    goal_value: float = 100.0,
+) -> tuple[Tensor, Tensor, Tensor]:
+    """The single-pass training set: every path walked from its last state to its first.
+
+    Returns ``states (S, d)``, ``values (S,)`` and ``path_of (S,)``: per path its final
+    state (``goal_value`` if terminal, else ``end_value``), then each step's state from the
+    last to the first, with ``values`` (from :func:`path_values` or :func:`ant_q_values`);
+    terminal next states in the middle of a path (the tip passed through the goal) are
+    included with ``goal_value`` just after the step that reached them.
+    """
+    last, _ = _anchors(transitions, path)
+    terminated = transitions.terminated.to(torch.bool)
+    t = path.shape[0]
+    position = torch.arange(t, device=path.device)
+    # per step: (its next state, if terminal or final) then (its own state); ordered by
+    # path ascending, position descending, next state first
+    extra = terminated | last
+    extra_value = torch.where(terminated, goal_value, end_value.to(values)[path])
+    states = torch.cat([transitions.next_state[extra], transitions.state])
+    out_values = torch.cat([extra_value[extra], values])
+    path_of = torch.cat([path[extra], path])
+    # sort key: path major, then later positions first, next-state entries before states
+    rank = torch.cat([2 * position[extra] + 1, 2 * position])
+    key = path_of * (2 * t + 2) + (2 * t + 1 - rank)
+    order = key.argsort(stable=True)
+    return states[order], out_values[order], path_of[order]
+
+
+def ant_q_values(
+    base: Tensor,
+    node: Tensor,
+    path: Tensor,
+    gamma: float = 0.97,
+    max_sweeps: int = 100,
+) -> tuple[Tensor, int]:
+    """The Ant-Q continuation of §8.3.4, to its fixed point.
+
+    Walking a path backwards, a state that belongs to a node of higher value than the
+    path's own continues from the node's value: ``v_t = max(base_t, γ v_prev, node value)``,
+    ``v_prev`` the value of the sample walked just before (the state after it in time; the
+    first sample of a path has only its own ``base``).  A node is worth the highest value of
+    its samples (NNC mode ``"max"``).  One sweep walks every path once against the node
+    values of the previous sweep; sweeps repeat until no value changes, so the result does
+    not depend on the order of the paths (the thesis's single pass is the first sweep).
+    Values only grow and take finitely many values, so the sweeps end.
+
+    Args:
+        base: ``(S,)`` the plain values in walking order (:func:`value_samples`).
+        node: ``(S,)`` the node each sample belongs to.
+        path: ``(S,)`` path ids; within a path, samples are in walking order (last first).
+        gamma: discount per control step.
+        max_sweeps: a cap on the sweeps (a ``RuntimeError`` beyond it).
+
+    Returns:
+        the continued values ``(S,)`` and the number of sweeps taken.
+    """
+    gamma = _check_gamma(gamma)
+    s = base.shape[0]
+    if not (node.shape == path.shape == (s,)):
+        raise ValueError(
+            f"base, node and path must all have shape ({s},), got {tuple(node.shape)} and "
+            f"{tuple(path.shape)}"
+        )
+    if s == 0:
+        return base.clone(), 0
+    start = torch.ones(s, dtype=torch.bool, device=base.device)
+    start[1:] = path[1:] != path[:-1]
+    # each sample's place in its path's walk, so that all paths step at once
+    index = torch.arange(s, device=base.device)
+    offset = index - torch.where(start, index, 0).cummax(0).values
+    columns = [(offset == k).nonzero().squeeze(1) for k in range(int(offset.max()) + 1)]
+    n_nodes = int(node.max()) + 1
+    values = base.clone()
+    for sweep in range(1, max_sweeps + 1):
+        best = values.new_full((n_nodes,), -torch.inf).scatter_reduce(
+            0, node, values, "amax", include_self=True
+        )
+        new = values.clone()
+        for k, rows in enumerate(columns):
+            carried = base[rows] if k == 0 else torch.maximum(base[rows], gamma * new[rows - 1])
+            new[rows] = torch.maximum(carried, best[node[rows]])
+        if torch.equal(new, values):
+            return values, sweep
+        values = new
+    raise RuntimeError(f"the Ant-Q continuation did not settle in {max_sweeps} sweeps")

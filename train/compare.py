@@ -1,0 +1,188 @@
+"""Every controller of the project on one map, with the same trials: local, global,
+evaluator-based with each critic (and ADHDP once it lands) — a markdown table, a JSON file
+and TensorBoard.
+
+    python train/compare.py [--map wall] [--dataset PATH] [--trials 100] [--horizon 50]
+        [--controllers NAME,...] [--quick] [--seed 0] [--device cpu] [--logdir DIR]
+        [--summary-json PATH]
+
+One exploration serves every controller that learns from GA solutions: the script explores
+the map itself (``--starts``) unless ``--dataset`` names a saved one, then runs each
+controller's own script on it (``--dataset``, the same ``--trials``, ``--horizon`` and
+``--seed``, hence the same start states: every script draws the harness's starts from the
+seed alone).  Each row is what that script reports — its summary JSON — so the table holds
+nothing the scripts do not.  ``--map`` takes any map file; nothing is tuned per map.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+
+from arm_env import ArmSim
+from arm_env.explore import default_ga, explore_global, save_dataset
+from torchfuzzy.experiment import finish_run, parse, start_run
+
+HERE = Path(__file__).resolve().parent
+#: name → (script, its arguments); local controllers learn on the open map and are judged
+#: on this one (they take the goal as input and ignore obstacles, §8.1)
+CONTROLLERS: dict[str, tuple[str, tuple[str, ...]]] = {
+    "local-flc": ("local_control.py", ("--model", "flc")),
+    "local-ffn": ("local_control.py", ("--model", "ffn", "--starts", "500")),
+    "global-mlp": ("global_control.py", ("--model", "mlp")),
+    "global-rbf": ("global_control.py", ("--model", "rbf")),
+    "global-nnc": ("global_control.py", ("--model", "nnc")),
+    "global-nnc-wta": ("global_control.py", ("--model", "nnc-wta")),
+    **{
+        f"evaluator-{critic}": ("evaluator_control.py", ("--critic", critic))
+        for critic in (
+            "nnc",
+            "nnc-biased",
+            "nnc-antq",
+            "nnc-antq-walls",
+            "td-mlp",
+            "td-rbf",
+            "td-ffn",
+            "td-anfis",
+            "exact",
+        )
+    },
+}
+if (HERE / "adhdp.py").exists():
+    CONTROLLERS["adhdp"] = ("adhdp.py", ())
+COLUMNS = (
+    "success_rate",
+    "mean_final_distance",
+    "reachable_success_rate",
+    "path_ratio",
+    "value_rmse",
+    "train_seconds",
+    "critic_seconds",
+    "seconds",
+)
+
+
+@dataclass
+class Args:
+    map: str = field(default="wall", metadata={"help": "shipped map name or map file path"})
+    dataset: str = field(default="", metadata={"help": "a saved exploration to learn from"})
+    controllers: str = field(default="", metadata={"help": "comma-separated subset (all)"})
+    quick: bool = field(default=False, metadata={"help": "a CI-sized run"})
+    device: str = field(default="cpu", metadata={"help": "torch device"})
+    seed: int = field(default=0, metadata={"help": "random seed"})
+    logdir: str = field(default="", metadata={"help": "TensorBoard folder"})
+    summary_json: str = field(default="", metadata={"help": "write the rows here"})
+    trials: int = field(default=100, metadata={"help": "evaluation trials"})
+    horizon: int = field(default=50, metadata={"help": "control steps per trial"})
+    starts: int = field(default=400, metadata={"help": "starts explored without --dataset"})
+    ga_trials: int = field(default=1, metadata={"help": "GA trials when exploring"})
+
+
+def _cell(value) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "—"
+    if isinstance(value, float):
+        return f"{value:.3g}" if abs(value) < 1000 else f"{value:.0f}"
+    return str(value)
+
+
+def markdown(rows: list[dict]) -> str:
+    head = "| controller | " + " | ".join(COLUMNS) + " |"
+    rule = "|---" * (len(COLUMNS) + 1) + "|"
+    lines = [head, rule]
+    for row in rows:
+        cells = [_cell(row.get(key)) for key in COLUMNS]
+        lines.append(f"| {row['controller']} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    args = parse(Args, __doc__.splitlines()[0])
+    names = [v for v in args.controllers.split(",") if v] or list(CONTROLLERS)
+    unknown = [v for v in names if v not in CONTROLLERS]
+    if unknown:
+        raise SystemExit(f"unknown controllers {unknown}; valid: {', '.join(CONTROLLERS)}")
+    if args.quick:
+        args.starts, args.trials = min(args.starts, 12), min(args.trials, 16)
+    begin = time.perf_counter()
+    writer, logdir = start_run("compare", args)
+    dataset = args.dataset
+    explore_seconds = 0.0
+    if not dataset:
+        sim = ArmSim(args.map, device=args.device)
+        g = torch.Generator().manual_seed(args.seed)
+        ga = default_ga(sim, trials=args.ga_trials, max_generations=30 if args.quick else 300)
+        start = time.perf_counter()
+        solutions = explore_global(sim, sim.sample_free(args.starts, g, outside_goal=True), ga, g)
+        explore_seconds = time.perf_counter() - start
+        dataset = str(
+            save_dataset(logdir / "exploration.pt", sim, solutions, ga, args.seed, "global")
+        )
+        print(f"explored {args.starts} starts in {explore_seconds:.0f} s", flush=True)
+    rows = []
+    for i, name in enumerate(names):
+        script, extra = CONTROLLERS[name]
+        out = logdir / name
+        argv = [
+            sys.executable,
+            str(HERE / script),
+            *extra,
+            "--seed", str(args.seed),
+            "--device", args.device,
+            "--trials", str(args.trials),
+            "--horizon", str(args.horizon),
+            "--logdir", str(out),
+            "--summary-json", str(out / "summary.json"),
+            "--save-trajectories", str(out / "trajectories.pt"),
+        ]  # fmt: skip
+        if script == "local_control.py":
+            argv += ["--eval-map", args.map]
+        else:
+            argv += ["--map", args.map, "--dataset", dataset]
+        if args.quick:
+            argv.append("--quick")
+        start = time.perf_counter()
+        done = subprocess.run(argv, capture_output=True, text=True)
+        if done.returncode != 0:
+            raise SystemExit(f"{name} failed:\n{done.stderr[-3000:]}")
+        row = {"controller": name, **json.loads((out / "summary.json").read_text())}
+        if script != "local_control.py":
+            # the shared exploration is part of what every learner needed
+            row["explore_seconds"] = explore_seconds
+        rows.append(row)
+        for key in COLUMNS:
+            value = row.get(key)
+            if isinstance(value, (int, float)) and math.isfinite(value):
+                writer.add_scalar(f"compare/{key}/{name}", value, i)
+        print(f"{name}: success {row['success_rate']:.3f} ({time.perf_counter() - start:.0f} s)")
+    table = markdown(rows)
+    (logdir / "compare.md").write_text(table)
+    writer.add_text("compare/table", table)
+    print(table)
+    figures = {
+        "map": args.map,
+        "trials": args.trials,
+        "horizon": args.horizon,
+        "controllers": len(rows),
+        "explore_seconds": explore_seconds,
+        "dataset": dataset,
+        "seconds": time.perf_counter() - begin,
+    }
+    # the JSON file: one row per controller, named, with its script's summary keys
+    document = json.dumps({**figures, "rows": rows}, indent=2)
+    (logdir / "compare.json").write_text(document)
+    if args.summary_json:
+        Path(args.summary_json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.summary_json).write_text(document)
+    finish_run(writer, logdir, figures, None)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,370 @@
+"""Evaluator-based control (thesis §8.3, SPEC §7): a critic of the joint space and, every
+control step, a batched search for the best-valued state near the arm (action evolution
+with action deduction) — a configuration of the controller architecture (optimiser →
+plant, judged by the evaluator) evaluated by the harness.
+
+    python train/evaluator_control.py [--critic nnc-antq-walls] [--map wall] [--dataset PATH]
+        [--trials 100] [--horizon 50] [--save-trajectories PATH] [--quick] [--seed 0]
+        [--device cpu] [--logdir DIR] [--summary-json PATH]
+
+Critics (``--critic``), all learning ``V = 100 · γ^k`` (``k`` control steps to the goal) on
+``(sin q, cos q)``:
+
+- ``nnc``: single-pass value assignment (§8.3.3) learnt by an NNC (Table 8.9);
+- ``nnc-biased``: the same with biased activation (§8.3.3), the value falling to 0 far
+  from the data;
+- ``nnc-antq``: biased, and Ant-Q maximum values (§8.3.4): a path that meets a node of
+  higher value continues from it;
+- ``nnc-antq-walls``: Ant-Q, and zero-value wall nodes at random collision states with their
+  own σ (§8.3.5);
+- ``td-mlp``, ``td-rbf``, ``td-ffn``, ``td-anfis``: TD(λ) critics (MLP, RBF, GaussianFFN,
+  ANFIS), offline from the fractured GA paths, then online from their own exploring
+  rollouts from random states (dreaming on a copy of the simulator);
+- ``exact``: the planner's exact value — the upper bound, so that the table tells the
+  critic's failures from the search's.
+
+Lengths (the NNC radius and σ, the wall σ, the search box) are given in control steps
+(``max_step``), so that they mean the same on any map and arm; nothing is tuned to a map.
+Without ``--dataset`` the script explores the map itself (``--starts`` starts).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import torch
+from torch import Tensor, nn
+
+from arm_env import ArmSim, wrap_angle
+from arm_env.evaluate import evaluate, log_evaluation
+from arm_env.explore import Fractured, default_ga, explore_global, load_dataset, save_dataset
+from arm_env.planner import Plan, cached_plan
+from arm_env.plant import ArmPlant, split_state
+from arm_env.render import log_image, save_png
+from arm_env.value import (
+    angle_features,
+    collision_states,
+    path_dataset,
+    straight_move_clear,
+    value_error,
+    value_slice_image,
+)
+from torchfuzzy import ANFIS, MLP, NNC, RBF, GaussianFFN
+from torchfuzzy.control import (
+    Evaluator,
+    Mocca,
+    StateSearch,
+    TDCritic,
+    Transitions,
+    ant_q_values,
+    join_paths,
+    path_major,
+    rollout,
+)
+from torchfuzzy.experiment import finish_run, parse, start_run
+
+CRITICS = (
+    "nnc",
+    "nnc-biased",
+    "nnc-antq",
+    "nnc-antq-walls",
+    "td-mlp",
+    "td-rbf",
+    "td-ffn",
+    "td-anfis",
+    "exact",
+)
+# the thesis's figures on its own map (ours differs): 100 trials, 50 steps
+THESIS = {
+    "nnc": {"success_rate": 0.27, "mean_final_distance": 7.90},
+    "nnc-biased": {"success_rate": 0.69, "mean_final_distance": 4.05},
+    "nnc-antq": {"success_rate": 0.80, "mean_final_distance": 2.58},
+    "nnc-antq-walls": {"success_rate": 0.88, "mean_final_distance": 1.41},
+}
+
+
+@dataclass
+class Args:
+    critic: str = field(default="nnc-antq-walls", metadata={"help": ", ".join(CRITICS)})
+    map: str = field(default="wall", metadata={"help": "shipped map name or map file path"})
+    dataset: str = field(default="", metadata={"help": "a saved exploration to learn from"})
+    quick: bool = field(default=False, metadata={"help": "a CI-sized run"})
+    device: str = field(default="cpu", metadata={"help": "torch device"})
+    seed: int = field(default=0, metadata={"help": "random seed"})
+    logdir: str = field(default="", metadata={"help": "TensorBoard folder"})
+    summary_json: str = field(default="", metadata={"help": "write the final figures here"})
+    save_trajectories: str = field(default="", metadata={"help": "save the trials' paths here"})
+    trials: int = field(default=100, metadata={"help": "evaluation trials"})
+    horizon: int = field(default=50, metadata={"help": "control steps per trial"})
+    starts: int = field(default=400, metadata={"help": "starts explored without --dataset"})
+    ga_trials: int = field(default=1, metadata={"help": "GA trials when exploring"})
+    max_generations: int = field(default=300, metadata={"help": "GA generation cap"})
+    gamma: float = field(default=0.97, metadata={"help": "discount per control step"})
+    radius: float = field(default=0.5, metadata={"help": "NNC radius, in control steps"})
+    sigma: float = field(default=0.5, metadata={"help": "NNC σ, in control steps"})
+    bias: float = field(default=0.01, metadata={"help": "biased activation (nnc-biased on)"})
+    walls: int = field(default=100, metadata={"help": "wall nodes (nnc-antq-walls)"})
+    wall_sigma: float = field(default=0.5, metadata={"help": "wall nodes' σ, in control steps"})
+    box: float = field(default=2.0, metadata={"help": "search box half-width, control steps"})
+    candidates: int = field(default=64, metadata={"help": "search candidates per round"})
+    rounds: int = field(default=1, metadata={"help": "search rounds (>1: cross-entropy)"})
+    check: bool = field(default=True, metadata={"help": "reject candidates whose move collides"})
+    lam: float = field(default=0.8, metadata={"help": "TD(λ) trace decay"})
+    td_epochs: int = field(default=40, metadata={"help": "TD passes over the GA paths"})
+    td_online: int = field(default=6, metadata={"help": "TD online rounds of rollouts"})
+    td_arms: int = field(default=256, metadata={"help": "arms per online round"})
+    td_online_epochs: int = field(default=5, metadata={"help": "TD passes per online round"})
+    epsilon: float = field(default=0.2, metadata={"help": "random-action share when online"})
+    hidden: str = field(default="64,64", metadata={"help": "td-mlp hidden layer sizes"})
+    units: int = field(default=200, metadata={"help": "td-rbf / td-ffn units"})
+    lr: float = field(default=3e-3, metadata={"help": "TD Adam learning rate"})
+
+
+class ExactValue(nn.Module):
+    """The planner's exact value of the grid state nearest each state (``state → (B,)``)."""
+
+    def __init__(self, plan: Plan, gamma: float) -> None:
+        super().__init__()
+        self.plan, self.gamma = plan, gamma
+
+    def forward(self, state: Tensor) -> Tensor:
+        q = state[:, : self.plan.sim.n_joints]
+        return self.plan.value(q, self.gamma).to(state.dtype)
+
+
+def single_pass_critic(args, sim, fractured, features, writer, generator) -> tuple[nn.Module, dict]:
+    """NNC value assignment and its variants (§8.3.3–8.3.5)."""
+    n = sim.n_joints
+    states, values, path = path_dataset(sim, fractured, args.gamma)
+    x = angle_features(states).to(sim.dtype)
+    step = sim.max_step
+    mode = "mean" if args.critic in ("nnc", "nnc-biased") else "max"
+    bias = 0.0 if args.critic == "nnc" else args.bias
+    nnc = NNC(2 * n, 1, args.radius * step, args.sigma * step, mode=mode, bias=bias)
+    nnc = nnc.to(device=sim.device, dtype=sim.dtype)
+    nnc.fit(x, values[:, None])
+    info = {"nodes": nnc.n_nodes, "samples": int(x.shape[0])}
+    if mode == "max":  # Ant-Q: continue from the higher node values, then learn those
+        node = nnc.nearest(x)
+        continued, sweeps = ant_q_values(values, node, path, args.gamma)
+        nnc.fit(x, continued[:, None])
+        info.update(antq_sweeps=sweeps, antq_raised=float((continued > values).double().mean()))
+    if args.critic == "nnc-antq-walls":
+        walls = collision_states(sim, args.walls, generator)
+        nnc.add_nodes(
+            angle_features(walls), walls.new_zeros(walls.shape[0], 1), args.wall_sigma * step
+        )
+        info["wall_nodes"] = int(walls.shape[0])
+    return Evaluator(nnc, features), info
+
+
+def td_function(args, sim, x: Tensor):
+    """The Function a TD critic learns with, placed on the data where it has a placement."""
+    d = x.shape[1]
+    g = torch.Generator().manual_seed(args.seed)
+    kw = {"dtype": sim.dtype, "device": sim.device}
+    name = args.critic.removeprefix("td-")
+    if name == "mlp":
+        hidden = tuple(int(v) for v in args.hidden.split(",") if v)
+        return MLP(d, hidden, 1, output="sigmoid", **kw)
+    if name == "rbf":
+        return RBF(d, min(args.units, x.shape[0]), 1, **kw).fit(
+            x, x.new_zeros(x.shape[0], 1), generator=g
+        )
+    if name == "ffn":
+        return GaussianFFN(d, min(args.units, x.shape[0]), 1, **kw).initialize(x, generator=g)
+    return ANFIS(d, 2, 1, membership="gaussian", **kw).initialize(x, generator=g)
+
+
+def td_critic(args, sim, fractured, features, writer, generator, plan) -> tuple[nn.Module, dict]:
+    """TD(λ): offline on the fractured GA paths, then online on its own rollouts."""
+    n = sim.n_joints
+    goal = sim.goal.to(sim.dtype)
+
+    def with_goal(t: Transitions) -> Transitions:  # plant states carry the goal
+        rows = t.state.shape[0]
+        g = goal.expand(rows, 2)
+        return t.replace(
+            state=torch.cat([t.state.to(sim.dtype), g], -1),
+            next_state=torch.cat([t.next_state.to(sim.dtype), g], -1),
+        )
+
+    offline = (with_goal(fractured.transitions), fractured.path)
+    x = features(offline[0].state)
+    critic = TDCritic(td_function(args, sim, x), features, args.gamma, args.lam, lr=args.lr)
+
+    def exact_error():
+        return value_error(plan, lambda q: critic(torch.cat([q, goal.expand(q.shape[0], 2)], -1)))[
+            "value_rmse"
+        ]
+
+    epoch = 0
+    for _ in range(args.td_epochs):
+        fit = critic.fit(*offline, generator=generator)
+        writer.add_scalar("td/return_rmse", fit, epoch)
+        writer.add_scalar("td/td_error_train", critic.td_error(offline[0]), epoch)
+        if epoch % 10 == 0:
+            writer.add_scalar("td/value_rmse", exact_error(), epoch)
+        epoch += 1
+    # online: its own exploring rollouts from random states on a copy of the simulator
+    # (dreaming), an ε share of random actions
+    model = ArmPlant(sim)  # the fixed model: the simulator is stateless, so it is its own copy
+    search = make_search(args, sim, generator)
+    experience = [offline]
+    held_out = None
+    for round_ in range(args.td_online):
+        actor = exploring(
+            lambda s: search(s, None, critic), args.epsilon, sim.max_step, n, generator
+        )
+        starts = sim.sample_free(args.td_arms, generator, outside_goal=True)
+        state = torch.cat([starts, goal.expand(starts.shape[0], 2)], -1)
+        done = rollout(actor, model, state, args.horizon)
+        flat, path = path_major(done)
+        if held_out is None:  # the first round's rollouts are the TD test set
+            held_out = flat
+        experience.append((flat, path))
+        data = join_paths(experience)
+        for _ in range(args.td_online_epochs):
+            fit = critic.fit(*data, generator=generator)
+            writer.add_scalar("td/return_rmse", fit, epoch)
+            writer.add_scalar("td/td_error_train", critic.td_error(data[0]), epoch)
+            writer.add_scalar("td/td_error_test", critic.td_error(held_out), epoch)
+            epoch += 1
+        writer.add_scalar("td/value_rmse", exact_error(), epoch)
+        writer.add_scalar(
+            "td/online_success", float(done.terminated.any(0).double().mean()), round_
+        )
+    info = {"td_epochs": epoch, "td_error": critic.td_error(offline[0])}
+    return critic, info
+
+
+def exploring(actor, epsilon: float, bound: float, n: int, generator):
+    """``actor`` with an ``epsilon`` share of uniformly random actions in ``±bound``."""
+
+    def act(state: Tensor) -> Tensor:
+        action = actor(state)
+        b = state.shape[0]
+        coin = torch.rand(b, generator=generator).to(state.device) < epsilon
+        noise = (torch.rand(b, n, generator=generator, dtype=torch.float64) * 2 - 1) * bound
+        return torch.where(coin[:, None], noise.to(action), action)
+
+    return act
+
+
+def make_search(args, sim: ArmSim, generator) -> StateSearch:
+    n = sim.n_joints
+
+    def terminal(state: Tensor) -> Tensor:
+        q, goal = split_state(state, n)
+        return sim.reached(q, goal)
+
+    return StateSearch(
+        width=args.box * sim.max_step,
+        bound=sim.max_step,
+        action_size=n,
+        candidates=args.candidates,
+        rounds=args.rounds,
+        feasible=straight_move_clear(sim) if args.check else None,
+        terminal=terminal,
+        difference=lambda target, state: wrap_angle(target - state),
+        generator=generator,
+    )
+
+
+def main() -> None:
+    args = parse(Args, __doc__.splitlines()[0])
+    if args.critic not in CRITICS:
+        raise SystemExit(f"--critic must be one of {', '.join(CRITICS)}, got {args.critic!r}")
+    if args.quick:
+        args.starts, args.max_generations = min(args.starts, 12), 30
+        args.trials, args.horizon = min(args.trials, 16), min(args.horizon, 30)
+        args.td_epochs, args.td_online, args.td_arms = (
+            min(args.td_epochs, 3),
+            min(args.td_online, 1),
+            16,
+        )
+        args.units = min(args.units, 20)
+    begin = time.perf_counter()
+    writer, logdir = start_run("evaluator_control", args)
+    sim = ArmSim(args.map, device=args.device)
+    n = sim.n_joints
+    g = torch.Generator().manual_seed(args.seed)
+    explore_seconds = 0.0
+    if args.dataset:
+        data = load_dataset(args.dataset, sim)
+    else:
+        explore_begin = time.perf_counter()
+        ga = default_ga(sim, trials=args.ga_trials, max_generations=args.max_generations)
+        starts = sim.sample_free(args.starts, g, outside_goal=True)
+        solutions = explore_global(sim, starts, ga, g)
+        path = save_dataset(logdir / "exploration.pt", sim, solutions, ga, args.seed, "global")
+        data = load_dataset(path, sim)
+        explore_seconds = time.perf_counter() - explore_begin
+    fractured = Fractured.from_dict(data["fractured"]).to(sim.device)
+    plan = cached_plan(sim)
+
+    def features(state: Tensor) -> Tensor:
+        return angle_features(state[:, :n])
+
+    critic_begin = time.perf_counter()
+    if args.critic == "exact":
+        evaluator, info = ExactValue(plan, args.gamma), {}
+    elif args.critic.startswith("nnc"):
+        evaluator, info = single_pass_critic(args, sim, fractured, features, writer, g)
+    else:
+        evaluator, info = td_critic(args, sim, fractured, features, writer, g, plan)
+    critic_seconds = time.perf_counter() - critic_begin
+
+    # the controller: optimiser → plant, the evaluator judging the candidates
+    controller = Mocca(
+        plant=ArmPlant(sim), optimiser=make_search(args, sim, g), evaluator=evaluator
+    )
+    control_begin = time.perf_counter()
+    evaluation = evaluate(
+        sim,
+        controller.actor("optimiser"),
+        args.trials,
+        args.horizon,
+        torch.Generator().manual_seed(args.seed + 1),
+        plan=plan,
+    )
+    control_seconds = time.perf_counter() - control_begin
+    goal = sim.goal.to(sim.dtype)
+
+    def value_of(q: Tensor) -> Tensor:
+        return evaluator(torch.cat([q, goal.expand(q.shape[0], 2)], -1))
+
+    errors = value_error(plan, value_of, args.gamma)
+    picture = value_slice_image(plan, value_of)
+    log_image(writer, "critic/value_slice", picture)
+    save_png(picture, logdir / "value_slice.png")
+    log_evaluation(writer, "evaluation", sim, evaluation, folder=logdir)
+    if args.save_trajectories:
+        evaluation.save_trajectories(args.save_trajectories, sim)
+    figures = evaluation.summary()
+    summary = {
+        "map": sim.map.name,
+        "critic": args.critic,
+        **{k: figures[k] for k in ("success_rate", "mean_final_distance", "median_final_distance")},
+        **{k: figures[k] for k in ("reachable_fraction", "reachable_success_rate", "path_ratio")},
+        "mean_steps": figures["mean_steps"],
+        "blocked_step_fraction": figures["blocked_step_fraction"],
+        "trials": args.trials,
+        "horizon": args.horizon,
+        **errors,
+        **info,
+        "paths": int(fractured.lengths.shape[0]),
+        "explore_seconds": explore_seconds,
+        "critic_seconds": critic_seconds,
+        "train_seconds": explore_seconds + critic_seconds,
+        "control_seconds": control_seconds,
+        "seconds": time.perf_counter() - begin,
+    }
+    for key, value in THESIS.get(args.critic, {}).items():
+        summary[f"thesis_{key}"] = value
+    finish_run(writer, logdir, summary, args.summary_json or None)
+
+
+if __name__ == "__main__":
+    main()
