@@ -4,7 +4,8 @@ and the value error against the exact planner.
 
 - :func:`angle_features`: ``(sin q, cos q)``; a state at +π and one at −π are the same
   point, so every critic sees the joint space's wrap-around.
-- :func:`end_values`: the value of each path's final state (§8.3.3 leaves it open).
+- :func:`distance_values`, :func:`end_values`: the value of a path's final state when it
+  ends short of the goal (§8.3.3 leaves it open).
 - :func:`path_dataset`: fractured GA paths → the single-pass samples of
   :func:`torchfuzzy.control.values.value_samples`.
 - :func:`collision_states`: random colliding states (the zero-value wall nodes of §8.3.5).
@@ -46,22 +47,30 @@ def tip_speed(sim: ArmSim) -> float:
     return sim.max_step * reach
 
 
+def distance_values(
+    sim: ArmSim, distance: Tensor, gamma: float = 0.97, goal_value: float = 100.0
+) -> Tensor:
+    """The value of a state a path ends in short of the goal, from its smoothed distance to
+    the goal (cells): ``goal_value · γ^k`` with ``k = max(1, ⌈D / s⌉)``, ``s`` the tip's top
+    speed (:func:`tip_speed`) — as if the tip could close the remaining distance in a
+    straight line at full speed, at least one step away.  Falls with the distance, never
+    reaches ``goal_value``, and is 0 (to rounding) where the goal cannot be reached
+    (distance ``H · W``)."""
+    k = torch.ceil(distance / tip_speed(sim)).clamp_min(1)
+    return goal_value * gamma**k
+
+
 def end_values(
     sim: ArmSim, fractured: Fractured, gamma: float = 0.97, goal_value: float = 100.0
 ) -> Tensor:
-    """``(P,)`` the value of each path's final state, used where a path ends short of the
-    goal: ``goal_value · γ^k`` with ``k = max(1, ⌈D / s⌉)``, ``D`` the final smoothed
-    distance to the goal (cells) and ``s`` the tip's top speed (:func:`tip_speed`) — as if the
-    tip could close the remaining distance in a straight line at full speed, at least one
-    step away.  Falls with the final distance, never reaches ``goal_value``, and is 0 (to
-    rounding) where the goal cannot be reached (distance ``H · W``)."""
+    """``(P,)`` the value of each fractured path's final state by :func:`distance_values`
+    (used where a path ends short of the goal)."""
     last = torch.ones_like(fractured.path, dtype=torch.bool)
     last[:-1] = fractured.path[1:] != fractured.path[:-1]
     distance = torch.zeros(int(fractured.path.max()) + 1 if fractured.path.numel() else 0)
     distance = distance.to(fractured.next_distance)
     distance[fractured.path[last]] = fractured.next_distance[last]
-    k = torch.ceil(distance / tip_speed(sim)).clamp_min(1)
-    return goal_value * gamma**k
+    return distance_values(sim, distance, gamma, goal_value)
 
 
 def path_dataset(

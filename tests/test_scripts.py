@@ -231,6 +231,7 @@ def test_evaluator_control_quick_run_reports_the_critic_and_its_trajectories_rep
         "--quick",
         "--critic",
         critic,
+        *(["--dream", "1"] if critic.startswith("nnc") else []),
         "--logdir",
         str(tmp_path / "run"),
         "--summary-json",
@@ -257,3 +258,28 @@ def test_evaluator_control_quick_run_reports_the_critic_and_its_trajectories_rep
         )
     else:
         assert summary["wall_nodes"] == 100 and summary["antq_sweeps"] >= 1
+        assert "dream_reached_0" in summary and summary["trap_nodes"] >= 0
+
+
+def test_compare_quick_run_writes_one_named_row_per_controller(tmp_path):
+    names = ["local-flc", "global-mlp", "evaluator-exact"]
+    _run(
+        "train/compare.py",
+        "--quick",
+        "--controllers",
+        ",".join(names),
+        "--logdir",
+        str(tmp_path / "run"),
+        "--summary-json",
+        str(tmp_path / "s.json"),
+    )
+    document = json.loads((tmp_path / "s.json").read_text())
+    rows = document["rows"]
+    assert [row["controller"] for row in rows] == names
+    for row in rows:
+        assert {"success_rate", "reachable_success_rate", "path_ratio", "trials"} <= set(row)
+        assert row["trials"] == 16
+    # the exact value is the upper bound: it reaches every reachable start of the trials
+    assert rows[-1]["reachable_success_rate"] == 1.0
+    table = (tmp_path / "run" / "compare.md").read_text()
+    assert all(f"| {name} |" in table for name in names)

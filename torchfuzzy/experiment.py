@@ -22,7 +22,11 @@ def parse(args_type: type, description: str):
         flag = "--" + f.name.replace("_", "-")
         help_ = f.metadata.get("help", "")
         if f.type in (bool, "bool"):
-            parser.add_argument(flag, action="store_true", help=help_)
+            # --flag / --no-flag, so that a field whose default is True can be turned off
+            # (and is not silently False when the flag is left out)
+            parser.add_argument(
+                flag, action=argparse.BooleanOptionalAction, default=f.default, help=help_
+            )
         else:
             kind = {"int": int, "float": float, "str": str}.get(f.type, f.type)
             parser.add_argument(

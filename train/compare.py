@@ -63,6 +63,7 @@ COLUMNS = (
     "reachable_success_rate",
     "path_ratio",
     "value_rmse",
+    "explore_seconds",
     "train_seconds",
     "critic_seconds",
     "seconds",

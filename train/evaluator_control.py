@@ -60,7 +60,9 @@ from torchfuzzy.control import (
     ant_q_values,
     join_paths,
     path_major,
+    path_values,
     rollout,
+    value_samples,
 )
 from torchfuzzy.experiment import finish_run, parse, start_run
 
@@ -75,6 +77,8 @@ CRITICS = (
     "td-anfis",
     "exact",
 )
+#: dreaming: an episode whose last this-many steps moved less than one control step is stuck
+STUCK_STEPS = 5
 # the thesis's figures on its own map (ours differs): 100 trials, 50 steps
 THESIS = {
     "nnc": {"success_rate": 0.27, "mean_final_distance": 7.90},
@@ -108,8 +112,10 @@ class Args:
     wall_sigma: float = field(default=0.5, metadata={"help": "wall nodes' σ, in control steps"})
     box: float = field(default=2.0, metadata={"help": "search box half-width, control steps"})
     candidates: int = field(default=64, metadata={"help": "search candidates per round"})
-    rounds: int = field(default=1, metadata={"help": "search rounds (>1: cross-entropy)"})
+    rounds: int = field(default=3, metadata={"help": "search rounds (>1: cross-entropy)"})
     check: bool = field(default=True, metadata={"help": "reject candidates whose move collides"})
+    dream: int = field(default=0, metadata={"help": "NNC: rounds of dreamt paths learnt too"})
+    dream_arms: int = field(default=500, metadata={"help": "arms per dreaming round"})
     lam: float = field(default=0.8, metadata={"help": "TD(λ) trace decay"})
     td_epochs: int = field(default=40, metadata={"help": "TD passes over the GA paths"})
     td_online: int = field(default=6, metadata={"help": "TD online rounds of rollouts"})
@@ -133,10 +139,9 @@ class ExactValue(nn.Module):
         return self.plan.value(q, self.gamma).to(state.dtype)
 
 
-def single_pass_critic(args, sim, fractured, features, writer, generator) -> tuple[nn.Module, dict]:
-    """NNC value assignment and its variants (§8.3.3–8.3.5)."""
+def fit_single_pass(args, sim, states, values, path, features, generator):
+    """An NNC critic learnt in one pass from walked paths (§8.3.3–8.3.5)."""
     n = sim.n_joints
-    states, values, path = path_dataset(sim, fractured, args.gamma)
     x = angle_features(states).to(sim.dtype)
     step = sim.max_step
     mode = "mean" if args.critic in ("nnc", "nnc-biased") else "max"
@@ -152,11 +157,71 @@ def single_pass_critic(args, sim, fractured, features, writer, generator) -> tup
         info.update(antq_sweeps=sweeps, antq_raised=float((continued > values).double().mean()))
     if args.critic == "nnc-antq-walls":
         walls = collision_states(sim, args.walls, generator)
-        nnc.add_nodes(
-            angle_features(walls), walls.new_zeros(walls.shape[0], 1), args.wall_sigma * step
-        )
+        sigma = args.wall_sigma * step
+        nnc.add_nodes(angle_features(walls), walls.new_zeros(walls.shape[0], 1), sigma)
         info["wall_nodes"] = int(walls.shape[0])
     return Evaluator(nnc, features), info
+
+
+def dream(args, sim, evaluator, generator):
+    """The dreaming mode (§6.3): the fixed model preset to random states, the controller
+    acting on it as if online.  The episodes that reach the goal are walked like GA paths;
+    an episode that ends stuck (its last ``STUCK_STEPS`` steps moved the arm less than one
+    control step in all) marks its final state as a trap: a local maximum of the critic
+    that the search cannot leave.  Returns the walked samples ``(states, values, path)``,
+    the trap states and the share of episodes that reached the goal."""
+    n = sim.n_joints
+    starts = sim.sample_free(args.dream_arms, generator, outside_goal=True)
+    state = torch.cat([starts, sim.goal.to(sim.dtype).expand(starts.shape[0], 2)], -1)
+    controller = Mocca(
+        model=ArmPlant(sim),  # the simulator is stateless: it is its own fixed model
+        optimiser=make_search(args, sim, generator),
+        evaluator=evaluator,
+    )
+    with torch.no_grad():
+        done = controller.run("planning", state, args.horizon)
+    reached = done.terminated.any(0)
+    q = done.next_state[..., :n]  # (T, B, n)
+    recent = wrap_angle(q[-1] - q[-1 - min(STUCK_STEPS, q.shape[0] - 1)]).abs().amax(-1)
+    traps = q[-1][~reached & (recent < sim.max_step)]
+    flat, path = path_major(done)
+    keep = reached[path]
+    flat, path = flat[keep], path[keep]
+    _, path = torch.unique_consecutive(path, return_inverse=True)
+    flat = flat.replace(state=flat.state[:, :n], next_state=flat.next_state[:, :n])
+    end = flat.state.new_zeros(int(reached.sum()))  # every kept path ends in the goal
+    values = path_values(flat, path, end, args.gamma)
+    states, values, path = value_samples(flat, path, values, end, args.gamma)
+    return states, values, path, traps, float(reached.double().mean())
+
+
+def single_pass_critic(args, sim, fractured, features, writer, generator):
+    """NNC value assignment and its variants from the GA paths, then (``--dream``) from the
+    paths it dreams its way along to the goal, with zero-value nodes at the traps where its
+    dreams got stuck (the wall penalisation of §8.3.5 applied to the critic's own local
+    maxima)."""
+    states, values, path = path_dataset(sim, fractured, args.gamma)
+    evaluator, info = fit_single_pass(args, sim, states, values, path, features, generator)
+    traps = states.new_zeros(0, sim.n_joints)
+    for round_ in range(args.dream):
+        more_states, more_values, more_path, more_traps, reached = dream(
+            args, sim, evaluator, generator
+        )
+        writer.add_scalar("dream/reached", reached, round_)
+        if more_path.numel():
+            states = torch.cat([states, more_states])
+            values = torch.cat([values, more_values])
+            path = torch.cat([path, more_path + int(path.max()) + 1])
+        traps = torch.cat([traps, more_traps])
+        evaluator, info = fit_single_pass(args, sim, states, values, path, features, generator)
+        if traps.shape[0]:
+            zero = traps.new_zeros(traps.shape[0], 1)
+            evaluator.function.add_nodes(
+                angle_features(traps), zero, args.wall_sigma * sim.max_step
+            )
+        info[f"dream_reached_{round_}"] = reached
+        info["trap_nodes"] = int(traps.shape[0])
+    return evaluator, info
 
 
 def td_function(args, sim, x: Tensor):
@@ -285,6 +350,7 @@ def main() -> None:
             16,
         )
         args.units = min(args.units, 20)
+        args.dream_arms = min(args.dream_arms, 16)
     begin = time.perf_counter()
     writer, logdir = start_run("evaluator_control", args)
     sim = ArmSim(args.map, device=args.device)
