@@ -360,6 +360,9 @@ def replay_trajectories(path: str | Path, atol: float = 1e-3) -> dict[str, float
     sim = ArmSim(
         from_text(data["map_text"]), data["lengths"], data["max_step"], dtype=torch.float64
     )
+    # a saved state is rounded to its dtype: a step between two of them is known to within
+    # two roundings of an angle of at most π
+    rounding = 2 * torch.finfo(data["q"].dtype).eps * math.pi
     q, steps, reached = data["q"].double(), data["steps"].long(), data["reached"].bool()
     goal = data.get("goal")
     trials, horizon = q.shape[0], q.shape[1] - 1
@@ -376,7 +379,7 @@ def replay_trajectories(path: str | Path, atol: float = 1e-3) -> dict[str, float
         if not bool(live.any()):
             break
         dq = wrap_angle(q[:, t + 1] - q[:, t])
-        large = live & (dq.abs() > sim.max_step * (1 + 1e-6)).any(-1)
+        large = live & (dq.abs() > sim.max_step * (1 + 1e-6) + rounding).any(-1)
         if bool(large.any()):
             raise ValueError(f"trial {int(large.nonzero()[0])} step {t} is larger than max_step")
         result = sim.step(q[live, t], dq[live], None if goal is None else goal[live])
