@@ -422,14 +422,21 @@ class NNC(RuleText, Function):
     def _forward_local(self, x: Tensor) -> Tensor:
         """Eq 2.11 over the nodes within ``cutoff · max σ`` of each query (see ``cutoff`` in
         the class docstring), found by scikit-learn's ball tree as one sparse neighbour
-        graph.  A row whose left-out nodes could move its output by more than
+        graph (or the dense sum, where a probe of the queries finds more than an eighth of
+        the nodes near each).  A row whose left-out nodes could move its output by more than
         :attr:`LOCAL_TOLERANCE` of ``max |v|`` — a query far from every node — is summed over
         every node instead.
         """
         n, m = x.shape[0], self.n_nodes
-        graph = self._neighbours().radius_neighbors_graph(
-            x.detach().cpu().double().numpy(), mode="connectivity"
-        )
+        tree = self._neighbours()
+        points = x.detach().cpu().double().numpy()
+        # where the neighbourhoods are not sparse (σ wide against the data's spread) the
+        # dense sum is faster: probe a few queries first
+        probe = points[:: max(1, n // 64)]
+        found = tree.radius_neighbors(probe, return_distance=False)
+        if sum(len(f) for f in found) > len(found) * m / 8:
+            return self.forward_dense(x)
+        graph = tree.radius_neighbors_graph(points, mode="connectivity")
         indptr = torch.from_numpy(graph.indptr).to(x.device)
         node = torch.from_numpy(graph.indices).to(device=x.device, dtype=torch.long)
         per_row = indptr[1:] - indptr[:-1]
