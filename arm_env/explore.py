@@ -27,6 +27,7 @@ from torch import Tensor
 from arm_env.motion import execute, move
 from arm_env.sim import ArmSim, wrap_angle
 from torchfuzzy.control import Transitions
+from torchfuzzy.control.values import path_ends
 from torchfuzzy.ga import GAResult, GeneticAlgorithm
 from torchfuzzy.records import TensorRecord
 
@@ -274,8 +275,7 @@ def fracture(sim: ArmSim, starts: Tensor, actions: Tensor, goal: Tensor | None =
     order = live.T.nonzero()  # path-major: (path, round)
     pick = (order[:, 1], order[:, 0])
     path, index = path[pick], index[pick]
-    last = torch.ones_like(path, dtype=torch.bool)
-    last[:-1] = path[1:] != path[:-1]
+    last = path_ends(path)
     terminated = reached[pick]
     transitions = Transitions(
         state=state[pick],
@@ -342,6 +342,25 @@ def save_dataset(
     tensors["fractured"] = fractured.to("cpu").as_dict()
     torch.save({"format": DATASET_FORMAT, "provenance": asdict(provenance), **tensors}, path)
     return path
+
+
+def explore_and_save(
+    sim: ArmSim,
+    starts: int,
+    path: str | Path,
+    generator: torch.Generator,
+    seed: int,
+    trials: int = 1,
+    max_generations: int = 300,
+) -> Path:
+    """The global exploration a learning script runs when it is given no dataset:
+    ``starts`` random free starts (tip outside the goal), the GA of Table 7.1 with ``trials``
+    trials, the dataset saved at ``path`` (:func:`save_dataset`)."""
+    ga = default_ga(sim, trials=trials, max_generations=max_generations)
+    solutions = explore_global(
+        sim, sim.sample_free(starts, generator, outside_goal=True), ga, generator
+    )
+    return save_dataset(path, sim, solutions, ga, seed, "global")
 
 
 def load_dataset(path: str | Path, sim: ArmSim | None = None) -> dict:

@@ -21,6 +21,11 @@ def plant_state(state: ArmState) -> Tensor:
     return torch.cat([state.q, state.goal.to(state.q.dtype)], -1)
 
 
+def with_map_goal(sim: ArmSim, q: Tensor) -> Tensor:
+    """Joint angles ``(B, n)`` → plant states ``(B, n + 2)`` with the map's goal."""
+    return torch.cat([q, sim.goal.to(q.dtype).expand(q.shape[0], 2)], -1)
+
+
 def split_state(state: Tensor, n_joints: int) -> tuple[Tensor, Tensor]:
     """A plant state → joint angles ``(B, n)`` and goal cells ``(B, 2)`` long."""
     return state[:, :n_joints], state[:, n_joints:].round().long()

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -28,7 +29,7 @@ from torch import Tensor
 from arm_env.explore import Fractured
 from arm_env.planner import Plan
 from arm_env.sim import ArmSim, wrap_angle
-from torchfuzzy.control.values import path_values, value_samples
+from torchfuzzy.control.values import path_ends, path_values, value_samples
 
 #: states whose arm lies within this many cells of an obstacle count as near obstacles
 NEAR_OBSTACLE_CELLS = 1.0
@@ -65,8 +66,7 @@ def end_values(
 ) -> Tensor:
     """``(P,)`` the value of each fractured path's final state by :func:`distance_values`
     (used where a path ends short of the goal)."""
-    last = torch.ones_like(fractured.path, dtype=torch.bool)
-    last[:-1] = fractured.path[1:] != fractured.path[:-1]
+    last = path_ends(fractured.path)
     distance = torch.zeros(int(fractured.path.max()) + 1 if fractured.path.numel() else 0)
     distance = distance.to(fractured.next_distance)
     distance[fractured.path[last]] = fractured.next_distance[last]
@@ -116,10 +116,26 @@ def straight_move_clear(sim: ArmSim) -> Callable[[Tensor, Tensor], Tensor]:
     return feasible
 
 
-def _grid(plan: Plan, gamma: float, goal_value: float) -> tuple[Tensor, Tensor]:
-    """The reachable free grid states ``(G, n)`` and their exact values."""
+@dataclass
+class ValueReference:
+    """What :func:`value_error` compares against, computed once per plan: the reachable free
+    grid states ``(G, n)``, their exact values ``(G,)`` and whether each lies within
+    :data:`NEAR_OBSTACLE_CELLS` of an obstacle or the map edge ``(G,)``."""
+
+    states: Tensor
+    exact: Tensor
+    near: Tensor
+
+
+def value_reference(
+    plan: Plan, gamma: float = 0.97, goal_value: float = 100.0, chunk: int = 1 << 15
+) -> ValueReference:
+    """The grid and exact values of :func:`value_error` (one clearance pass over the grid)."""
     states = plan.grid_state((plan.steps >= 0).nonzero())
-    return states, plan.value(states, gamma, goal_value)
+    clearance = torch.cat([plan.sim.clearance(part) for part in states.split(chunk)])
+    return ValueReference(
+        states, plan.value(states, gamma, goal_value), clearance < NEAR_OBSTACLE_CELLS
+    )
 
 
 def value_error(
@@ -128,16 +144,18 @@ def value_error(
     gamma: float = 0.97,
     goal_value: float = 100.0,
     chunk: int = 1 << 15,
+    reference: ValueReference | None = None,
 ) -> dict[str, float]:
     """RMSE of ``value`` (joint angles ``(N, n)`` → ``(N,)``) against the exact value
     ``goal_value · γ^steps`` over the reachable free grid states, over those whose arm lies
     within :data:`NEAR_OBSTACLE_CELLS` of an obstacle or the map edge (``near``), and over the
-    rest (``far``)."""
-    states, exact = _grid(plan, gamma, goal_value)
+    rest (``far``).  Pass ``reference`` (:func:`value_reference` of the same plan, γ and goal
+    value) to measure several critics, or one critic often, without recomputing the grid."""
+    if reference is None:
+        reference = value_reference(plan, gamma, goal_value, chunk)
+    states, exact, near = reference.states, reference.exact, reference.near
     with torch.no_grad():
         guess = torch.cat([value(part).reshape(-1) for part in states.split(chunk)])
-    clearance = torch.cat([plan.sim.clearance(part) for part in states.split(chunk)])
-    near = clearance < NEAR_OBSTACLE_CELLS
     error = (guess.double() - exact.double()).square()
 
     def rmse(mask):

@@ -27,7 +27,7 @@ from pathlib import Path
 import torch
 
 from arm_env import ArmSim
-from arm_env.explore import default_ga, explore_global, save_dataset
+from arm_env.explore import explore_and_save
 from torchfuzzy.experiment import finish_run, parse, start_run
 
 HERE = Path(__file__).resolve().parent
@@ -119,13 +119,13 @@ def main() -> None:
     if not dataset:
         sim = ArmSim(args.map, device=args.device)
         g = torch.Generator().manual_seed(args.seed)
-        ga = default_ga(sim, trials=args.ga_trials, max_generations=30 if args.quick else 300)
         start = time.perf_counter()
-        solutions = explore_global(sim, sim.sample_free(args.starts, g, outside_goal=True), ga, g)
-        explore_seconds = time.perf_counter() - start
+        generations = 30 if args.quick else 300
+        path = logdir / "exploration.pt"
         dataset = str(
-            save_dataset(logdir / "exploration.pt", sim, solutions, ga, args.seed, "global")
+            explore_and_save(sim, args.starts, path, g, args.seed, args.ga_trials, generations)
         )
+        explore_seconds = time.perf_counter() - start
         print(f"explored {args.starts} starts in {explore_seconds:.0f} s", flush=True)
     rows = []
     for i, name in enumerate(names):

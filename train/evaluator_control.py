@@ -38,9 +38,9 @@ from torch import Tensor, nn
 
 from arm_env import ArmSim, wrap_angle
 from arm_env.evaluate import evaluate, log_evaluation
-from arm_env.explore import Fractured, default_ga, explore_global, load_dataset, save_dataset
+from arm_env.explore import Fractured, explore_and_save, load_dataset
 from arm_env.planner import Plan, cached_plan
-from arm_env.plant import ArmPlant, split_state
+from arm_env.plant import ArmPlant, split_state, with_map_goal
 from arm_env.render import log_image, save_png
 from arm_env.value import (
     angle_features,
@@ -48,6 +48,7 @@ from arm_env.value import (
     path_dataset,
     straight_move_clear,
     value_error,
+    value_reference,
     value_slice_image,
 )
 from torchfuzzy import ANFIS, MLP, NNC, RBF, GaussianFFN
@@ -172,7 +173,7 @@ def dream(args, sim, evaluator, generator):
     the trap states and the share of episodes that reached the goal."""
     n = sim.n_joints
     starts = sim.sample_free(args.dream_arms, generator, outside_goal=True)
-    state = torch.cat([starts, sim.goal.to(sim.dtype).expand(starts.shape[0], 2)], -1)
+    state = with_map_goal(sim, starts)
     controller = Mocca(
         model=ArmPlant(sim),  # the simulator is stateless: it is its own fixed model
         optimiser=make_search(args, sim, generator),
@@ -242,17 +243,14 @@ def td_function(args, sim, x: Tensor):
     return ANFIS(d, 2, 1, membership="gaussian", **kw).initialize(x, generator=g)
 
 
-def td_critic(args, sim, fractured, features, writer, generator, plan) -> tuple[nn.Module, dict]:
+def td_critic(args, sim, fractured, features, writer, generator, plan, reference):
     """TD(λ): offline on the fractured GA paths, then online on its own rollouts."""
     n = sim.n_joints
-    goal = sim.goal.to(sim.dtype)
 
     def with_goal(t: Transitions) -> Transitions:  # plant states carry the goal
-        rows = t.state.shape[0]
-        g = goal.expand(rows, 2)
         return t.replace(
-            state=torch.cat([t.state.to(sim.dtype), g], -1),
-            next_state=torch.cat([t.next_state.to(sim.dtype), g], -1),
+            state=with_map_goal(sim, t.state.to(sim.dtype)),
+            next_state=with_map_goal(sim, t.next_state.to(sim.dtype)),
         )
 
     offline = (with_goal(fractured.transitions), fractured.path)
@@ -260,9 +258,8 @@ def td_critic(args, sim, fractured, features, writer, generator, plan) -> tuple[
     critic = TDCritic(td_function(args, sim, x), features, args.gamma, args.lam, lr=args.lr)
 
     def exact_error():
-        return value_error(plan, lambda q: critic(torch.cat([q, goal.expand(q.shape[0], 2)], -1)))[
-            "value_rmse"
-        ]
+        value = value_error(plan, lambda q: critic(with_map_goal(sim, q)), reference=reference)
+        return value["value_rmse"]
 
     epoch = 0
     for _ in range(args.td_epochs):
@@ -283,8 +280,7 @@ def td_critic(args, sim, fractured, features, writer, generator, plan) -> tuple[
             lambda s: search(s, None, critic), args.epsilon, sim.max_step, n, generator
         )
         starts = sim.sample_free(args.td_arms, generator, outside_goal=True)
-        state = torch.cat([starts, goal.expand(starts.shape[0], 2)], -1)
-        done = rollout(actor, model, state, args.horizon)
+        done = rollout(actor, model, with_map_goal(sim, starts), args.horizon)
         flat, path = path_major(done)
         if held_out is None:  # the first round's rollouts are the TD test set
             held_out = flat
@@ -361,14 +357,15 @@ def main() -> None:
         data = load_dataset(args.dataset, sim)
     else:
         explore_begin = time.perf_counter()
-        ga = default_ga(sim, trials=args.ga_trials, max_generations=args.max_generations)
-        starts = sim.sample_free(args.starts, g, outside_goal=True)
-        solutions = explore_global(sim, starts, ga, g)
-        path = save_dataset(logdir / "exploration.pt", sim, solutions, ga, args.seed, "global")
+        path = explore_and_save(
+            sim, args.starts, logdir / "exploration.pt", g, args.seed, args.ga_trials,
+            args.max_generations,
+        )  # fmt: skip
         data = load_dataset(path, sim)
         explore_seconds = time.perf_counter() - explore_begin
     fractured = Fractured.from_dict(data["fractured"]).to(sim.device)
     plan = cached_plan(sim)
+    reference = value_reference(plan, args.gamma)  # the exact values the critic is judged by
 
     def features(state: Tensor) -> Tensor:
         return angle_features(state[:, :n])
@@ -379,7 +376,7 @@ def main() -> None:
     elif args.critic.startswith("nnc"):
         evaluator, info = single_pass_critic(args, sim, fractured, features, writer, g)
     else:
-        evaluator, info = td_critic(args, sim, fractured, features, writer, g, plan)
+        evaluator, info = td_critic(args, sim, fractured, features, writer, g, plan, reference)
     critic_seconds = time.perf_counter() - critic_begin
 
     # the controller: optimiser → plant, the evaluator judging the candidates
@@ -396,12 +393,11 @@ def main() -> None:
         plan=plan,
     )
     control_seconds = time.perf_counter() - control_begin
-    goal = sim.goal.to(sim.dtype)
 
     def value_of(q: Tensor) -> Tensor:
-        return evaluator(torch.cat([q, goal.expand(q.shape[0], 2)], -1))
+        return evaluator(with_map_goal(sim, q))
 
-    errors = value_error(plan, value_of, args.gamma)
+    errors = value_error(plan, value_of, reference=reference)
     picture = value_slice_image(plan, value_of)
     log_image(writer, "critic/value_slice", picture)
     save_png(picture, logdir / "value_slice.png")

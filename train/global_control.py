@@ -24,7 +24,7 @@ import torch
 
 from arm_env import ArmSim, wrap_angle
 from arm_env.evaluate import evaluate, log_evaluation
-from arm_env.explore import Fractured, default_ga, explore_global, load_dataset, save_dataset
+from arm_env.explore import Fractured, explore_and_save, load_dataset
 from arm_env.planner import cached_plan
 from arm_env.plant import ArmPlant
 from arm_env.render import line_chart, log_image, save_png
@@ -114,10 +114,10 @@ def main() -> None:
     if args.dataset:
         data = load_dataset(args.dataset, sim)
     else:
-        ga = default_ga(sim, trials=args.ga_trials, max_generations=args.max_generations)
-        starts = sim.sample_free(args.starts, g, outside_goal=True)
-        solutions = explore_global(sim, starts, ga, g)
-        path = save_dataset(logdir / "exploration.pt", sim, solutions, ga, args.seed, "global")
+        path = explore_and_save(
+            sim, args.starts, logdir / "exploration.pt", g, args.seed, args.ga_trials,
+            args.max_generations,
+        )  # fmt: skip
         data = load_dataset(path, sim)
     fractured = Fractured.from_dict(data["fractured"]).to(sim.device)
     x, y = fractured.state.to(sim.dtype), fractured.action.to(sim.dtype)

@@ -165,9 +165,8 @@ def main() -> None:
     n, step = sim.n_joints, sim.max_step
     g = torch.Generator().manual_seed(args.seed)
     train_seconds, extra = 0.0, {}
+    function = None  # the fuzzy controller has no learnt function
     if args.model == "flc":
-        fis = FIS.from_text(JOINT_CONTROL_RULES)
-        actor = fuzzy_joint_controller(sim, fis)
         (logdir / "rules.txt").write_text(JOINT_CONTROL_RULES)
     else:
         x, y, path, paths = local_data(sim, args, g, logdir)
@@ -202,21 +201,16 @@ def main() -> None:
         extra["train_samples"], extra["test_samples"] = int(x.shape[0]), int(xt.shape[0])
         if isinstance(function, GaussianFFN):
             (logdir / "rules.txt").write_text(function.rules_text())
-
-        def features(state):
-            q, goal = split_state(state, n)
-            return local_inputs(sim, q, cell_center(sim, goal))
-
-        actor = Policy(function, -step, step, features=features)
-    controller = Mocca(plant=ArmPlant(sim), policy=actor if isinstance(actor, Policy) else None)
+    # judged on local tasks of this map, or (--eval-map) on another map's goal
+    task = ArmSim(args.eval_map, device=args.device) if args.eval_map else sim
+    actor = local_actor_on(task, function)
+    controller = Mocca(plant=ArmPlant(task), policy=actor if isinstance(actor, Policy) else None)
     act = controller.actor("policy") if controller.policy is not None else actor
     eg = torch.Generator().manual_seed(args.seed + 1)
     curve = []
     if args.eval_map:
         # the same trials as every other controller of the map (train/compare.py): the
         # harness's random starts, the map's goal, the exact plan's figures
-        task = ArmSim(args.eval_map, device=args.device)
-        act = local_actor_on(task, function if args.model != "flc" else None)
         with torch.no_grad():
             evaluation = evaluate(task, act, args.trials, args.horizon, eg, plan=cached_plan(task))
         log_evaluation(writer, "evaluation", task, evaluation, folder=logdir)

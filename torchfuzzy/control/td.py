@@ -26,6 +26,7 @@ import torch
 from torch import Tensor, nn
 
 from torchfuzzy.control.mocca import Transitions
+from torchfuzzy.control.values import path_columns
 from torchfuzzy.function import Function
 
 
@@ -54,20 +55,6 @@ def join_paths(parts: list[tuple[Transitions, Tensor]]) -> tuple[Transitions, Te
     if not flats:
         return parts[0] if parts else (None, None)
     return Transitions.cat(flats), torch.cat(paths)
-
-
-def _walk_columns(path: Tensor) -> list[Tensor]:
-    """Row indices by distance from their path's end: column 0 the last steps, column 1
-    the steps before them, …"""
-    t = path.shape[0]
-    last = torch.ones(t, dtype=torch.bool, device=path.device)
-    last[:-1] = path[1:] != path[:-1]
-    index = torch.arange(t, device=path.device)
-    end = torch.where(last, index, t).flip(0).cummin(0).values.flip(0)
-    from_end = end - index
-    if t == 0:
-        return []
-    return [(from_end == k).nonzero().squeeze(1) for k in range(int(from_end.max()) + 1)]
 
 
 def lambda_returns(
@@ -99,7 +86,7 @@ def lambda_returns(
     terminated = terminated.to(torch.bool)
     target = torch.where(terminated, goal_value, next_value)
     returns = torch.empty_like(next_value)
-    for k, rows in enumerate(_walk_columns(path)):
+    for k, rows in enumerate(path_columns(path, from_end=True)):
         if k == 0:
             returns[rows] = gamma * target[rows]
         else:

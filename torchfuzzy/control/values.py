@@ -30,6 +30,31 @@ def _check_gamma(gamma: float) -> float:
     return float(gamma)
 
 
+def path_ends(path: Tensor) -> Tensor:
+    """``(N,)`` bool: the entry ends its path (the next entry has another path id)."""
+    last = torch.ones(path.shape[0], dtype=torch.bool, device=path.device)
+    last[:-1] = path[1:] != path[:-1]
+    return last
+
+
+def path_columns(path: Tensor, from_end: bool = False) -> list[Tensor]:
+    """Entry indices grouped by their place in their path (path ids contiguous): column
+    ``k`` holds every path's ``k``-th entry — counted from the path's end with
+    ``from_end`` — so that a walk along all paths at once steps through the columns."""
+    n = path.shape[0]
+    if n == 0:
+        return []
+    index = torch.arange(n, device=path.device)
+    if from_end:
+        end = torch.where(path_ends(path), index, n).flip(0).cummin(0).values.flip(0)
+        place = end - index
+    else:
+        start = torch.ones_like(index, dtype=torch.bool)
+        start[1:] = path[1:] != path[:-1]
+        place = index - torch.where(start, index, 0).cummax(0).values
+    return [(place == k).nonzero().squeeze(1) for k in range(int(place.max()) + 1)]
+
+
 def _anchors(transitions: Transitions, path: Tensor) -> tuple[Tensor, Tensor]:
     """``last`` (the step ends its path) and, per step, the position of its anchor (the first
     step at or after it whose next state is terminal or that ends the path)."""
@@ -38,8 +63,7 @@ def _anchors(transitions: Transitions, path: Tensor) -> tuple[Tensor, Tensor]:
         raise ValueError(f"path has {t} entries for {transitions.state.shape[0]} transitions")
     if t and bool((path[1:] < path[:-1]).any()):
         raise ValueError("transitions must be path-major: path ids non-decreasing")
-    last = torch.ones(t, dtype=torch.bool, device=path.device)
-    last[:-1] = path[1:] != path[:-1]
+    last = path_ends(path)
     anchor = transitions.terminated.to(torch.bool) | last
     position = torch.arange(t, device=path.device)
     big = torch.full_like(position, t)
@@ -149,12 +173,7 @@ def ant_q_values(
         )
     if s == 0:
         return base.clone(), 0
-    start = torch.ones(s, dtype=torch.bool, device=base.device)
-    start[1:] = path[1:] != path[:-1]
-    # each sample's place in its path's walk, so that all paths step at once
-    index = torch.arange(s, device=base.device)
-    offset = index - torch.where(start, index, 0).cummax(0).values
-    columns = [(offset == k).nonzero().squeeze(1) for k in range(int(offset.max()) + 1)]
+    columns = path_columns(path)  # each sample's place in its path's walk
     n_nodes = int(node.max()) + 1
     values = base.clone()
     for sweep in range(1, max_sweeps + 1):
