@@ -7,6 +7,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
+from torchfuzzy._distances import squared_distances_to
 from torchfuzzy._positive import check_positive_tensor, positive, softplus_inverse
 from torchfuzzy._validation import check_samples, check_size
 from torchfuzzy.clustering import PLACEMENTS, place_rules
@@ -87,8 +88,7 @@ class GaussianFFN(RuleText, Function):
 
     def firing_logits(self, x: Tensor) -> Tensor:
         """Log firing strength of every rule: ``(N, in_features)`` → ``(N, n_rules)``."""
-        z = (x[:, None, :] - self.centers) / self.sigmas  # (N, R, D)
-        return -z.square().sum(-1)  # (N, R)
+        return -squared_distances_to(x, self.centers, self.sigmas)  # (N, R)
 
     def normalised_firing(self, x: Tensor) -> Tensor:
         """Firing strengths normalised to sum 1 over the rules, ``(*, in)`` → ``(*, n_rules)``."""

@@ -7,6 +7,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
+from torchfuzzy._distances import squared_distances_to
 from torchfuzzy._positive import check_positive_tensor, positive, softplus_inverse
 from torchfuzzy._validation import check_positive, check_samples, check_size
 from torchfuzzy.clustering import kmeans
@@ -106,8 +107,8 @@ class RBF(RuleText, Function):
 
     def hidden(self, x: Tensor) -> Tensor:
         """Hidden activations ``(N, in_features)`` → ``(N, n_centers)`` (eq 2.7)."""
-        d2 = (x[:, None, :] - self.centers).square().sum(-1)  # (N, K)
-        return torch.exp(-d2 / (2.0 * self.widths.square()))
+        d2 = squared_distances_to(x, self.centers)  # (N, K)
+        return torch.exp(d2 * (-0.5 / self.widths.square()))
 
     def forward_flat(self, x: Tensor) -> Tensor:
         return self.hidden(x) @ self.weight.T + self.bias  # (N, O)

@@ -238,6 +238,54 @@ def test_state_search_rejects_infeasible_candidates():
     assert bool((free(state, None, value)[:, 0] > 0.5).all())
 
 
+def fully_checked_search(search, state, value, feasible):
+    """StateSearch's choice written the plain way: every candidate of every round checked,
+    an infeasible one valued below every feasible one (same draws as the search)."""
+    b, n = state.shape[0], search.action_size
+    width = search.width.to(state)
+    offsets, values, mean, std = [], [], None, None
+    for _ in range(search.rounds):
+        u = search._draw(b, mean, std, state)
+        target = state[:, None, :n] + u * width
+        v = value(target.reshape(b * search.candidates, n)).reshape(b, -1)
+        v = torch.where(feasible(state, target), v, v - 1e12)
+        offsets.append(u)
+        values.append(v)
+        pool, pool_value = torch.cat(offsets, 1), torch.cat(values, 1)
+        top = pool_value.topk(max(2, int(search.elite * pool.shape[1])), 1).indices
+        chosen = pool.gather(1, top[..., None].expand(-1, -1, n))
+        mean, std = chosen.mean(1), chosen.std(1).clamp_min(1e-3)
+    best = pool[torch.arange(b), pool_value.argmax(1)]
+    d = (state[:, :n] + best * width) - state[:, :n]
+    return d * (search.bound / d.abs().amax(-1).clamp_min(1e-12)).clamp_max(1.0)[:, None]
+
+
+def test_state_search_checks_lazily_and_chooses_as_if_it_checked_every_candidate():
+    centre = torch.tensor([0.4, 0.4], dtype=torch.float64)
+
+    def value(state):  # the peak lies behind a wall at x = 0.2 for most states
+        return -(state[:, :2] - centre).square().sum(-1)
+
+    checked = []
+
+    def feasible(state, target):
+        checked.append(target.shape[0] * target.shape[1])
+        return (target[..., 0] < 0.2) | (state[:, None, 0] > 0.2)
+
+    state = (torch.rand(200, 2, generator=torch.Generator().manual_seed(3)) - 0.5).double()
+    kw = dict(width=0.5, bound=0.1, action_size=2, candidates=64, rounds=3)
+    lazy = StateSearch(**kw, feasible=feasible, generator=torch.Generator().manual_seed(4))
+    action = lazy(state, None, value)
+    lazy_checks = sum(checked)
+    plain = StateSearch(**kw, generator=torch.Generator().manual_seed(4))
+    expected = fully_checked_search(plain, state, value, feasible)
+    torch.testing.assert_close(action, expected, rtol=0, atol=0)
+    # far fewer checks than candidates (200 states x 192 candidates)
+    assert lazy_checks < 0.3 * 200 * 3 * 64
+    behind = state[:, 0] < 0.1
+    assert bool((state[behind, 0] + action[behind, 0] < 0.2).all())
+
+
 def test_state_search_values_terminal_candidates_as_the_goal():
     search = StateSearch(
         width=1.0,

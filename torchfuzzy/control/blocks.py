@@ -341,11 +341,37 @@ class StateSearch(nn.Module):
         value = evaluator(full).reshape(b, k)
         if self.terminal is not None:
             value = torch.where(self.terminal(full).reshape(b, k), self.goal_value, value)
-        if self.feasible is not None:
-            ok = self.feasible(state, target)
-            # an infeasible candidate loses to every feasible one
-            value = torch.where(ok, value, value - 2 * (abs(self.goal_value) + 1) * 1e6)
         return value
+
+    def _top(self, state, here, width, pool, value, status, need: int) -> Tensor:
+        """The ``need`` best candidates of each state, ``(B, need)`` pool indices, where an
+        infeasible candidate loses to every feasible one.  Feasibility is checked lazily and
+        recorded in ``status`` (0 unknown, 1 feasible, −1 infeasible): only the candidates
+        that reach the top are checked, until the top holds no unknown one.  That is exactly
+        the top of the fully checked pool — an unchecked candidate outside the top would
+        rank lower still once checked — at a few checks per state instead of one per
+        candidate (the check, a continuous-collision move, costs more than the critic)."""
+        penalty = 2 * (abs(self.goal_value) + 1) * 1e6
+        depth = need  # how deep into its ranking an unresolved state is checked: doubles
+        while True:
+            ranked = value if self.feasible is None else value.where(status >= 0, value - penalty)
+            top = ranked.argmax(1)[:, None] if need == 1 else ranked.topk(need, 1).indices
+            if self.feasible is None:
+                return top
+            unresolved = (status.gather(1, top) == 0).any(1)
+            if not bool(unresolved.any()):
+                return top
+            # check every unknown candidate among the unresolved states' `depth` best, so
+            # that a state whose best candidates all collide takes log(K) rounds, not K
+            states = unresolved.nonzero().squeeze(1)
+            deep = ranked[states].topk(min(depth, ranked.shape[1]), 1).indices
+            unknown = status[states].gather(1, deep) == 0
+            rows, cols = unknown.nonzero(as_tuple=True)
+            rows, index = states[rows], deep[rows, cols]
+            target = here[rows] + pool[rows, index] * width
+            ok = self.feasible(state[rows], target[:, None])[:, 0]
+            status[rows, index] = torch.where(ok, 1, -1).to(status.dtype)
+            depth *= 2
 
     @torch.no_grad()
     def forward(self, state: Tensor, model=None, evaluator=None) -> Tensor:
@@ -354,19 +380,23 @@ class StateSearch(nn.Module):
         b, n = state.shape[0], self.action_size
         here = state[:, :n]
         width = self.width.to(state)
-        offsets, values = [], []
+        pool = state.new_zeros(b, 0, n)  # candidates so far, in box units
+        value = state.new_zeros(b, 0)
+        status = torch.zeros(b, 0, dtype=torch.int8, device=state.device)
         mean = std = None
-        for _ in range(self.rounds):
+        for round_ in range(self.rounds):
             u = self._draw(b, mean, std, state)  # (B, K, n) in box units
-            offsets.append(u)
-            values.append(self._value(state, here[:, None] + u * width, evaluator))
-            if self.rounds > 1:
-                pool, pool_value = torch.cat(offsets, 1), torch.cat(values, 1)
-                top = pool_value.topk(max(2, int(self.elite * pool.shape[1])), 1).indices
-                chosen = pool.gather(1, top[..., None].expand(-1, -1, n))
-                mean, std = chosen.mean(1), chosen.std(1).clamp_min(1e-3)
-        pool, pool_value = torch.cat(offsets, 1), torch.cat(values, 1)
-        best = pool[torch.arange(b, device=state.device), pool_value.argmax(1)]
+            pool = torch.cat([pool, u], 1)
+            value = torch.cat([value, self._value(state, here[:, None] + u * width, evaluator)], 1)
+            status = torch.cat([status, status.new_zeros(b, self.candidates)], 1)
+            if round_ == self.rounds - 1:
+                break
+            elite = self._top(state, here, width, pool, value, status,
+                              max(2, int(self.elite * pool.shape[1])))  # fmt: skip
+            chosen = pool.gather(1, elite[..., None].expand(-1, -1, n))
+            mean, std = chosen.mean(1), chosen.std(1).clamp_min(1e-3)
+        best = pool[torch.arange(b, device=state.device), self._top(
+            state, here, width, pool, value, status, 1)[:, 0]]  # fmt: skip
         d = self.difference(here + best * width, here)
         scale = (self.bound / d.abs().amax(-1).clamp_min(1e-12)).clamp_max(1.0)
         return d * scale[:, None]

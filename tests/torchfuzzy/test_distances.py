@@ -1,0 +1,32 @@
+import pytest
+import torch
+
+from torchfuzzy._distances import squared_distances_to
+
+
+@pytest.mark.parametrize("dtype, tol", [(torch.float64, 1e-10), (torch.float32, 1e-3)])
+@pytest.mark.parametrize("scale_shape", [None, (7,), (7, 3)])
+def test_expanded_distances_equal_the_broadcast_differences_far_from_the_origin(
+    dtype, tol, scale_shape
+):
+    g = torch.Generator().manual_seed(0)
+    offset = 1000.0  # data far from the origin: the expansion is shifted, so no cancellation
+    x = (torch.randn(50, 3, generator=g) + offset).to(dtype)
+    c = (torch.randn(7, 3, generator=g) + offset).to(dtype)
+    scale = None if scale_shape is None else (torch.rand(scale_shape, generator=g) + 0.5)
+    s = 1.0 if scale is None else (scale[:, None] if scale.dim() == 1 else scale).to(dtype)
+    expected = ((x[:, None, :] - c) / s).square().sum(-1)
+    got = squared_distances_to(x, c, None if scale is None else scale.to(dtype))
+    torch.testing.assert_close(got, expected, rtol=tol, atol=tol)
+    assert bool((squared_distances_to(c, c) >= 0).all())
+
+
+def test_expanded_distances_have_the_gradients_of_the_differences():
+    g = torch.Generator().manual_seed(1)
+    x = torch.randn(5, 2, generator=g, dtype=torch.float64, requires_grad=True)
+    c = torch.randn(4, 2, generator=g, dtype=torch.float64, requires_grad=True)
+    s = (torch.rand(4, 2, generator=g, dtype=torch.float64) + 0.5).requires_grad_()
+    got = torch.autograd.grad(squared_distances_to(x, c, s).sum(), (x, c, s))
+    expected = torch.autograd.grad(((x[:, None] - c) / s).square().sum(), (x, c, s))
+    for a, b in zip(got, expected):
+        torch.testing.assert_close(a, b)
