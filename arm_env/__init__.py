@@ -1,7 +1,10 @@
 """arm_env: a torch-native, batched simulator of an n-segment planar arm in a grid-world
 (SPEC §5, thesis chapter 4): maps, obstacle-aware distance fields, collision, stepping,
 rendering, an exact joint-space planner, the episode API and the control plant, the
-evaluation harness and a Gymnasium adapter (``arm_env.vector_env``, the ``[gym]`` extra)."""
+evaluation harness and Gymnasium environments (the ``[gym]`` extra): ``arm_env.gym_env``
+(one arm, registered as ``arm_env/Wall-v0`` and ``arm_env/Arm-v0`` when gymnasium is
+installed), ``arm_env.vector_env`` (a Gymnasium vector env) and ``arm_env.sb3`` (a
+Stable-Baselines3 ``VecEnv``)."""
 
 from arm_env.collision import ObstacleIndex, obstacle_rectangles
 from arm_env.distance import UNREACHABLE, bfs_distance, corner_table, smooth_distance
@@ -12,6 +15,15 @@ from arm_env.motion import execute, move
 from arm_env.planner import Plan, plan
 from arm_env.plant import ArmPlant, arm_reward, plant_state
 from arm_env.sim import ArmParams, ArmSim, StepResult, wrap_angle
+
+try:  # register the Gymnasium environments when the [gym] extra is there
+    import gymnasium as _gymnasium  # noqa: F401
+except ImportError:  # pragma: no cover - exercised only without the extra
+    pass
+else:
+    from arm_env.gym_env import register_environments
+
+    register_environments()
 
 __all__ = [
     "UNREACHABLE",

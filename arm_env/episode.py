@@ -26,6 +26,31 @@ from torch import Tensor
 from arm_env.sim import ArmSim
 from torchfuzzy.records import TensorRecord
 
+#: the reward's goal bonus and contact penalty (:func:`progress_reward`)
+GOAL_BONUS = 100.0
+BLOCKED_PENALTY = 1.0
+
+
+def progress_reward(
+    sim: ArmSim,
+    before: Tensor,
+    after: Tensor,
+    effort: Tensor,
+    reached: Tensor,
+    blocked: Tensor,
+    goal_bonus: float = GOAL_BONUS,
+    blocked_penalty: float = BLOCKED_PENALTY,
+) -> Tensor:
+    """The arm's reward for one control step, the same for every learner and environment:
+    progress in the smoothed obstacle-aware distance (``before − after``, cells), minus the
+    simulator's effort weight times the step's effort (``Σ |Δq|``), plus ``goal_bonus`` on
+    reaching the goal and minus ``blocked_penalty`` for a step that stopped at a contact.
+    Summed over an episode the progress terms telescope: the distance covered."""
+    reward = before - after - sim.params.effort_weight * effort
+    return (
+        reward + goal_bonus * reached.to(reward.dtype) - blocked_penalty * blocked.to(reward.dtype)
+    )
+
 
 @dataclass
 class ArmState(TensorRecord):
@@ -48,7 +73,7 @@ class EpisodeStep(TensorRecord):
 
     Attributes:
         observation: ``(B, 3n + 1)`` after the step (see :meth:`ArmEpisodes.observe`).
-        reward: ``(B,)`` ``-(distance + effort_weight · effort)``.
+        reward: ``(B,)`` :func:`progress_reward`.
         terminated: ``(B,)`` the tip is in the goal cell.
         truncated: ``(B,)`` the time limit was reached first.
         blocked: ``(B,)`` the step stopped short at a contact (or did not move).
@@ -140,7 +165,11 @@ class ArmEpisodes:
     def step(self, state: ArmState, action: Tensor) -> tuple[ArmState, EpisodeStep]:
         """One control step of every arm (``action`` ``(B, n)``, clipped to ``±max_step``;
         a non-finite action leaves its arm where it is, blocked)."""
+        before = self.sim.distance(state.q, state.goal)
         result = self.sim.step(state.q, action, state.goal)
+        reward = progress_reward(
+            self.sim, before, result.distance, result.effort, result.reached, result.blocked
+        )
         elapsed = state.elapsed + 1
         terminated = result.reached
         truncated = (elapsed >= self.horizon) & ~terminated
@@ -149,7 +178,7 @@ class ArmEpisodes:
         observation = torch.cat([result.q, points, result.distance[:, None]], 1)
         return nxt, EpisodeStep(
             observation=observation,
-            reward=result.reward,
+            reward=reward,
             terminated=terminated,
             truncated=truncated,
             blocked=result.blocked,

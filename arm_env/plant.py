@@ -11,7 +11,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from arm_env.episode import ArmState
+from arm_env.episode import BLOCKED_PENALTY, GOAL_BONUS, ArmState, progress_reward
 from arm_env.sim import ArmSim
 from torchfuzzy.control import Plant, PlantStep
 
@@ -54,10 +54,12 @@ class ArmPlant(Plant):
         )
 
 
-def arm_reward(sim: ArmSim, goal_bonus: float = 100.0, blocked_penalty: float = 1.0):
-    """The rewarder of the arm: progress in the smoothed obstacle-aware distance (cells)
-    minus the simulator's effort weight times the step's effort, ``goal_bonus`` on
-    reaching the goal and ``-blocked_penalty`` for a step that stopped at a contact."""
+def arm_reward(
+    sim: ArmSim, goal_bonus: float = GOAL_BONUS, blocked_penalty: float = BLOCKED_PENALTY
+):
+    """The rewarder of the arm: :func:`~arm_env.episode.progress_reward` (progress in the
+    smoothed obstacle-aware distance, effort, goal bonus, contact penalty) — the reward of
+    the episode API and the Gymnasium environments too."""
 
     def reward(state: Tensor, action: Tensor, step: PlantStep) -> Tensor:
         q, goal = split_state(state, sim.n_joints)
@@ -68,8 +70,8 @@ def arm_reward(sim: ArmSim, goal_bonus: float = 100.0, blocked_penalty: float = 
             after = sim.distance(sim.check_state(nq), ngoal)
         effort = step.info.get("effort", action.abs().sum(-1))
         blocked = step.info.get("blocked", torch.zeros_like(step.terminated))
-        value = before - after - sim.params.effort_weight * effort
-        value = value + goal_bonus * step.terminated - blocked_penalty * blocked
-        return value
+        return progress_reward(
+            sim, before, after, effort, step.terminated, blocked, goal_bonus, blocked_penalty
+        )
 
     return reward

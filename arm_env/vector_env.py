@@ -3,8 +3,9 @@
 
 Observation (Table 1.1), per arm: the ``n`` joint angles, the x-y of every joint after the
 base and of the tip (``2n``), and the smoothed distance to the goal — ``3n + 1`` floats.
-Action: ``n`` joint-angle increments in ``[-max_step, max_step]``.  ``terminated`` when the
-tip reaches the goal cell, ``truncated`` after ``max_episode_steps`` control steps.
+Action: ``n`` joint-angle increments in ``[-max_step, max_step]``.  Reward:
+:func:`arm_env.episode.progress_reward`.  ``terminated`` when the tip reaches the goal
+cell, ``truncated`` after ``max_episode_steps`` control steps.
 
 Autoreset mode ``NEXT_STEP``: the step after an arm's episode ended resets that arm (its
 action is ignored, reward 0, neither terminated nor truncated).
@@ -19,7 +20,6 @@ import torch
 
 try:
     import gymnasium
-    from gymnasium import spaces
     from gymnasium.vector import AutoresetMode, VectorEnv
 except ImportError as err:  # pragma: no cover - exercised only without the extra
     raise ImportError(
@@ -27,6 +27,7 @@ except ImportError as err:  # pragma: no cover - exercised only without the extr
     ) from err
 
 from arm_env.episode import ArmEpisodes
+from arm_env.gym_env import arm_spaces
 from arm_env.maps import GridMap
 from arm_env.sim import ArmSim
 
@@ -63,15 +64,7 @@ class ArmVectorEnv(VectorEnv):
         self.num_envs = num_envs
         self.max_episode_steps = max_episode_steps
         self.render_mode = render_mode
-        n = self.sim.n_joints
-        reach = float(sum(self.sim.params.lengths))
-        low = np.concatenate([np.full(n, -np.pi), np.full(2 * n, -reach), [0.0]]).astype(np.float32)
-        high = np.concatenate(
-            [np.full(n, np.pi), np.full(2 * n, reach), [self.sim.unreachable]]
-        ).astype(np.float32)
-        self.single_observation_space = spaces.Box(low, high, dtype=np.float32)
-        step = np.float32(self.sim.max_step)
-        self.single_action_space = spaces.Box(-step, step, shape=(n,), dtype=np.float32)
+        self.single_observation_space, self.single_action_space = arm_spaces(self.sim)
         self.observation_space = gymnasium.vector.utils.batch_space(
             self.single_observation_space, num_envs
         )

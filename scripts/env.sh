@@ -21,6 +21,6 @@ if ! python -c "import torch" >/dev/null 2>&1; then
 fi
 # Re-install the project when its metadata changed since the last install.
 if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
-    python -m pip install --quiet -e ".[dev,gym]"
+    python -m pip install --quiet -e ".[dev,gym,rl]"
     touch "$stamp"
 fi

@@ -2,6 +2,7 @@
 batched rollout loop (thesis chapter 6; SPEC §7).  Nothing here imports ``arm_env``: any
 batched plant fits."""
 
+from torchfuzzy.control.adhdp import ADHDP, FORMS, SquashedActor
 from torchfuzzy.control.blocks import (
     AdaptiveModel,
     BoxSearch,
@@ -13,11 +14,14 @@ from torchfuzzy.control.blocks import (
     StateSearch,
 )
 from torchfuzzy.control.mocca import MODES, Mocca, Transitions, rollout
+from torchfuzzy.control.replay import ReplayBuffer
 from torchfuzzy.control.targets import polyak_update, td_target
 from torchfuzzy.control.td import TDCritic, join_paths, lambda_returns, path_major
 from torchfuzzy.control.values import ant_q_values, path_values, value_samples
 
 __all__ = [
+    "ADHDP",
+    "FORMS",
     "MODES",
     "AdaptiveModel",
     "BoxSearch",
@@ -26,7 +30,9 @@ __all__ = [
     "Plant",
     "PlantStep",
     "Policy",
+    "ReplayBuffer",
     "Rewarder",
+    "SquashedActor",
     "StateSearch",
     "TDCritic",
     "Transitions",

@@ -93,8 +93,9 @@ def rollout(
     NaN reward, ``alive`` False.
 
     ``on_step(index, state, action, step)`` sees each step's live episodes (their indices
-    into the batch, states, actions and the system's :class:`PlantStep`): the adaptive model
-    learns there, the harness counts contacts there."""
+    into the batch, states, actions and the system's :class:`PlantStep`, whose
+    ``info["reward"]`` holds the rewarder's reward when there is a rewarder): the adaptive
+    model and online learners (ADHDP) learn there, the harness counts contacts there."""
     if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
         raise ValueError(f"steps must be a positive int, got {steps!r}")
     b = state.shape[0]
@@ -116,13 +117,14 @@ def rollout(
                     f"the live episodes, got {shape}"
                 )
             step = system.transition(live, act)
+            if rewarder is not None:
+                step.info["reward"] = rewarder(live, act, step)
+                reward = reward.index_copy(0, index, step.info["reward"].to(reward.dtype))
             if on_step is not None:
                 on_step(index, live, act, step)
             action = action.index_copy(0, index, act.to(action.dtype))
             nxt = state.index_copy(0, index, step.next_state.to(state.dtype))
             terminated = terminated.index_copy(0, index, step.terminated)
-            if rewarder is not None:
-                reward = reward.index_copy(0, index, rewarder(live, act, step).to(reward.dtype))
         truncated = alive & ~terminated & (t == steps - 1)
         rows.append((state, action, reward, nxt, terminated, truncated, alive))
         alive = alive & ~terminated
@@ -144,6 +146,8 @@ class Mocca(nn.Module):
         optimiser: an action search, ``(state, model, evaluator) → action``.
         evaluator: the critic, ``state → value``.
         rewarder: ``(state, action, step) → reward``.
+        learner: an online learner with ``observe(index, state, action, step)`` (ADHDP, say),
+            shown every real plant transition with its reward.
         gamma: the discount of the evaluator's TD update (perception).
         goal_value: the value of a terminal state.
     """
@@ -157,10 +161,14 @@ class Mocca(nn.Module):
         optimiser: BoxSearch | StateSearch | None = None,
         evaluator: Evaluator | None = None,
         rewarder: Rewarder | None = None,
+        learner: nn.Module | None = None,
         gamma: float = 0.97,
         goal_value: float = 100.0,
     ) -> None:
         super().__init__()
+        if learner is not None and not callable(getattr(learner, "observe", None)):
+            raise ValueError("a learner needs an observe(index, state, action, step) method")
+        self.learner = learner
         self.plant, self.fixed_model, self.adaptive_model = plant, model, adaptive_model
         self.policy, self.optimiser, self.evaluator = policy, optimiser, evaluator
         self.rewarder = rewarder
@@ -200,10 +208,13 @@ class Mocca(nn.Module):
 
     def observe(self, index: Tensor, state: Tensor, action: Tensor, step: PlantStep) -> None:
         """Learn from real plant transitions (an ``on_step`` hook of :func:`rollout`): the
-        adaptive model, when there is one, takes a gradient step on them."""
+        adaptive model, when there is one, takes a gradient step on them, and the learner,
+        when there is one, sees them."""
         if self.adaptive_model is not None:
             with torch.enable_grad():
                 self.adaptive_model.learn(state, action, step.next_state)
+        if self.learner is not None:
+            self.learner.observe(index, state, action, step)
 
     # ------------------------------------------------------------------ modes
     def run(
