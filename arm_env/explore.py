@@ -356,10 +356,21 @@ def explore_and_save(
     """The global exploration a learning script runs when it is given no dataset:
     ``starts`` random free starts (tip outside the goal), the GA of Table 7.1 with ``trials``
     trials, the dataset saved at ``path`` (:func:`save_dataset`)."""
+    from tqdm import tqdm
+
     ga = default_ga(sim, trials=trials, max_generations=max_generations)
-    solutions = explore_global(
-        sim, sim.sample_free(starts, generator, outside_goal=True), ga, generator
-    )
+    # a progress bar on a terminal (disable=None: silent when the output is not a tty)
+    bar = tqdm(total=trials * max_generations, desc="GA generations", unit="gen", disable=None)
+
+    def progress(trial, generation, best, mean):
+        bar.n = trial * max_generations + generation + 1
+        bar.refresh()
+
+    with bar:
+        solutions = explore_global(
+            sim, sim.sample_free(starts, generator, outside_goal=True), ga, generator,
+            callback=progress,
+        )  # fmt: skip
     return save_dataset(path, sim, solutions, ga, seed, "global")
 
 

@@ -250,6 +250,10 @@ def test_evaluator_control_quick_run_reports_the_critic_and_its_trajectories_rep
     replayed = replay_trajectories(tmp_path / "t.pt")
     assert replayed["trials"] == 16 and replayed["success_rate"] == summary["success_rate"]
     assert (tmp_path / "run" / "value_slice.png").read_bytes()[:4] == b"\x89PNG"
+    import torch
+
+    saved = torch.load(tmp_path / "run" / "critic.pt", weights_only=True)
+    assert saved["critic"] == critic and saved["state_dict"]  # the learnt critic's tensors
     events = EventAccumulator(str(tmp_path / "run")).Reload()
     assert "critic/value_slice" in events.Tags()["images"]
     if critic == "td-mlp":
@@ -262,7 +266,7 @@ def test_evaluator_control_quick_run_reports_the_critic_and_its_trajectories_rep
 
 
 def test_compare_quick_run_writes_one_named_row_per_controller(tmp_path):
-    names = ["local-flc", "global-mlp", "evaluator-exact"]
+    names = ["local-flc", "global-mlp", "adhdp-paper", "ppo", "evaluator-exact"]
     _run(
         "train/compare.py",
         "--quick",
@@ -283,3 +287,50 @@ def test_compare_quick_run_writes_one_named_row_per_controller(tmp_path):
     assert rows[-1]["reachable_success_rate"] == 1.0
     table = (tmp_path / "run" / "compare.md").read_text()
     assert all(f"| {name} |" in table for name in names)
+
+
+@pytest.mark.parametrize("actor", ["ffn", "anfis"])
+def test_adhdp_quick_run_reports_the_harness_and_its_rules_reload(tmp_path, actor):
+    import torch
+
+    from arm_env.evaluate import replay_trajectories
+    from torchfuzzy import from_rules_text
+
+    _run(
+        "train/adhdp.py", "--quick", "--actor", actor, "--critic", "mlp", "--form", "stable",
+        "--logdir", str(tmp_path / "run"), "--summary-json", str(tmp_path / "s.json"),
+        "--save-trajectories", str(tmp_path / "t.pt"),
+    )  # fmt: skip
+    summary = json.loads((tmp_path / "s.json").read_text())
+    keys = (
+        "success_rate", "mean_final_distance", "reachable_success_rate", "path_ratio", "trials",
+        "horizon", "train_steps", "train_seconds", "seconds",
+    )  # fmt: skip
+    assert set(keys) <= set(summary) and summary["trials"] == 16
+    assert summary["train_steps"] >= 2000
+    replayed = replay_trajectories(tmp_path / "t.pt")
+    assert replayed["success_rate"] == summary["success_rate"]
+    events = EventAccumulator(str(tmp_path / "run")).Reload()
+    assert {"train/td_error", "train/actor_objective", "test/success_rate"} <= set(
+        events.Tags()["scalars"]
+    )
+    # the fuzzy actor's rules load back into an actor that acts the same
+    saved = torch.load(tmp_path / "run" / "adhdp.pt", weights_only=True)["actor"]
+    rebuilt = from_rules_text((tmp_path / "run" / "actor_rules.txt").read_text())
+    x = torch.rand(64, 6, dtype=torch.float64) * 2 - 1
+    original = {k.removeprefix("function."): v for k, v in saved.items() if k != "bound"}
+    twin = from_rules_text((tmp_path / "run" / "actor_rules.txt").read_text())
+    twin.load_state_dict(original)
+    torch.testing.assert_close(
+        rebuilt.to(torch.float64)(x), twin.to(torch.float64)(x), atol=1e-5, rtol=0
+    )
+
+
+def test_ppo_quick_run_reports_the_harness(tmp_path):
+    _run(
+        "train/ppo.py", "--quick", "--logdir", str(tmp_path / "run"),
+        "--summary-json", str(tmp_path / "s.json"),
+    )  # fmt: skip
+    summary = json.loads((tmp_path / "s.json").read_text())
+    assert summary["trials"] == 16 and summary["train_steps"] >= 2048
+    assert 0 <= summary["success_rate"] <= 1 and summary["n_steps"] == 64

@@ -10,15 +10,17 @@ from torch import Tensor, nn
 from torchfuzzy._validation import check_positive, check_size, choose
 from torchfuzzy.function import Function
 
+HIDDEN_ACTIVATIONS = ("sigmoid", "tanh", "relu")
 OUTPUT_ACTIVATIONS = ("linear", "sigmoid")
 
 
 class MLP(Function):
     r"""Feed-forward perceptron network :math:`y = f_L(W_L \cdots f_1(W_1 x + b_1) \cdots + b_L)`.
 
-    Hidden units use eq 2.5 with a slope: :math:`s(z) = 1 / (1 + \exp(\alpha - B z))`.  The output
-    layer is linear, or the same sigmoid scaled to ``output_range`` (e.g. ``±π/100`` for the
-    joint commands of Table 8.6).
+    Hidden units use eq 2.5 with a slope: :math:`s(z) = 1 / (1 + \exp(\alpha - B z))` (or,
+    with ``activation``, ``tanh`` or ``relu``: deep-RL critics learn an action's small effect
+    on a large value much faster with them).  The output layer is linear, or the same sigmoid
+    scaled to ``output_range`` (e.g. ``±π/100`` for the joint commands of Table 8.6).
 
     Args:
         in_features: size of each input.
@@ -26,6 +28,8 @@ class MLP(Function):
         out_features: size of each output.
         slope: sigmoid slope ``B``.
         threshold: sigmoid threshold ``α``.
+        activation: the hidden units, ``"sigmoid"`` (eq 2.5, slope and threshold), ``"tanh"``
+            or ``"relu"``.
         output: ``"linear"`` or ``"sigmoid"``.
         output_range: ``(low, high)`` the sigmoid output is scaled to (``output="sigmoid"``).
 
@@ -48,6 +52,7 @@ class MLP(Function):
         out_features: int,
         slope: float = 1.0,
         threshold: float = 0.0,
+        activation: str = "sigmoid",
         output: str = "linear",
         output_range: tuple[float, float] = (0.0, 1.0),
         device=None,
@@ -57,6 +62,8 @@ class MLP(Function):
         hidden = tuple(check_size(h, "hidden layer size") for h in hidden)
         self.slope = check_positive(slope, "slope")
         self.threshold = float(threshold)
+        choose(activation, dict.fromkeys(HIDDEN_ACTIVATIONS), "hidden activation")
+        self.hidden_activation = activation
         choose(output, dict.fromkeys(OUTPUT_ACTIVATIONS), "output activation")
         self.output = output
         low, high = (float(v) for v in output_range)
@@ -71,7 +78,11 @@ class MLP(Function):
         )
 
     def activation(self, z: Tensor) -> Tensor:
-        """Eq 2.5 with slope ``B`` and threshold ``α``."""
+        """The hidden units: eq 2.5 with slope ``B`` and threshold ``α``, or tanh or ReLU."""
+        if self.hidden_activation == "tanh":
+            return torch.tanh(z)
+        if self.hidden_activation == "relu":
+            return torch.relu(z)
         return torch.sigmoid(self.slope * z - self.threshold)
 
     def forward_flat(self, x: Tensor) -> Tensor:

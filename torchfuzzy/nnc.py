@@ -86,7 +86,12 @@ def nearest_exact(x: Tensor, centers: Tensor) -> tuple[Tensor, Tensor]:
 
 
 def nearest_within_grid(
-    x: Tensor, centers: Tensor, radius: float, max_cells: int = 1 << 22
+    x: Tensor,
+    centers: Tensor,
+    radius: float,
+    max_cells: int = 1 << 22,
+    born: Tensor | None = None,
+    now: Tensor | None = None,
 ) -> tuple[Tensor, Tensor] | None:
     """Exact nearest centre among those within ``radius``, through a uniform grid.
 
@@ -95,7 +100,9 @@ def nearest_within_grid(
     the ``3^D`` cells around ``x``'s own: each sample is compared with those few nodes instead
     of all ``M``.  Rows with no node nearby get distance ``inf``; a returned distance above
     ``radius`` is not necessarily the global minimum (NNC never needs it then).  Ties go to
-    the lowest node index, as in a plain loop.  Returns ``None`` when the grid would be too
+    the lowest node index, as in a plain loop.  With ``born`` ``(M,)`` and ``now`` ``(N,)``
+    (integer times), row ``i`` only considers the centres with ``born < now[i]`` (the leaders
+    made before sample ``i`` within its chunk).  Returns ``None`` when the grid would be too
     large (many dimensions or a huge spread); the caller then uses :func:`nearest_exact`.
     """
     n_dim = x.shape[1]
@@ -116,31 +123,39 @@ def nearest_within_grid(
     per_cell = torch.bincount(key_c, minlength=n_cells)
     start = per_cell.cumsum(0) - per_cell
     rank = torch.arange(len(order), device=x.device) - start[key_c[order]]
-    m = centers.shape[0]
-    # empty slots point at index m: a sentinel node at infinity (see `columns`)
-    table = torch.full((n_cells, int(per_cell.max())), m, dtype=torch.long, device=x.device)
+    m, k = centers.shape[0], int(per_cell.max())
+    # per cell, its nodes' ids and coordinates in slots; empty slots hold a sentinel node
+    # (index m) at infinity, so that whole rows are gathered at once (index_select of rows:
+    # several times faster than gathering element by element)
+    table = torch.full((n_cells, k), m, dtype=torch.long, device=x.device)
     table[key_c[order], rank] = order
-    # per-feature columns, plus a sentinel node at infinity for the empty slots
-    columns = torch.cat([centers, centers.new_full((1, n_dim), torch.inf)]).T.contiguous()
+    coords = centers.new_full((n_dim, n_cells, k), torch.inf)  # per feature: (cells, slots)
+    coords[:, key_c[order], rank] = centers[order].T
     offsets = torch.cartesian_prod(*[torch.tensor([-1, 0, 1], device=x.device)] * n_dim)
     offsets = offsets.reshape(-1, n_dim)  # (3^D, D)
     neighbours = (cell_x * strides).sum(1)[:, None] + (offsets * strides).sum(1)  # (C, 3^D)
-    # index_select: several times faster than advanced indexing for these gathers
-    candidates = table.index_select(0, neighbours.flatten()).view(x.shape[0], -1)  # (C, 3^D K)
-    flat = candidates.flatten()
+    cells = neighbours.flatten()
     d2 = None
-    for d in range(n_dim):  # in place, squares added in feature order (no fused multiply-add)
-        diff = columns[d].index_select(0, flat).view_as(candidates).sub_(x[:, None, d])
+    for d in range(n_dim):  # squares added in feature order (no fused multiply-add)
+        diff = coords[d].index_select(0, cells).view(x.shape[0], -1).sub_(x[:, None, d])
         d2 = diff.square_() if d2 is None else d2.add_(diff.square_())
+    if born is not None:  # the sentinel is born at +inf: never valid
+        birth = torch.full((n_cells, k), torch.iinfo(born.dtype).max, dtype=born.dtype,
+                           device=x.device)  # fmt: skip
+        birth[key_c[order], rank] = born[order]
+        late = birth.index_select(0, cells).view(x.shape[0], -1) >= now[:, None]
+        d2.masked_fill_(late, torch.inf)
     best, position = d2.min(1)
-    index = candidates.gather(1, position[:, None]).squeeze(1)
+    rows_all = torch.arange(x.shape[0], device=x.device)
+    index = table[neighbours[rows_all, position // k], position % k]
     # exact ties between two nodes go to the lower index, as in a plain loop (rare: recheck)
     d2.scatter_(1, position[:, None], torch.inf)
     tied = (d2.amin(1) == best) & torch.isfinite(best)
     if bool(tied.any()):
         rows = tied.nonzero().squeeze(1)
+        candidates = table.index_select(0, neighbours[rows].flatten()).view(rows.numel(), -1)
         d2_rows = d2[rows].scatter_(1, position[rows, None], best[rows, None])
-        hits = torch.where(d2_rows == best[rows, None], candidates[rows], m)
+        hits = torch.where(d2_rows == best[rows, None], candidates, m)
         index[rows] = hits.amin(1)
     return best, index.clamp_max(m - 1)
 
@@ -301,10 +316,17 @@ class NNC(RuleText, Function):
         # Nearest node at each sample's own time: existing nodes, or leaders made before it.
         first_new = self.n_nodes
         if leaders.numel():
-            d_new = squared_distances(x, x[leaders])  # (C, L)
-            born_later = leaders[None, :] >= torch.arange(n, device=x.device)[:, None]
-            d_new = d_new.masked_fill(born_later, torch.inf)
-            d_new, j_new = d_new.min(1)
+            # the nearest leader made before each sample: only one within the radius can
+            # matter (a covered sample's older node lies within it; an uncovered non-leader
+            # has an earlier leader within it), so the grid search is exact here
+            now = torch.arange(n, device=x.device)
+            found = nearest_within_grid(x, x[leaders], self.radius, born=leaders, now=now)
+            if found is None:
+                d_new = squared_distances(x, x[leaders])  # (C, L)
+                d_new = d_new.masked_fill(leaders[None, :] >= now[:, None], torch.inf)
+                d_new, j_new = d_new.min(1)
+            else:
+                d_new, j_new = found
             node = torch.where(d_new < d_old, first_new + j_new, j_old)  # ties: the older node
         else:
             node = j_old

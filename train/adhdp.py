@@ -7,9 +7,13 @@ the harness.
         [--steps 1000000] [--trials 100] [--horizon 50] [--save-trajectories PATH]
         [--quick] [--seed 0] [--device cpu] [--logdir DIR] [--summary-json PATH]
 
-Actors (``--actor``): ``mlp``, ``ffn`` (GaussianFFN) or ``anfis``; critics (``--critic``):
-``mlp`` or ``ffn``; both on ``(sin q, cos q)`` (the critic also on the action, in units of
-the bound).  ``--form paper`` is Si & Wang's online form (no replay, no target networks),
+Actors (``--actor``): ``mlp``, ``ffn`` (GaussianFFN, 32 rules) or ``anfis``; critics
+(``--critic``): ``mlp`` or ``ffn``; both on ``(sin q, cos q)`` (the critic also on the action,
+in units of the bound).  The MLPs have ReLU hidden units (256, 256) by default
+(``--activation sigmoid`` gives eq 2.5's): with the thesis's sigmoid units the critic did not
+learn an action's effect on Q at all within the budget (measured: its Q varied 6× less across
+a state's candidate actions than their rewards did), and the actor, steered by it, pushed
+into the walls.  ``--form paper`` is Si & Wang's online form (no replay, no target networks),
 ``--form stable`` the form practice uses (replay, target networks, policy delay).
 
 The reward (``arm_env.plant.arm_reward``, the same for every run): progress in the smoothed
@@ -29,6 +33,7 @@ import time
 from dataclasses import dataclass, field
 
 import torch
+from tqdm import tqdm
 
 from arm_env import ArmSim
 from arm_env.evaluate import evaluate, log_evaluation
@@ -68,7 +73,8 @@ class Args:
     batch_size: int = field(default=256, metadata={"help": "stable form: minibatch"})
     updates: int = field(default=4, metadata={"help": "stable form: critic steps per step"})
     warmup: int = field(default=50, metadata={"help": "first control steps: random actions"})
-    hidden: str = field(default="64,64", metadata={"help": "MLP hidden layer sizes"})
+    hidden: str = field(default="256,256", metadata={"help": "MLP hidden layer sizes"})
+    activation: str = field(default="relu", metadata={"help": "MLP hidden units"})
     rules: int = field(default=32, metadata={"help": "GaussianFFN rules (actor and critic)"})
 
 
@@ -79,7 +85,11 @@ def make_function(kind: str, d: int, out: int, args, sim: ArmSim, x: torch.Tenso
     g = torch.Generator().manual_seed(args.seed)
     if kind == "mlp":
         hidden = tuple(int(v) for v in args.hidden.split(",") if v)
-        return MLP(d, hidden, out, **kw)
+        function = MLP(d, hidden, out, activation=args.activation, **kw)
+        with torch.no_grad():  # start at zero output: the actor's tanh is not saturated
+            function.layers[-1].weight.mul_(0.01)
+            function.layers[-1].bias.zero_()
+        return function
     if kind == "ffn":
         function = GaussianFFN(d, args.rules, out, **kw).initialize(x, generator=g)
     else:
@@ -110,7 +120,7 @@ def main() -> None:
         args.steps, args.arms = min(args.steps, 2_000), min(args.arms, 32)
         args.trials, args.test_trials = min(args.trials, 16), min(args.test_trials, 16)
         args.horizon, args.rules = min(args.horizon, 30), min(args.rules, 8)
-        args.warmup = min(args.warmup, 10)
+        args.warmup, args.hidden = min(args.warmup, 10), "32,32"
     begin = time.perf_counter()
     writer, logdir = start_run("adhdp", args)
     sim = ArmSim(args.map, device=args.device)
@@ -148,11 +158,14 @@ def main() -> None:
     train_begin = time.perf_counter()
     steps = rollouts = 0
     test_seconds = 0.0
+    bar = tqdm(total=args.steps, desc="ADHDP steps", unit="step", disable=None)
     while steps < args.steps:
         starts = sim.sample_free(args.arms, g, outside_goal=True)
         done = controller.run("exploitation", with_map_goal(sim, starts), args.horizon)
-        steps += int(done.alive.sum())
+        live = int(done.alive.sum())
+        steps += live
         rollouts += 1
+        bar.update(live)
         writer.add_scalar("train/td_error", adhdp.last["td_error"], steps)
         writer.add_scalar("train/actor_objective", adhdp.last["actor_objective"], steps)
         writer.add_scalar("train/success", float(done.terminated.any(0).double().mean()), steps)
@@ -163,6 +176,7 @@ def main() -> None:
             test_seconds += time.perf_counter() - test_begin
             writer.add_scalar("test/success_rate", figures["success_rate"], steps)
             writer.add_scalar("test/mean_final_distance", figures["mean_final_distance"], steps)
+    bar.close()
     train_seconds = time.perf_counter() - train_begin - test_seconds
 
     if args.actor in ("ffn", "anfis"):  # the fuzzy actor's rules, readable and reloadable

@@ -1,5 +1,6 @@
 """Every controller of the project on one map, with the same trials: local, global,
-evaluator-based with each critic (and ADHDP once it lands) — a markdown table, a JSON file
+evaluator-based with each critic, ADHDP in both forms, and the baseline a user would
+otherwise pick (Stable-Baselines3's PPO, the ``[rl]`` extra) — a markdown table, a JSON file
 and TensorBoard.
 
     python train/compare.py [--map wall] [--dataset PATH] [--trials 100] [--horizon 50]
@@ -10,8 +11,9 @@ One exploration serves every controller that learns from GA solutions: the scrip
 the map itself (``--starts``) unless ``--dataset`` names a saved one, then runs each
 controller's own script on it (``--dataset``, the same ``--trials``, ``--horizon`` and
 ``--seed``, hence the same start states: every script draws the harness's starts from the
-seed alone).  Each row is what that script reports — its summary JSON — so the table holds
-nothing the scripts do not.  ``--map`` takes any map file; nothing is tuned per map.
+seed alone).  The controllers that learn online (ADHDP, PPO) explore the map themselves and
+get ``--map`` only.  Each row is what that script reports — its summary JSON — so the table
+holds nothing the scripts do not.  ``--map`` takes any map file; nothing is tuned per map.
 """
 
 from __future__ import annotations
@@ -32,7 +34,8 @@ from torchfuzzy.experiment import finish_run, parse, start_run
 
 HERE = Path(__file__).resolve().parent
 #: name → (script, its arguments); local controllers learn on the open map and are judged
-#: on this one (they take the goal as input and ignore obstacles, §8.1)
+#: on this one (they take the goal as input and ignore obstacles, §8.1); ONLINE scripts
+#: learn from their own experience and take no dataset
 CONTROLLERS: dict[str, tuple[str, tuple[str, ...]]] = {
     "local-flc": ("local_control.py", ("--model", "flc")),
     "local-ffn": ("local_control.py", ("--model", "ffn", "--starts", "500")),
@@ -54,9 +57,13 @@ CONTROLLERS: dict[str, tuple[str, tuple[str, ...]]] = {
             "exact",
         )
     },
+    "adhdp-stable": ("adhdp.py", ("--form", "stable")),
+    "adhdp-paper": ("adhdp.py", ("--form", "paper")),
+    "ppo": ("ppo.py", ()),
 }
-if (HERE / "adhdp.py").exists():
-    CONTROLLERS["adhdp"] = ("adhdp.py", ())
+ONLINE = ("adhdp.py", "ppo.py")
+#: the GA generation cap of the shared exploration (evaluator_control.py's default)
+GENERATIONS = 300
 COLUMNS = (
     "success_rate",
     "mean_final_distance",
@@ -66,6 +73,7 @@ COLUMNS = (
     "explore_seconds",
     "train_seconds",
     "critic_seconds",
+    "learn_seconds",
     "seconds",
 )
 
@@ -116,11 +124,11 @@ def main() -> None:
     writer, logdir = start_run("compare", args)
     dataset = args.dataset
     explore_seconds = 0.0
-    if not dataset:
+    if not dataset and any(CONTROLLERS[v][0] not in ONLINE for v in names):
         sim = ArmSim(args.map, device=args.device)
         g = torch.Generator().manual_seed(args.seed)
         start = time.perf_counter()
-        generations = 30 if args.quick else 300
+        generations = 30 if args.quick else GENERATIONS
         path = logdir / "exploration.pt"
         dataset = str(
             explore_and_save(sim, args.starts, path, g, args.seed, args.ga_trials, generations)
@@ -145,6 +153,8 @@ def main() -> None:
         ]  # fmt: skip
         if script == "local_control.py":
             argv += ["--eval-map", args.map]
+        elif script in ONLINE:
+            argv += ["--map", args.map]
         else:
             argv += ["--map", args.map, "--dataset", dataset]
         if args.quick:
@@ -154,9 +164,11 @@ def main() -> None:
         if done.returncode != 0:
             raise SystemExit(f"{name} failed:\n{done.stderr[-3000:]}")
         row = {"controller": name, **json.loads((out / "summary.json").read_text())}
-        if script != "local_control.py":
+        if script != "local_control.py" and script not in ONLINE:
             # the shared exploration is part of what every learner needed
             row["explore_seconds"] = explore_seconds
+        # what it took to get this controller from nothing: its exploration and its training
+        row["learn_seconds"] = row.get("explore_seconds", 0.0) + row.get("train_seconds", 0.0)
         rows.append(row)
         for key in COLUMNS:
             value = row.get(key)

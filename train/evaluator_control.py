@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 
 import torch
 from torch import Tensor, nn
+from tqdm import tqdm
 
 from arm_env import ArmSim, wrap_angle
 from arm_env.evaluate import evaluate, log_evaluation
@@ -104,7 +105,7 @@ class Args:
     horizon: int = field(default=50, metadata={"help": "control steps per trial"})
     starts: int = field(default=400, metadata={"help": "starts explored without --dataset"})
     ga_trials: int = field(default=1, metadata={"help": "GA trials when exploring"})
-    max_generations: int = field(default=100, metadata={"help": "GA generation cap"})
+    max_generations: int = field(default=300, metadata={"help": "GA generation cap"})
     gamma: float = field(default=0.97, metadata={"help": "discount per control step"})
     radius: float = field(default=0.5, metadata={"help": "NNC radius, in control steps"})
     sigma: float = field(default=0.5, metadata={"help": "NNC σ, in control steps"})
@@ -275,7 +276,7 @@ def td_critic(args, sim, fractured, features, writer, generator, plan, reference
     search = make_search(args, sim, generator)
     experience = [offline]
     held_out = None
-    for round_ in range(args.td_online):
+    for round_ in tqdm(range(args.td_online), desc="TD online rounds", disable=None):
         actor = exploring(
             lambda s: search(s, None, critic), args.epsilon, sim.max_step, n, generator
         )
@@ -404,6 +405,10 @@ def main() -> None:
     log_evaluation(writer, "evaluation", sim, evaluation, folder=logdir)
     if args.save_trajectories:
         evaluation.save_trajectories(args.save_trajectories, sim)
+    if args.critic != "exact":  # the learnt critic, to reload (the exact one is the plan)
+        torch.save(
+            {"critic": args.critic, "state_dict": evaluator.state_dict()}, logdir / "critic.pt"
+        )
     figures = evaluation.summary()
     summary = {
         "map": sim.map.name,

@@ -150,3 +150,14 @@ def test_model_argument_errors():
         MLP(2, (3,), 1)(torch.zeros(4, 3))
     with pytest.raises(TypeError, match="x must be a torch.Tensor, got list"):
         GaussianFFN(2, 3, 1)([[0.0, 0.0]])
+
+
+@pytest.mark.parametrize("activation, fn", [("tanh", torch.tanh), ("relu", torch.relu)])
+def test_mlp_hidden_activations_compute_by_hand(activation, fn):
+    net = MLP(3, (5, 4), 2, activation=activation, dtype=torch.float64)
+    x = torch.randn(7, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+    a, b, c = net.layers
+    expected = c(fn(b(fn(a(x)))))
+    torch.testing.assert_close(net(x), expected)
+    with pytest.raises(ValueError, match="hidden activation"):
+        MLP(3, (5,), 2, activation="gelu")

@@ -250,3 +250,22 @@ def test_local_inference_keeps_the_gradient_and_can_be_turned_off():
     torch.testing.assert_close(local_grad, probe.grad, rtol=1e-6, atol=1e-6)
     off = NNC(3, 1, radius=0.1, sigma=0.1, cutoff=None, dtype=torch.float64).fit(x, y)
     torch.testing.assert_close(off(x[:500]), nnc.forward_dense(x[:500]), rtol=0, atol=0)
+
+
+def test_grid_nearest_with_birth_times_equals_the_masked_brute_force():
+    from torchfuzzy.nnc import nearest_within_grid
+
+    g = torch.Generator().manual_seed(0)
+    x = torch.rand(400, 3, generator=g, dtype=torch.float64)
+    centers = torch.rand(60, 3, generator=g, dtype=torch.float64)
+    born = torch.randint(0, 400, (60,), generator=g)
+    now = torch.arange(400)
+    radius = 0.2
+    best, index = nearest_within_grid(x, centers, radius, born=born, now=now)
+    d2 = (x[:, None] - centers).square().sum(-1).masked_fill(born[None] >= now[:, None], torch.inf)
+    expected, expected_index = d2.min(1)
+    within = expected <= radius**2
+    assert within.any() and (~within).any()
+    torch.testing.assert_close(best[within], expected[within])
+    assert torch.equal(index[within], expected_index[within])
+    assert bool((best[~within] > radius**2).all())  # nothing valid within the radius
