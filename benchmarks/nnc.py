@@ -37,10 +37,12 @@ def main() -> None:
     model = NNC(3, 1, radius=args.radius, sigma=args.radius, device=args.device)
 
     ours = median_seconds(lambda: model.fit(x, y), args.repeats, args.device)
-    # the baseline is slow: one repetition of it (after a short warm-up) is enough to time it
+    # the baseline is slow but its time swings by a third from one run to the next here
+    # (2.9-4.5 s): the median of three runs (one with --quick)
     baseline = median_seconds(
-        lambda: nnc_fit_per_sample(x, y, args.radius), 1, args.device, warmup=0
-    )
+        lambda: nnc_fit_per_sample(x, y, args.radius), 1 if args.quick else 3, args.device,
+        warmup=0,
+    )  # fmt: skip
     centers, _, counts = nnc_fit_per_sample(x, y, args.radius)
     if not (torch.equal(centers, model.centers) and torch.equal(counts, model.counts)):
         raise SystemExit("fast and reference NNC disagree; not reporting a ratio")
