@@ -132,6 +132,16 @@ class ArmEpisodes:
         elapsed = torch.zeros(batch, dtype=torch.long, device=self.sim.device)
         return ArmState(q=q, goal=goal, elapsed=elapsed)
 
+    def restart(self, state: ArmState, mask: Tensor, generator=None) -> ArmState:
+        """``state`` with the arms where ``mask`` ``(B,)`` is True started again: a fresh
+        random start (as :meth:`reset` draws it, for the whole batch) and a zeroed clock,
+        the goal kept — the autoreset of the vector environments."""
+        fresh = self.reset(state.q.shape[0], generator, goal=state.goal)
+        return state.replace(
+            q=torch.where(mask[:, None], fresh.q, state.q),
+            elapsed=torch.where(mask, 0, state.elapsed),
+        )
+
     def _sample_outside(self, goal: Tensor, generator) -> Tensor:
         """Uniform collision-free states with each tip outside its own goal cell (rejection:
         the states whose tip lies in their goal are drawn again)."""

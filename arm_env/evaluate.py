@@ -35,6 +35,17 @@ from torchfuzzy.records import TensorRecord
 Controller = Callable[[Tensor], Tensor]  # plant state (B, n + 2) → action (B, n)
 
 
+#: the harness figures every control script puts at the head of its summary (SPEC §8)
+HEADLINE_KEYS = (
+    "success_rate",
+    "mean_final_distance",
+    "median_final_distance",
+    "reachable_fraction",
+    "reachable_success_rate",
+    "path_ratio",
+)
+
+
 @dataclass
 class Evaluation(TensorRecord):
     """Per-trial outcome of :func:`evaluate`.

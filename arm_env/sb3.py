@@ -110,11 +110,7 @@ class ArmSB3VecEnv(VecEnv):
             for i in np.flatnonzero(done):
                 infos[i]["terminal_observation"] = observation[i].copy()
             mask = torch.from_numpy(done).to(self.sim.device)
-            fresh = self.episodes.reset(self.num_envs, self._generator)
-            state = state.replace(
-                q=torch.where(mask[:, None], fresh.q, state.q),
-                elapsed=torch.where(mask, 0, state.elapsed),
-            )
+            state = self.episodes.restart(state, mask, self._generator)
             observation = self._observe(state)
         self._state = state
         return observation, out.reward.cpu().numpy().astype(np.float32), done, infos

@@ -78,9 +78,6 @@ class ArmVectorEnv(VectorEnv):
     def _q(self) -> torch.Tensor:
         return self._state.q
 
-    def _fresh(self, count: int):
-        return self.episodes.reset(count, self._generator)
-
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
@@ -120,11 +117,7 @@ class ArmVectorEnv(VectorEnv):
         restart = self._needs_reset
         if restart.any():  # NEXT_STEP autoreset: these arms start a new episode now
             mask = torch.from_numpy(restart).to(self.sim.device)
-            fresh = self._fresh(self.num_envs)
-            state = state.replace(
-                q=torch.where(mask[:, None], fresh.q, state.q),
-                elapsed=torch.where(mask, 0, state.elapsed),
-            )
+            state = self.episodes.restart(state, mask, self._generator)
             observation = self.episodes.observe(state)
             reward[restart], terminated[restart], truncated[restart] = 0.0, False, False
             blocked = blocked & ~restart

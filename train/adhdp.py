@@ -36,7 +36,7 @@ import torch
 from tqdm import tqdm
 
 from arm_env import ArmSim
-from arm_env.evaluate import evaluate, log_evaluation
+from arm_env.evaluate import HEADLINE_KEYS, evaluate, log_evaluation
 from arm_env.planner import cached_plan
 from arm_env.plant import ArmPlant, arm_reward, with_map_goal
 from arm_env.value import angle_features
@@ -198,8 +198,7 @@ def main() -> None:
         "actor": args.actor,
         "critic": args.critic,
         "form": args.form,
-        **{k: figures[k] for k in ("success_rate", "mean_final_distance", "median_final_distance")},
-        **{k: figures[k] for k in ("reachable_fraction", "reachable_success_rate", "path_ratio")},
+        **{k: figures[k] for k in HEADLINE_KEYS},
         "mean_steps": figures["mean_steps"],
         "blocked_step_fraction": figures["blocked_step_fraction"],
         "trials": args.trials,

@@ -38,7 +38,7 @@ from torch import Tensor, nn
 from tqdm import tqdm
 
 from arm_env import ArmSim, wrap_angle
-from arm_env.evaluate import evaluate, log_evaluation
+from arm_env.evaluate import HEADLINE_KEYS, evaluate, log_evaluation
 from arm_env.explore import Fractured, explore_and_save, load_dataset
 from arm_env.planner import Plan, cached_plan
 from arm_env.plant import ArmPlant, split_state, with_map_goal
@@ -413,8 +413,7 @@ def main() -> None:
     summary = {
         "map": sim.map.name,
         "critic": args.critic,
-        **{k: figures[k] for k in ("success_rate", "mean_final_distance", "median_final_distance")},
-        **{k: figures[k] for k in ("reachable_fraction", "reachable_success_rate", "path_ratio")},
+        **{k: figures[k] for k in HEADLINE_KEYS},
         "mean_steps": figures["mean_steps"],
         "blocked_step_fraction": figures["blocked_step_fraction"],
         "trials": args.trials,

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import torch
 
 from arm_env import ArmSim, wrap_angle
-from arm_env.evaluate import evaluate, log_evaluation
+from arm_env.evaluate import HEADLINE_KEYS, evaluate, log_evaluation
 from arm_env.explore import Fractured, explore_and_save, load_dataset
 from arm_env.planner import cached_plan
 from arm_env.plant import ArmPlant
@@ -189,8 +189,7 @@ def main() -> None:
     summary = {
         "map": sim.map.name,
         "model": args.model,
-        **{k: figures[k] for k in ("success_rate", "mean_final_distance", "median_final_distance")},
-        **{k: figures[k] for k in ("reachable_fraction", "reachable_success_rate", "path_ratio")},
+        **{k: figures[k] for k in HEADLINE_KEYS},
         "trials": args.trials,
         "horizon": args.horizon,
         "train_samples": int(x.shape[0]),

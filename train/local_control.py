@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import torch
 
 from arm_env import ArmSim
-from arm_env.evaluate import evaluate, log_evaluation
+from arm_env.evaluate import HEADLINE_KEYS, evaluate, log_evaluation
 from arm_env.explore import default_ga, explore_local, fracture, load_dataset, save_dataset
 from arm_env.local_frame import cell_center, fuzzy_joint_controller, local_inputs, point_cell
 from arm_env.planner import cached_plan
@@ -240,10 +240,10 @@ def main() -> None:
     summary = {
         "map": sim.map.name,
         "model": args.model,
-        **{k: figures[k] for k in ("success_rate", "mean_final_distance", "median_final_distance")},
-        # NaN: every trial has its own goal and the exact plan is per goal (a minute each);
-        # the targets are cells of tips of free states, reachable by construction
-        **{k: figures[k] for k in ("reachable_fraction", "reachable_success_rate", "path_ratio")},
+        # the reachable figures are NaN: every trial has its own goal and the exact plan is per
+        # goal (a minute each); the targets are cells of tips of free states, reachable by
+        # construction
+        **{k: figures[k] for k in HEADLINE_KEYS},
         "trials": args.trials,
         "horizon": args.horizon,
         **extra,

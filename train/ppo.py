@@ -22,7 +22,7 @@ import torch
 
 from arm_env import ArmSim
 from arm_env.episode import ArmEpisodes, ArmState
-from arm_env.evaluate import evaluate, log_evaluation
+from arm_env.evaluate import HEADLINE_KEYS, evaluate, log_evaluation
 from arm_env.planner import cached_plan
 from arm_env.plant import split_state
 from torchfuzzy.experiment import finish_run, parse, start_run
@@ -95,8 +95,7 @@ def main() -> None:
     summary = {
         "map": sim.map.name,
         "controller": "ppo",
-        **{k: figures[k] for k in ("success_rate", "mean_final_distance", "median_final_distance")},
-        **{k: figures[k] for k in ("reachable_fraction", "reachable_success_rate", "path_ratio")},
+        **{k: figures[k] for k in HEADLINE_KEYS},
         "mean_steps": figures["mean_steps"],
         "blocked_step_fraction": figures["blocked_step_fraction"],
         "trials": args.trials,
