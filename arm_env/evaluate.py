@@ -30,6 +30,7 @@ from arm_env.planner import Plan
 from arm_env.plant import ArmPlant, plant_state, split_state
 from arm_env.sim import ArmSim, wrap_angle
 from torchfuzzy.control import rollout
+from torchfuzzy.distributed import World
 from torchfuzzy.records import TensorRecord
 
 Controller = Callable[[Tensor], Tensor]  # plant state (B, n + 2) → action (B, n)
@@ -143,6 +144,7 @@ def evaluate(
     starts: Tensor | None = None,
     goals: Tensor | None = None,
     on_step=None,
+    world: World | None = None,
 ) -> Evaluation:
     """Evaluate ``controller`` (plant state ``(B, n + 2)`` → action ``(B, n)``) on ``sim``'s
     map and goal; see the module docstring.  ``starts`` ``(trials, n)`` replaces the random
@@ -151,7 +153,12 @@ def evaluate(
     output of the wrong shape or with a non-finite entry is a ``ValueError`` naming the
     trials.  ``on_step`` is passed on to the rollout (for example
     :meth:`torchfuzzy.control.Mocca.observe`, so that an adaptive model learns from the
-    trials)."""
+    trials).
+
+    ``world`` (several ranks under ``torchrun``) shares the trials: every rank draws the
+    same starts, runs every ``world.size``-th trial, and every rank gets the whole
+    evaluation back in trial order (the trials are the single-process ones; each rank's
+    controller acts with its own random stream)."""
     if isinstance(trials, bool) or not isinstance(trials, int) or trials < 1:
         raise ValueError(f"trials must be a positive int, got {trials!r}")
     episodes = ArmEpisodes(sim, horizon)
@@ -168,6 +175,16 @@ def evaluate(
         inside = sim.reached(state.q, state.goal)
         if bool(inside.any()):
             raise ValueError(f"starts {inside.nonzero().squeeze(-1).tolist()} are in the goal cell")
+    if world is not None and world.distributed:
+        mine = torch.arange(trials, device=sim.device)[world.rank :: world.size]
+        part = evaluate(
+            sim, controller, mine.numel(), horizon, generator, plan, state.q[mine],
+            None if goals is None else goals[mine], on_step,
+        ) if mine.numel() else None  # fmt: skip
+        gathered = world.all_gather(None if part is None else (mine.cpu(), part.to("cpu")))
+        index = torch.cat([g[0] for g in gathered if g is not None])
+        whole = Evaluation.cat([g[1] for g in gathered if g is not None])
+        return whole[torch.argsort(index)].to(sim.device)
     n = sim.n_joints
     blocked_steps = torch.zeros(trials, dtype=torch.long, device=sim.device)
 

@@ -28,6 +28,15 @@ from arm_env.motion import execute, move
 from arm_env.sim import ArmSim, wrap_angle
 from torchfuzzy.control import Transitions
 from torchfuzzy.control.values import path_ends
+from torchfuzzy.distributed import (
+    BlockCheckpoints,
+    CheckpointError,
+    Progress,
+    World,
+    atomic_save,
+    block_generator,
+    blocks,
+)
 from torchfuzzy.ga import GAResult, GeneticAlgorithm
 from torchfuzzy.records import TensorRecord
 
@@ -167,6 +176,122 @@ def _solutions(sim, starts, result: GAResult, actions: int, targets) -> Solution
         targets=targets,
         trial_actions=trial_actions.transpose(0, 1),
     )
+
+
+# ------------------------------------------------------------- sharded exploration
+#: start states per block of :func:`explore_sharded`.  A block is the unit of random
+#: streams, of sharing between ranks and of checkpoints: its starts and its GA draw from
+#: ``block_generator(seed, block)`` alone, so the result of a run is the same whatever the
+#: number of ranks, and a resumed run redoes at most the blocks that were running.  Big
+#: enough that the batched GA stays efficient, small enough that a kill loses little.
+BLOCK_SIZE = 100
+
+
+def explore_block(
+    sim: ArmSim,
+    seed: int,
+    block: int,
+    size: int,
+    ga: GeneticAlgorithm,
+    local: bool = False,
+    callback=None,
+) -> Solutions:
+    """Block ``block`` (``size`` starts) of a run seeded ``seed``: random free starts (tip
+    outside the goal for a global run; for a local one, targets at the tips of other random
+    free states), then :func:`explore_global` or :func:`explore_local`, all drawn from the
+    block's own stream."""
+    g = block_generator(seed, block)
+    starts = sim.sample_free(size, g, outside_goal=not local)
+    if not local:
+        return explore_global(sim, starts, ga, g, ga.genes // sim.n_joints, callback)
+    targets = sim.forward_kinematics(sim.sample_free(size, g))[:, -1]
+    return explore_local(sim, starts, targets, ga, g, callback)
+
+
+def exploration_manifest(
+    sim: ArmSim, starts: int, seed: int, ga: GeneticAlgorithm, local: bool, block_size: int
+) -> dict:
+    """What determines the blocks of a run (a resumed run must match it)."""
+    return {
+        "format": DATASET_FORMAT,
+        "map_text": sim.map.to_text(),
+        "lengths": [float(x) for x in sim.params.lengths],
+        "max_step": float(sim.max_step),
+        "starts": int(starts),
+        "seed": int(seed),
+        "kind": "local" if local else "global",
+        "block_size": int(block_size),
+        "ga": {k: v for k, v in ga.settings().items() if k not in ("device",)},
+    }
+
+
+def explore_sharded(
+    sim: ArmSim,
+    starts: int,
+    seed: int,
+    ga: GeneticAlgorithm,
+    local: bool = False,
+    block_size: int = BLOCK_SIZE,
+    world: World | None = None,
+    checkpoints: str | Path | None = None,
+    callback=None,
+    progress: bool | None = None,
+) -> Solutions | None:
+    """Explore ``starts`` random starts in blocks of ``block_size`` (:func:`explore_block`),
+    this rank's share of the blocks here, and return every block's solutions in block order
+    on rank 0 (``None`` on the other ranks).
+
+    With ``checkpoints`` (a folder), every finished block is saved there atomically and the
+    blocks already there (of a killed or crashed run with the same settings) are reloaded
+    instead of explored again; the remaining blocks are shared among the ranks of *this*
+    run, so a run may resume with another number of ranks.  A folder made with other
+    settings, or a corrupt block file, raises :class:`~torchfuzzy.distributed.CheckpointError`.
+
+    ``progress``: a bar of starts done over all ranks (``None``: on a terminal only).
+    """
+    world = world or World()
+    if starts < 1 or block_size < 1:
+        raise ValueError(f"starts and block_size must be >= 1, got {starts}, {block_size}")
+    parts = blocks(starts, block_size)
+    store, seen = None, []
+    if checkpoints is not None:
+        store = BlockCheckpoints(
+            checkpoints, exploration_manifest(sim, starts, seed, ga, local, block_size), world
+        )
+        seen = store.finished()
+        if seen and seen[-1] >= len(parts):
+            raise CheckpointError(f"{store.path(seen[-1])} is beyond the run's {len(parts)} blocks")
+    # each finished block is reloaded by the lowest rank that sees its file (a rank sees the
+    # files of its own filesystem: with a shared run folder that is rank 0)
+    owner: dict[int, int] = {}
+    for rank, found in enumerate(world.all_gather(seen)):
+        for b in found:
+            owner.setdefault(b, rank)
+    mine: dict[int, Solutions] = {}
+    for b, rank in owner.items():
+        if rank == world.rank:
+            mine[b] = Solutions.from_dict(store.load(b))
+            if mine[b].batch_size != len(parts[b]):
+                raise CheckpointError(
+                    f"{store.path(b)} holds {mine[b].batch_size} solutions; block {b} of this "
+                    f"run has {len(parts[b])} starts"
+                )
+    todo = world.share(b for b in range(len(parts)) if b not in owner)
+    done = sum(len(parts[b]) for b in owner)
+    disable = None if progress is None else not progress
+    with Progress(starts, world, "explored starts", done, disable) as bar:
+        for b in todo:
+            solutions = explore_block(sim, seed, b, len(parts[b]), ga, local, callback)
+            solutions = solutions.to("cpu")
+            if store is not None:
+                store.save(b, solutions.as_dict())
+            mine[b] = solutions
+            bar.advance(len(parts[b]))
+        gathered = world.gather(mine)
+    if gathered is None:
+        return None
+    every = {b: s for part in gathered for b, s in part.items()}
+    return Solutions.cat([every[b] for b in range(len(parts))]).to(sim.device)
 
 
 @dataclass
@@ -313,6 +438,8 @@ class Provenance:
     seed: int
     kind: str  # "global" or "local"
     versions: dict[str, str]
+    world_size: int = 1  # processes that explored it
+    block_size: int | None = None  # starts per random stream (None: one stream, an old run)
 
 
 def _versions() -> dict[str, str]:
@@ -322,9 +449,17 @@ def _versions() -> dict[str, str]:
 
 
 def save_dataset(
-    path: str | Path, sim: ArmSim, solutions: Solutions, ga: GeneticAlgorithm, seed: int, kind: str
+    path: str | Path,
+    sim: ArmSim,
+    solutions: Solutions,
+    ga: GeneticAlgorithm,
+    seed: int,
+    kind: str,
+    world_size: int = 1,
+    block_size: int | None = None,
 ) -> Path:
-    """Save solutions and their fractured steps with provenance, one file per run."""
+    """Save solutions and their fractured steps with provenance, one file per run
+    (written atomically: a reader never sees half a dataset)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     provenance = Provenance(
@@ -336,11 +471,13 @@ def save_dataset(
         int(seed),
         kind,
         _versions(),
+        int(world_size),
+        block_size,
     )
     fractured = fracture(sim, solutions.starts, solutions.actions)
     tensors = {k: v for k, v in solutions.to("cpu").as_dict().items() if v is not None}
     tensors["fractured"] = fractured.to("cpu").as_dict()
-    torch.save({"format": DATASET_FORMAT, "provenance": asdict(provenance), **tensors}, path)
+    atomic_save({"format": DATASET_FORMAT, "provenance": asdict(provenance), **tensors}, path)
     return path
 
 
@@ -348,30 +485,22 @@ def explore_and_save(
     sim: ArmSim,
     starts: int,
     path: str | Path,
-    generator: torch.Generator,
     seed: int,
     trials: int = 1,
     max_generations: int = 300,
-) -> Path:
+    world: World | None = None,
+    checkpoints: str | Path | None = None,
+) -> Path | None:
     """The global exploration a learning script runs when it is given no dataset:
-    ``starts`` random free starts (tip outside the goal), the GA of Table 7.1 with ``trials``
-    trials, the dataset saved at ``path`` (:func:`save_dataset`)."""
-    from tqdm import tqdm
-
+    ``starts`` random free starts (tip outside the goal) in blocks (:func:`explore_sharded`,
+    shared among the ranks of ``world``), the GA of Table 7.1 with ``trials`` trials, the
+    dataset saved at ``path`` by rank 0 (:func:`save_dataset`; ``None`` on other ranks)."""
+    world = world or World()
     ga = default_ga(sim, trials=trials, max_generations=max_generations)
-    # a progress bar on a terminal (disable=None: silent when the output is not a tty)
-    bar = tqdm(total=trials * max_generations, desc="GA generations", unit="gen", disable=None)
-
-    def progress(trial, generation, best, mean):
-        bar.n = trial * max_generations + generation + 1
-        bar.refresh()
-
-    with bar:
-        solutions = explore_global(
-            sim, sim.sample_free(starts, generator, outside_goal=True), ga, generator,
-            callback=progress,
-        )  # fmt: skip
-    return save_dataset(path, sim, solutions, ga, seed, "global")
+    solutions = explore_sharded(sim, starts, seed, ga, world=world, checkpoints=checkpoints)
+    if solutions is None:
+        return None
+    return save_dataset(path, sim, solutions, ga, seed, "global", world.size, BLOCK_SIZE)
 
 
 def load_dataset(path: str | Path, sim: ArmSim | None = None) -> dict:

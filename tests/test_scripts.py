@@ -41,7 +41,7 @@ def test_demo_writes_curves_rules_and_summary(tmp_path):
 
 
 def test_benchmarks_print_the_json_convention():
-    for name in ("nnc", "ffn", "anfis", "sim", "explore", "evaluate"):
+    for name in ("nnc", "ffn", "anfis", "sim", "explore", "evaluate", "ranks"):
         last = _run(f"benchmarks/{name}.py", "--quick", "--repeats", "1").strip().splitlines()[-1]
         result = json.loads(last)
         assert result["benchmark"] == name and result["ratio"] > 0 and result["device"] == "cpu"

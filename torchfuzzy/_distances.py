@@ -37,7 +37,7 @@ def squared_distances_to(x: Tensor, centers: Tensor, scale: Tensor | None = None
     if inv2 is None:
         # one product of augmented matrices: [x, |x|², 1] · [−2c, 1, |c|²]
         left = torch.cat([x, x.square().sum(1, keepdim=True), ones_x], 1)
-        right = torch.cat([-2 * centers, ones_x[:1].expand(len(centers), 1),
+        right = torch.cat([-2 * centers, centers.new_ones(len(centers), 1),
                            centers.square().sum(1, keepdim=True)], 1)  # fmt: skip
     else:
         # [x², x, 1] · [1/s², −2c/s², Σ c²/s²]

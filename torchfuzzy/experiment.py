@@ -1,18 +1,30 @@
 """What every training script shares (SPEC §10–11): argument parsing from a dataclass, seeding,
 device selection, the TensorBoard writer with the hyper-parameters logged first, and the
-final summary (printed, saved in the run folder, optionally written as JSON)."""
+final summary (printed, saved in the run folder, optionally written as JSON).
+
+Under ``torchrun`` (a :class:`~torchfuzzy.distributed.World` of several ranks) rank 0 makes
+the run folder and writes the logs; :func:`start_run` gives every rank the same folder and
+the other ranks a writer that discards what it is given, so a script logs without asking
+which rank it is."""
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
 import json
+import math
+import os
+import subprocess
 import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
 import torch
 from torch.utils.tensorboard import SummaryWriter
+
+from torchfuzzy.distributed import BlockCheckpoints, WorkQueue, World, single_process_env
 
 
 def parse(args_type: type, description: str):
@@ -38,11 +50,25 @@ def parse(args_type: type, description: str):
     return args
 
 
-def start_run(experiment: str, args) -> tuple[SummaryWriter, Path]:
+class DiscardingWriter:
+    """A stand-in for :class:`SummaryWriter` on ranks other than 0: every call does nothing."""
+
+    def __getattr__(self, name: str):
+        return lambda *args, **kwargs: None
+
+
+def start_run(experiment: str, args, world: World | None = None) -> tuple[SummaryWriter, Path]:
+    """Seed torch, make the run folder (``args.logdir`` or ``runs/<experiment>/<run>``) and
+    its writer, hyper-parameters first.  In a world of several ranks, rank 0's folder on
+    every rank and a :class:`DiscardingWriter` on the others."""
     torch.manual_seed(args.seed)
+    world = world or World()
+    if not world.is_main:
+        return DiscardingWriter(), Path(world.broadcast(None))
     run_name = f"seed{args.seed}-{time.strftime('%Y%m%d-%H%M%S')}"
     logdir = Path(args.logdir or f"runs/{experiment}/{run_name}")
     logdir.mkdir(parents=True, exist_ok=True)
+    world.broadcast(str(logdir))
     writer = SummaryWriter(str(logdir))
     table = "\n".join(f"|{k}|{v}|" for k, v in dataclasses.asdict(args).items())
     writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + table)
@@ -67,3 +93,105 @@ def finish_run(
         Path(summary_json).parent.mkdir(parents=True, exist_ok=True)
         Path(summary_json).write_text(json.dumps(summary, indent=2))
     print(f"TensorBoard logs in {logdir}  (view with: tensorboard --logdir runs)")
+
+
+def run_rows(
+    world: World,
+    folder: Path,
+    settings: dict[str, Any],
+    count: int,
+    run_row: Callable[[int], dict[str, Any]],
+    order: Callable[[int], float] = lambda i: 0.0,
+    jobs: int = 1,
+) -> list[dict[str, Any]] | None:
+    """The rows ``0 … count - 1`` of a results table (a comparison, a map sweep), each made
+    by ``run_row(i)`` on whichever rank of ``world`` is free (:class:`WorkQueue`, handed out
+    by increasing ``order(i)``: give the longest rows the lowest; ``jobs`` rows at a time on
+    each rank, for a ``run_row`` that runs a process of its own), each saved under
+    ``folder`` as it finishes (:class:`BlockCheckpoints` with ``settings`` as the
+    manifest), so that a resumed run makes only the missing rows.  Returns every row in
+    order on rank 0 (rows of other machines are saved there too), ``None`` elsewhere."""
+    if jobs < 1:
+        raise ValueError(f"jobs must be positive, got {jobs}")
+    finished = BlockCheckpoints(folder, settings, world)
+    todo = [i for i in range(count) if not finished.path(i).exists()]
+    todo = world.broadcast(sorted(todo, key=order))
+    queue = WorkQueue(world, len(todo))
+    mine = {}
+
+    def work() -> None:
+        for taken in queue:
+            i = todo[taken]
+            row = run_row(i)
+            finished.save(i, row)
+            mine[i] = row
+
+    if jobs == 1:
+        work()
+    else:
+        with ThreadPoolExecutor(jobs) as pool:
+            for job in [pool.submit(work) for _ in range(jobs)]:
+                job.result()  # a failed row fails the table (its message first)
+    gathered = world.gather(mine)  # every rank's rows: no shared filesystem needed
+    if gathered is None:
+        return None
+    made = {i: row for part in gathered for i, row in part.items()}
+    for i, row in made.items():
+        if not finished.path(i).exists():  # a row another machine made: kept here too
+            finished.save(i, row)
+    return [made[i] if i in made else finished.load(i) for i in range(count)]
+
+
+def row_jobs(jobs: int, world: World) -> tuple[int, int | None]:
+    """``--jobs`` resolved: rows run at a time on this rank (0: one per core, or one per
+    rank under torchrun) and the threads each row's process gets (``None``: its default)."""
+    if jobs < 0:
+        raise SystemExit(f"--jobs must be >= 0, got {jobs}")
+    if jobs == 0:
+        jobs = 1 if world.distributed else max(1, os.cpu_count() or 1)
+    if jobs == 1:
+        return 1, None
+    return jobs, max(1, (os.cpu_count() or 1) // jobs)
+
+
+def run_script(
+    argv: list[str], summary_json: Path, name: str, threads: int | None = None
+) -> dict[str, Any]:
+    """Run a training script as a process of its own (without torchrun's variables: it is
+    a job of its own; ``threads``: its ``OMP_NUM_THREADS``) and return the summary it wrote
+    to ``summary_json``."""
+    env = single_process_env()
+    if threads is not None:
+        env["OMP_NUM_THREADS"] = str(threads)
+    done = subprocess.run(argv, capture_output=True, text=True, env=env)
+    if done.returncode != 0:
+        raise SystemExit(f"{name} failed:\n{done.stderr[-3000:]}")
+    return json.loads(Path(summary_json).read_text())
+
+
+def run_main(main: Callable[[], None]) -> None:
+    """Run a script's ``main``; a refused checkpoint (another run's settings, a corrupt
+    file) ends it with its message instead of a traceback."""
+    from torchfuzzy.distributed import CheckpointError
+
+    try:
+        main()
+    except CheckpointError as error:
+        raise SystemExit(f"error: {error}") from None
+
+
+def markdown_table(rows: list[dict[str, Any]], name: str, columns: tuple[str, ...]) -> str:
+    """Rows as a markdown table: the ``name`` key first, then ``columns`` (``—`` for a
+    missing or NaN value, three significant digits)."""
+
+    def cell(value) -> str:
+        if value is None or (isinstance(value, float) and math.isnan(value)):
+            return "—"
+        if isinstance(value, float):
+            return f"{value:.3g}" if abs(value) < 1000 else f"{value:.0f}"
+        return str(value)
+
+    lines = ["| " + " | ".join((name, *columns)) + " |", "|---" * (len(columns) + 1) + "|"]
+    for row in rows:
+        lines.append("| " + " | ".join(cell(row.get(k)) for k in (name, *columns)) + " |")
+    return "\n".join(lines) + "\n"

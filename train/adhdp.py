@@ -25,12 +25,26 @@ steps, until ``--steps`` simulator steps (arm-steps); every ``--eval-every`` rol
 harness runs the greedy actor on a fixed set of ``--test-trials`` starts.  With a fuzzy
 actor the run folder gets its rules (``actor_rules.txt``), which load back with
 ``torchfuzzy.from_rules_text``.
+
+Under ``torchrun --nproc-per-node N`` the ranks learn data-parallel (``ADHDP(world=…)``:
+DistributedDataParallel actor and critic): each rank drives ``--arms / N`` arms with its own
+random stream into its own replay buffer, every update averages the ranks' gradients, and a
+rank whose arms all finished a rollout early pads it with replay updates so that the ranks
+keep step; ``--steps`` counts the arm-steps of all ranks.  The test and final evaluations
+share their trials among the ranks; rank 0 writes the results.
+
+Every ``--checkpoint-every`` rollouts each rank saves its training state (networks with
+targets, optimisers, replay buffer, step counters, random stream) atomically under
+``RUN_DIR/checkpoints/``; ``--resume RUN_DIR`` continues a killed run from the last one with
+the same settings and number of ranks (``--steps`` may be raised), and ends where the
+uninterrupted run would have.
 """
 
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import torch
 from tqdm import tqdm
@@ -42,7 +56,8 @@ from arm_env.plant import ArmPlant, arm_reward, with_map_goal
 from arm_env.value import angle_features
 from torchfuzzy import ANFIS, MLP, GaussianFFN
 from torchfuzzy.control import ADHDP, FORMS, Mocca, Rewarder
-from torchfuzzy.experiment import finish_run, parse, start_run
+from torchfuzzy.distributed import BlockCheckpoints, World, block_generator
+from torchfuzzy.experiment import finish_run, parse, run_main, start_run
 
 ACTORS = ("mlp", "ffn", "anfis")
 CRITICS = ("mlp", "ffn")
@@ -76,6 +91,8 @@ class Args:
     hidden: str = field(default="256,256", metadata={"help": "MLP hidden layer sizes"})
     activation: str = field(default="relu", metadata={"help": "MLP hidden units"})
     rules: int = field(default=32, metadata={"help": "GaussianFFN rules (actor and critic)"})
+    checkpoint_every: int = field(default=20, metadata={"help": "rollouts between checkpoints"})
+    resume: str = field(default="", metadata={"help": "run folder of a killed run to finish"})
 
 
 def make_function(kind: str, d: int, out: int, args, sim: ArmSim, x: torch.Tensor):
@@ -121,11 +138,26 @@ def main() -> None:
         args.trials, args.test_trials = min(args.trials, 16), min(args.test_trials, 16)
         args.horizon, args.rules = min(args.horizon, 30), min(args.rules, 8)
         args.warmup, args.hidden = min(args.warmup, 10), "32,32"
+    if args.checkpoint_every < 1:
+        raise SystemExit("--checkpoint-every must be positive")
+    if args.resume:
+        if not (Path(args.resume) / "checkpoints" / "manifest.pt").exists():
+            raise SystemExit(f"--resume {args.resume}: no ADHDP checkpoints there")
+        if args.logdir and Path(args.logdir) != Path(args.resume):
+            raise SystemExit("--resume continues in its own run folder; leave out --logdir")
+        args.logdir = args.resume
     begin = time.perf_counter()
-    writer, logdir = start_run("adhdp", args)
+    world = World.from_env(args.device)
+    args.device = world.device(args.device)
+    writer, logdir = start_run("adhdp", args, world)
     sim = ArmSim(args.map, device=args.device)
     n = sim.n_joints
-    g = torch.Generator().manual_seed(args.seed)
+    g = torch.Generator().manual_seed(args.seed)  # the networks' initialisation
+    # the arms' starts, exploration and replay: one stream per rank (g alone in one process)
+    own = block_generator(args.seed, world.rank + 1) if world.distributed else g
+    arms = len(world.share(range(args.arms)))
+    if arms == 0:
+        raise SystemExit(f"--arms {args.arms} is fewer than the {world.size} ranks")
 
     def features(state: torch.Tensor) -> torch.Tensor:
         return angle_features(state[:, :n])
@@ -137,7 +169,8 @@ def main() -> None:
     adhdp = ADHDP(
         actor, critic, sim.max_step, features, form=args.form, gamma=args.gamma,
         actor_lr=args.actor_lr, critic_lr=args.critic_lr, exploration=args.exploration,
-        batch_size=args.batch_size, updates=args.updates, warmup=args.warmup, generator=g,
+        batch_size=args.batch_size, updates=args.updates, warmup=args.warmup, generator=own,
+        world=world,
     )  # fmt: skip
     # the controller: policy → plant, the rewarder's reward to the ADHDP learner
     controller = Mocca(
@@ -146,23 +179,45 @@ def main() -> None:
         rewarder=Rewarder(arm_reward(sim)),
         learner=adhdp,
     )
-    plan = cached_plan(sim)
+    plan = world.main_first(lambda: cached_plan(sim))
 
     def test(trials: int, seed: int):
         with torch.no_grad():
             return evaluate(
                 sim, adhdp.actor, trials, args.horizon, torch.Generator().manual_seed(seed),
-                plan=plan,
+                plan=plan, world=world,
             )  # fmt: skip
 
-    train_begin = time.perf_counter()
+    # what the training depends on (a resumed run must match; --steps may grow)
+    ignored = ("steps", "logdir", "summary_json", "save_trajectories", "resume", "trials")
+    settings = {k: v for k, v in vars(args).items() if k not in ignored}
+    checkpoints = BlockCheckpoints(
+        logdir / "checkpoints", {**settings, "world_size": world.size}, world, prefix="rank"
+    )
     steps = rollouts = 0
-    test_seconds = 0.0
-    bar = tqdm(total=args.steps, desc="ADHDP steps", unit="step", disable=None)
+    test_seconds = trained_before = 0.0
+    if args.resume:
+        if world.rank not in checkpoints.finished():
+            raise SystemExit(f"--resume {args.resume}: no checkpoint of rank {world.rank}")
+        saved = checkpoints.load(world.rank)
+        adhdp.load_training_state(saved["adhdp"])
+        steps, rollouts = saved["steps"], saved["rollouts"]
+        test_seconds, trained_before = saved["test_seconds"], saved["train_seconds"]
+    train_begin = time.perf_counter()
+    bar = tqdm(
+        total=args.steps,
+        initial=steps,
+        desc="ADHDP steps",
+        unit="step",
+        disable=None if world.is_main else True,
+    )
     while steps < args.steps:
-        starts = sim.sample_free(args.arms, g, outside_goal=True)
+        starts = sim.sample_free(arms, own, outside_goal=True)
+        learnt = adhdp.control_steps
         done = controller.run("exploitation", with_map_goal(sim, starts), args.horizon)
-        live = int(done.alive.sum())
+        if world.distributed:  # every rank learns `horizon` times per rollout
+            adhdp.pad(args.horizon - (adhdp.control_steps - learnt))
+        live = sum(world.all_gather(int(done.alive.sum())))
         steps += live
         rollouts += 1
         bar.update(live)
@@ -176,8 +231,18 @@ def main() -> None:
             test_seconds += time.perf_counter() - test_begin
             writer.add_scalar("test/success_rate", figures["success_rate"], steps)
             writer.add_scalar("test/mean_final_distance", figures["mean_final_distance"], steps)
+        if rollouts % args.checkpoint_every == 0 and steps < args.steps:
+            so_far = trained_before + time.perf_counter() - train_begin
+            checkpoints.save(world.rank, {
+                "adhdp": adhdp.training_state(), "steps": steps, "rollouts": rollouts,
+                "test_seconds": test_seconds, "train_seconds": so_far,
+            })  # fmt: skip
     bar.close()
-    train_seconds = time.perf_counter() - train_begin - test_seconds
+    train_seconds = trained_before + time.perf_counter() - train_begin - test_seconds
+    if not world.is_main:  # the final evaluation shares its trials, then rank 0 writes
+        test(args.trials, args.seed + 1)
+        world.close()
+        return
 
     if args.actor in ("ffn", "anfis"):  # the fuzzy actor's rules, readable and reloadable
         inputs, outputs = joint_names(n)
@@ -203,6 +268,7 @@ def main() -> None:
         "blocked_step_fraction": figures["blocked_step_fraction"],
         "trials": args.trials,
         "horizon": args.horizon,
+        "world_size": world.size,
         "train_steps": steps,
         "train_rollouts": rollouts,
         "critic_steps": adhdp.critic_steps,
@@ -213,7 +279,8 @@ def main() -> None:
         "seconds": time.perf_counter() - begin,
     }
     finish_run(writer, logdir, summary, args.summary_json or None)
+    world.close()
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main)

@@ -14,23 +14,38 @@ controller's own script on it (``--dataset``, the same ``--trials``, ``--horizon
 seed alone).  The controllers that learn online (ADHDP, PPO) explore the map themselves and
 get ``--map`` only.  Each row is what that script reports — its summary JSON — so the table
 holds nothing the scripts do not.  ``--map`` takes any map file; nothing is tuned per map.
+
+Under ``torchrun --nproc-per-node N`` the ranks explore the blocks of the shared exploration
+together, then take the controllers from one queue (the online learners, the longest, first),
+each run as a process of its own; rank 0 writes the table.  Without ``torchrun`` the rows run
+``--jobs`` at a time (default one per core, each with its share of the threads).  Every
+finished row is saved under ``RUN_DIR/rows/`` and the exploration's blocks under
+``RUN_DIR/exploration-checkpoints/``: ``--resume RUN_DIR`` (same settings) finishes a killed
+comparison without redoing them.
 """
 
 from __future__ import annotations
 
 import json
 import math
-import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import torch
-
 from arm_env import ArmSim
-from arm_env.explore import explore_and_save
-from torchfuzzy.experiment import finish_run, parse, start_run
+from arm_env.explore import explore_and_save, load_dataset
+from torchfuzzy.distributed import World, atomic_save
+from torchfuzzy.experiment import (
+    finish_run,
+    markdown_table,
+    parse,
+    row_jobs,
+    run_main,
+    run_rows,
+    run_script,
+    start_run,
+)
 
 HERE = Path(__file__).resolve().parent
 #: name → (script, its arguments); local controllers learn on the open map and are judged
@@ -62,6 +77,9 @@ CONTROLLERS: dict[str, tuple[str, tuple[str, ...]]] = {
     "ppo": ("ppo.py", ()),
 }
 ONLINE = ("adhdp.py", "ppo.py")
+#: the order the rows are handed out in (the longest first, so that the last row to finish
+#: is a short one): PPO (about 10 min here), ADHDP (4 min), then the rest
+LONGEST_FIRST = {"ppo.py": 0, "adhdp.py": 1}
 #: the GA generation cap of the shared exploration (evaluator_control.py's default)
 GENERATIONS = 300
 COLUMNS = (
@@ -92,24 +110,8 @@ class Args:
     horizon: int = field(default=50, metadata={"help": "control steps per trial"})
     starts: int = field(default=400, metadata={"help": "starts explored without --dataset"})
     ga_trials: int = field(default=1, metadata={"help": "GA trials when exploring"})
-
-
-def _cell(value) -> str:
-    if value is None or (isinstance(value, float) and math.isnan(value)):
-        return "—"
-    if isinstance(value, float):
-        return f"{value:.3g}" if abs(value) < 1000 else f"{value:.0f}"
-    return str(value)
-
-
-def markdown(rows: list[dict]) -> str:
-    head = "| controller | " + " | ".join(COLUMNS) + " |"
-    rule = "|---" * (len(COLUMNS) + 1) + "|"
-    lines = [head, rule]
-    for row in rows:
-        cells = [_cell(row.get(key)) for key in COLUMNS]
-        lines.append(f"| {row['controller']} | " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
+    resume: str = field(default="", metadata={"help": "run folder of a killed run to finish"})
+    jobs: int = field(default=0, metadata={"help": "rows at a time (0: one per core/rank)"})
 
 
 def main() -> None:
@@ -120,23 +122,49 @@ def main() -> None:
         raise SystemExit(f"unknown controllers {unknown}; valid: {', '.join(CONTROLLERS)}")
     if args.quick:
         args.starts, args.trials = min(args.starts, 12), min(args.trials, 16)
+    if args.resume:
+        if not (Path(args.resume) / "rows" / "manifest.pt").exists():
+            raise SystemExit(f"--resume {args.resume}: no comparison checkpoints there")
+        if args.logdir and Path(args.logdir) != Path(args.resume):
+            raise SystemExit("--resume continues in its own run folder; leave out --logdir")
+        args.logdir = args.resume
     begin = time.perf_counter()
-    writer, logdir = start_run("compare", args)
+    world = World.from_env(args.device)
+    writer, logdir = start_run("compare", args, world)
+    jobs, threads = row_jobs(args.jobs, world)
+    # what the rows depend on: a resumed comparison must have been started with the same
+    settings = {k: getattr(args, k) for k in ("map", "dataset", "quick", "device", "seed",
+                "trials", "horizon", "starts", "ga_trials")}  # fmt: skip
+    settings["map_text"] = ArmSim(args.map).map.to_text()
     dataset = args.dataset
     explore_seconds = 0.0
     if not dataset and any(CONTROLLERS[v][0] not in ONLINE for v in names):
-        sim = ArmSim(args.map, device=args.device)
-        g = torch.Generator().manual_seed(args.seed)
+        sim = ArmSim(args.map, device=world.device(args.device))
         start = time.perf_counter()
         generations = 30 if args.quick else GENERATIONS
         path = logdir / "exploration.pt"
-        dataset = str(
-            explore_and_save(sim, args.starts, path, g, args.seed, args.ga_trials, generations)
-        )
-        explore_seconds = time.perf_counter() - start
-        print(f"explored {args.starts} starts in {explore_seconds:.0f} s", flush=True)
-    rows = []
-    for i, name in enumerate(names):
+        timing = logdir / "exploration_seconds.json"
+        if world.broadcast(path.exists() and timing.exists()):  # a resumed run's exploration
+            explore_seconds = world.broadcast(
+                json.loads(timing.read_text()) if world.is_main else None
+            )
+        else:
+            explore_and_save(sim, args.starts, path, args.seed, args.ga_trials, generations,
+                             world, logdir / "exploration-checkpoints")  # fmt: skip
+            explore_seconds = world.broadcast(time.perf_counter() - start)  # rank 0's time
+            if world.is_main:
+                timing.write_text(json.dumps(explore_seconds))
+        # rank 0's dataset where every rank's scripts can read it (no shared filesystem
+        # needed: a rank that does not see the file writes the copy it is sent)
+        data = world.broadcast(load_dataset(path, sim) if world.is_main else None)
+        if not path.exists():
+            atomic_save(data, path)
+        dataset = str(path)
+        if world.is_main:
+            print(f"explored {args.starts} starts in {explore_seconds:.0f} s", flush=True)
+
+    def run_row(i: int) -> dict:
+        name = names[i]
         script, extra = CONTROLLERS[name]
         out = logdir / name
         argv = [
@@ -160,22 +188,30 @@ def main() -> None:
         if args.quick:
             argv.append("--quick")
         start = time.perf_counter()
-        done = subprocess.run(argv, capture_output=True, text=True)
-        if done.returncode != 0:
-            raise SystemExit(f"{name} failed:\n{done.stderr[-3000:]}")
-        row = {"controller": name, **json.loads((out / "summary.json").read_text())}
+        row = {"controller": name, **run_script(argv, out / "summary.json", name, threads)}
         if script != "local_control.py" and script not in ONLINE:
             # the shared exploration is part of what every learner needed
             row["explore_seconds"] = explore_seconds
         # what it took to get this controller from nothing: its exploration and its training
         row["learn_seconds"] = row.get("explore_seconds", 0.0) + row.get("train_seconds", 0.0)
-        rows.append(row)
+        print(f"{name}: success {row['success_rate']:.3f} ({time.perf_counter() - start:.0f} s)")
+        return row
+
+    # the rows not finished yet, from one queue, the longest first
+    rows = run_rows(
+        world, logdir / "rows", {**settings, "controllers": names}, len(names), run_row,
+        order=lambda i: LONGEST_FIRST.get(CONTROLLERS[names[i]][0], len(LONGEST_FIRST)),
+        jobs=jobs,
+    )  # fmt: skip
+    if rows is None:
+        world.close()
+        return
+    for i, (name, row) in enumerate(zip(names, rows)):
         for key in COLUMNS:
             value = row.get(key)
             if isinstance(value, (int, float)) and math.isfinite(value):
                 writer.add_scalar(f"compare/{key}/{name}", value, i)
-        print(f"{name}: success {row['success_rate']:.3f} ({time.perf_counter() - start:.0f} s)")
-    table = markdown(rows)
+    table = markdown_table(rows, "controller", COLUMNS)
     (logdir / "compare.md").write_text(table)
     writer.add_text("compare/table", table)
     print(table)
@@ -184,6 +220,7 @@ def main() -> None:
         "trials": args.trials,
         "horizon": args.horizon,
         "controllers": len(rows),
+        "world_size": world.size,
         "explore_seconds": explore_seconds,
         "dataset": dataset,
         "seconds": time.perf_counter() - begin,
@@ -195,7 +232,8 @@ def main() -> None:
         Path(args.summary_json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.summary_json).write_text(document)
     finish_run(writer, logdir, figures, None)
+    world.close()
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main)

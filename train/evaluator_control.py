@@ -26,6 +26,14 @@ Critics (``--critic``), all learning ``V = 100 · γ^k`` (``k`` control steps to
 Lengths (the NNC radius and σ, the wall σ, the search box) are given in control steps
 (``max_step``), so that they mean the same on any map and arm; nothing is tuned to a map.
 Without ``--dataset`` the script explores the map itself (``--starts`` starts).
+
+Under ``torchrun --nproc-per-node N`` the ranks share the work (``torchfuzzy.distributed``):
+the exploration's blocks of starts, the TD critic's minibatches (DistributedDataParallel:
+rank 0's initial weights, gradients averaged) and its online rollouts (each rank drives
+``--td-arms / N`` arms with its own random stream; all ranks learn from all of them), and the
+evaluation's trials (the single-process trials, each rank running its share).  The NNC critics
+are fitted by every rank alike (one pass, seconds).  Rank 0 writes the logs and the summary
+(``world_size`` in it).  Without ``torchrun`` it is the single-process run.
 """
 
 from __future__ import annotations
@@ -66,6 +74,7 @@ from torchfuzzy.control import (
     rollout,
     value_samples,
 )
+from torchfuzzy.distributed import World, block_generator
 from torchfuzzy.experiment import finish_run, parse, start_run
 
 CRITICS = (
@@ -244,8 +253,9 @@ def td_function(args, sim, x: Tensor):
     return ANFIS(d, 2, 1, membership="gaussian", **kw).initialize(x, generator=g)
 
 
-def td_critic(args, sim, fractured, features, writer, generator, plan, reference):
-    """TD(λ): offline on the fractured GA paths, then online on its own rollouts."""
+def td_critic(args, sim, fractured, features, writer, generator, plan, reference, world):
+    """TD(λ): offline on the fractured GA paths, then online on its own rollouts (shared
+    among the ranks of ``world``)."""
     n = sim.n_joints
 
     def with_goal(t: Transitions) -> Transitions:  # plant states carry the goal
@@ -256,7 +266,9 @@ def td_critic(args, sim, fractured, features, writer, generator, plan, reference
 
     offline = (with_goal(fractured.transitions), fractured.path)
     x = features(offline[0].state)
-    critic = TDCritic(td_function(args, sim, x), features, args.gamma, args.lam, lr=args.lr)
+    critic = TDCritic(
+        td_function(args, sim, x), features, args.gamma, args.lam, lr=args.lr, world=world
+    )
 
     def exact_error():
         value = value_error(plan, lambda q: critic(with_map_goal(sim, q)), reference=reference)
@@ -267,25 +279,33 @@ def td_critic(args, sim, fractured, features, writer, generator, plan, reference
         fit = critic.fit(*offline, generator=generator)
         writer.add_scalar("td/return_rmse", fit, epoch)
         writer.add_scalar("td/td_error_train", critic.td_error(offline[0]), epoch)
-        if epoch % 10 == 0:
+        if epoch % 10 == 0 and world.is_main:
             writer.add_scalar("td/value_rmse", exact_error(), epoch)
         epoch += 1
     # online: its own exploring rollouts from random states on a copy of the simulator
     # (dreaming), an ε share of random actions
     model = ArmPlant(sim)  # the fixed model: the simulator is stateless, so it is its own copy
-    search = make_search(args, sim, generator)
+    # each rank rolls out its share of the arms with its own stream; the minibatches of the
+    # fit are drawn from `generator`, the same on every rank
+    own = block_generator(args.seed, world.rank + 1) if world.distributed else generator
+    arms = len(world.share(range(args.td_arms)))
+    search = make_search(args, sim, own)
     experience = [offline]
     held_out = None
-    for round_ in tqdm(range(args.td_online), desc="TD online rounds", disable=None):
-        actor = exploring(
-            lambda s: search(s, None, critic), args.epsilon, sim.max_step, n, generator
-        )
-        starts = sim.sample_free(args.td_arms, generator, outside_goal=True)
+    rounds = range(args.td_online)
+    for round_ in tqdm(rounds, desc="TD online rounds", disable=None if world.is_main else True):
+        actor = exploring(lambda s: search(s, None, critic), args.epsilon, sim.max_step, n, own)
+        starts = sim.sample_free(arms, own, outside_goal=True)
         done = rollout(actor, model, with_map_goal(sim, starts), args.horizon)
-        flat, path = path_major(done)
+        reached = world.all_gather(done.terminated.any(0).cpu())
+        # every rank's rollouts, in rank order, on every rank
+        rollouts = [
+            (t.to(sim.device), p.to(sim.device))
+            for t, p in world.all_gather(tuple(x.to("cpu") for x in path_major(done)))
+        ]
         if held_out is None:  # the first round's rollouts are the TD test set
-            held_out = flat
-        experience.append((flat, path))
+            held_out = join_paths(rollouts)[0]
+        experience.extend(rollouts)
         data = join_paths(experience)
         for _ in range(args.td_online_epochs):
             fit = critic.fit(*data, generator=generator)
@@ -293,10 +313,9 @@ def td_critic(args, sim, fractured, features, writer, generator, plan, reference
             writer.add_scalar("td/td_error_train", critic.td_error(data[0]), epoch)
             writer.add_scalar("td/td_error_test", critic.td_error(held_out), epoch)
             epoch += 1
-        writer.add_scalar("td/value_rmse", exact_error(), epoch)
-        writer.add_scalar(
-            "td/online_success", float(done.terminated.any(0).double().mean()), round_
-        )
+        if world.is_main:
+            writer.add_scalar("td/value_rmse", exact_error(), epoch)
+        writer.add_scalar("td/online_success", float(torch.cat(reached).double().mean()), round_)
     info = {"td_epochs": epoch, "td_error": critic.td_error(offline[0])}
     return critic, info
 
@@ -349,7 +368,9 @@ def main() -> None:
         args.units = min(args.units, 20)
         args.dream_arms = min(args.dream_arms, 16)
     begin = time.perf_counter()
-    writer, logdir = start_run("evaluator_control", args)
+    world = World.from_env(args.device)
+    args.device = world.device(args.device)
+    writer, logdir = start_run("evaluator_control", args, world)
     sim = ArmSim(args.map, device=args.device)
     n = sim.n_joints
     g = torch.Generator().manual_seed(args.seed)
@@ -359,13 +380,14 @@ def main() -> None:
     else:
         explore_begin = time.perf_counter()
         path = explore_and_save(
-            sim, args.starts, logdir / "exploration.pt", g, args.seed, args.ga_trials,
-            args.max_generations,
+            sim, args.starts, logdir / "exploration.pt", args.seed, args.ga_trials,
+            args.max_generations, world,
         )  # fmt: skip
-        data = load_dataset(path, sim)
+        # rank 0's dataset on every rank (no shared filesystem needed)
+        data = world.broadcast(load_dataset(path, sim) if world.is_main else None)
         explore_seconds = time.perf_counter() - explore_begin
     fractured = Fractured.from_dict(data["fractured"]).to(sim.device)
-    plan = cached_plan(sim)
+    plan = world.main_first(lambda: cached_plan(sim))  # solved once, then loaded
     reference = value_reference(plan, args.gamma)  # the exact values the critic is judged by
 
     def features(state: Tensor) -> Tensor:
@@ -377,12 +399,15 @@ def main() -> None:
     elif args.critic.startswith("nnc"):
         evaluator, info = single_pass_critic(args, sim, fractured, features, writer, g)
     else:
-        evaluator, info = td_critic(args, sim, fractured, features, writer, g, plan, reference)
+        evaluator, info = td_critic(
+            args, sim, fractured, features, writer, g, plan, reference, world
+        )
     critic_seconds = time.perf_counter() - critic_begin
 
     # the controller: optimiser → plant, the evaluator judging the candidates
+    own = block_generator(args.seed, world.rank + 1) if world.distributed else g
     controller = Mocca(
-        plant=ArmPlant(sim), optimiser=make_search(args, sim, g), evaluator=evaluator
+        plant=ArmPlant(sim), optimiser=make_search(args, sim, own), evaluator=evaluator
     )
     control_begin = time.perf_counter()
     evaluation = evaluate(
@@ -392,8 +417,12 @@ def main() -> None:
         args.horizon,
         torch.Generator().manual_seed(args.seed + 1),
         plan=plan,
+        world=world,
     )
     control_seconds = time.perf_counter() - control_begin
+    if not world.is_main:  # rank 0 judges the critic and writes the results
+        world.close()
+        return
 
     def value_of(q: Tensor) -> Tensor:
         return evaluator(with_map_goal(sim, q))
@@ -418,6 +447,7 @@ def main() -> None:
         "blocked_step_fraction": figures["blocked_step_fraction"],
         "trials": args.trials,
         "horizon": args.horizon,
+        "world_size": world.size,
         **errors,
         **info,
         "paths": int(fractured.lengths.shape[0]),
@@ -430,6 +460,7 @@ def main() -> None:
     for key, value in THESIS.get(args.critic, {}).items():
         summary[f"thesis_{key}"] = value
     finish_run(writer, logdir, summary, args.summary_json or None)
+    world.close()
 
 
 if __name__ == "__main__":

@@ -3,9 +3,19 @@
 fractured into control steps and saved as a dataset with their provenance.
 
     python train/explore.py [--map wall] [--starts 1000] [--local] [--quick] [--seed 0]
-        [--device cpu] [--logdir DIR] [--summary-json PATH]
+        [--device cpu] [--logdir DIR] [--summary-json PATH] [--resume RUN_DIR]
+    torchrun --nproc-per-node N train/explore.py …   (the same run shared among N processes)
 
-``seconds`` in the summary is the wall time of the exploration.
+The starts are explored in blocks of ``--block-size`` (``arm_env.explore.explore_sharded``):
+each block draws its starts and its GA from its own random stream (seed, block), so the
+dataset is the same for any number of ranks; under ``torchrun`` each rank explores its share
+of the blocks and rank 0 writes the dataset (its provenance names the world size). Every
+finished block is saved under ``RUN_DIR/checkpoints/``; ``--resume RUN_DIR`` continues a
+killed run without exploring those blocks again (any number of ranks; the settings must be
+the ones the run was started with, or it is refused).
+
+``seconds`` in the summary is the wall time of the exploration in this invocation,
+``explored_starts`` the starts it explored (fewer than ``starts`` when resumed).
 
 ``--local`` runs the local exploration of §8.1.2 instead: an obstacle-free map, one action
 towards a random target point, Euclidean distance.
@@ -16,25 +26,27 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from arm_env import ArmSim, wrap_angle
 from arm_env.explore import (
+    BLOCK_SIZE,
     Fractured,
-    Solutions,
     consistency,
     default_ga,
     explore_global,
     explore_local,
+    explore_sharded,
     fracture,
     load_dataset,
     save_dataset,
 )
 from arm_env.render import log_image, render, save_png
-from torchfuzzy.experiment import finish_run, parse, start_run
+from torchfuzzy.distributed import World, blocks
+from torchfuzzy.experiment import finish_run, parse, run_main, start_run
 
 
 @dataclass
@@ -51,10 +63,11 @@ class Args:
     trials: int = field(default=5, metadata={"help": "GA trials (Table 7.1)"})
     stagnation: int = field(default=30, metadata={"help": "stop after this many stagnant gens"})
     max_generations: int = field(default=300, metadata={"help": "generation cap per trial"})
-    batch: int = field(default=1000, metadata={"help": "start states per GA batch"})
     consistency_starts: int = field(default=8, metadata={"help": "starts re-explored (§7.5)"})
     consistency_repeats: int = field(default=3, metadata={"help": "repeats per such start"})
     pictures: int = field(default=4, metadata={"help": "solutions drawn to TensorBoard"})
+    block_size: int = field(default=BLOCK_SIZE, metadata={"help": "starts per random stream"})
+    resume: str = field(default="", metadata={"help": "run folder of a killed run to finish"})
 
 
 def main() -> None:
@@ -62,14 +75,21 @@ def main() -> None:
     if args.quick:
         args.starts, args.trials, args.max_generations = min(args.starts, 24), 1, 40
         args.consistency_starts, args.consistency_repeats = 2, 2
-    if args.starts < 1 or args.batch < 1:
-        raise SystemExit("--starts and --batch must be >= 1")
-    writer, logdir = start_run("explore", args)
+    if args.starts < 1 or args.block_size < 1:
+        raise SystemExit("--starts and --block-size must be >= 1")
+    if args.resume:
+        if not (Path(args.resume) / "checkpoints" / "manifest.pt").exists():
+            raise SystemExit(f"--resume {args.resume}: no exploration checkpoints there")
+        if args.logdir and Path(args.logdir) != Path(args.resume):
+            raise SystemExit("--resume continues in its own run folder; leave out --logdir")
+        args.logdir = args.resume
+    world = World.from_env(args.device)
+    args.device = world.device(args.device)
+    writer, logdir = start_run("explore", args, world)  # rank 0's folder on every rank
     sim = ArmSim(
         "open" if args.local and args.map == "wall" else args.map,
         device=args.device,
     )
-    g = torch.Generator().manual_seed(args.seed)
     ga = default_ga(
         sim,
         actions=1 if args.local else 3,
@@ -78,12 +98,6 @@ def main() -> None:
         stagnation=args.stagnation,
         max_generations=args.max_generations,
     )
-    starts = sim.sample_free(args.starts, g, outside_goal=not args.local)
-    targets = None
-    if args.local:  # reachable targets: the tips of other random free states
-        targets = sim.forward_kinematics(sim.sample_free(args.starts, g))[:, -1]
-
-    bar = tqdm(desc="GA generations", unit="gen", disable=args.quick)
     step = [0]
 
     def log_generation(trial, generation, best, mean):
@@ -92,22 +106,35 @@ def main() -> None:
         writer.add_scalar("ga/mean_fitness", float(mean[alive].mean()), step[0])
         writer.add_scalar("ga/active_problems", int(alive.sum()), step[0])
         step[0] += 1
-        bar.update()
-        bar.set_postfix(trial=trial, active=int(alive.sum()))
+
+    checkpoints = logdir / "checkpoints"
+    before = {int(p.stem.split("-")[1]) for p in checkpoints.glob("block-*.pt")}
+    begin = time.perf_counter()
+    solutions = explore_sharded(
+        sim,
+        args.starts,
+        args.seed,
+        ga,
+        local=args.local,
+        block_size=args.block_size,
+        world=world,
+        checkpoints=checkpoints,
+        callback=log_generation,
+        progress=False if args.quick else None,
+    )
+    seconds = time.perf_counter() - begin
+    if not world.is_main:  # rank 0 writes the dataset and the summary
+        world.close()
+        return
+    parts = blocks(args.starts, args.block_size)
+    explored = sum(len(part) for b, part in enumerate(parts) if b not in before)
 
     def explore(batch_starts, batch_targets, generator):
         if args.local:
-            return explore_local(sim, batch_starts, batch_targets, ga, generator, log_generation)
-        return explore_global(sim, batch_starts, ga, generator, callback=log_generation)
+            return explore_local(sim, batch_starts, batch_targets, ga, generator)
+        return explore_global(sim, batch_starts, ga, generator)
 
-    begin = time.perf_counter()
-    parts = []
-    for i in range(0, args.starts, args.batch):
-        chunk = slice(i, i + args.batch)
-        parts.append(explore(starts[chunk], None if targets is None else targets[chunk], g))
-    seconds = time.perf_counter() - begin
-    bar.close()
-    solutions = Solutions.cat(parts)  # the batches joined field by field
+    starts, targets = solutions.starts, solutions.targets
     reached, distance = solutions.reached, solutions.distance
     generations = solutions.generations.float()
     writer.add_histogram("explore/final_distance", distance.cpu(), 0)
@@ -147,6 +174,8 @@ def main() -> None:
         ga,
         args.seed,
         "local" if args.local else "global",
+        world_size=world.size,
+        block_size=args.block_size,
     )
     # the fractured control steps are what a controller learns from: they must end where the
     # solutions end (the simulator executes a solution as exactly these steps)
@@ -160,8 +189,12 @@ def main() -> None:
         "reached_fraction": float(reached.float().mean()),
         "mean_final_distance": float(distance.mean()),
         "median_final_distance": float(distance.median()),
+        "world_size": world.size,
+        "block_size": args.block_size,
+        "explored_starts": explored,
+        "resumed_from": args.resume or None,
         "seconds": seconds,
-        "solutions_per_second": args.starts / seconds,
+        "solutions_per_second": explored / seconds,
         "mean_generations": float(generations.mean()),
         "solution_consistency_std": spread,
         "consistency_starts": args.consistency_starts,
@@ -174,7 +207,8 @@ def main() -> None:
     if not args.local:  # reaching the map's goal (local runs aim at targets instead)
         summary["fractured_reached_fraction"] = float(saved.reached[last].float().mean())
     finish_run(writer, logdir, summary, args.summary_json or None)
+    world.close()
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main)

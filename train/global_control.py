@@ -115,7 +115,7 @@ def main() -> None:
         data = load_dataset(args.dataset, sim)
     else:
         path = explore_and_save(
-            sim, args.starts, logdir / "exploration.pt", g, args.seed, args.ga_trials,
+            sim, args.starts, logdir / "exploration.pt", args.seed, args.ga_trials,
             args.max_generations,
         )  # fmt: skip
         data = load_dataset(path, sim)

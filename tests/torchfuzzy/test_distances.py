@@ -30,3 +30,12 @@ def test_expanded_distances_have_the_gradients_of_the_differences():
     expected = torch.autograd.grad(((x[:, None] - c) / s).square().sum(), (x, c, s))
     for a, b in zip(got, expected):
         torch.testing.assert_close(a, b)
+
+
+@pytest.mark.parametrize("scale", [None, "per-centre", "per-dimension"])
+def test_an_empty_batch_of_inputs_gives_an_empty_result(scale):
+    centers = torch.rand(5, 3, dtype=torch.float64)
+    s = {None: None, "per-centre": torch.ones(5, dtype=torch.float64),
+         "per-dimension": torch.ones(5, 3, dtype=torch.float64)}[scale]  # fmt: skip
+    out = squared_distances_to(torch.zeros(0, 3, dtype=torch.float64), centers, s)
+    assert out.shape == (0, 5)

@@ -42,6 +42,7 @@ from torchfuzzy._validation import check_size, choose
 from torchfuzzy.control.blocks import PlantStep
 from torchfuzzy.control.replay import ReplayBuffer
 from torchfuzzy.control.targets import polyak_update, td_target
+from torchfuzzy.distributed import World, data_parallel
 from torchfuzzy.function import Function
 
 FORMS = {
@@ -102,6 +103,13 @@ class ADHDP(nn.Module):
             critic that has seen only the untrained actor's actions tells the actor nothing
             about the others, and a ``tanh`` actor pushed to its bound early stays there.
         generator: the random stream of exploration, replay and smoothing noise.
+        world: a :class:`~torchfuzzy.distributed.World` of several ranks (under
+            ``torchrun``) learns data-parallel: the actor and the critic are wrapped in
+            DistributedDataParallel (rank 0's initial parameters on every rank), each rank
+            drives its own plants into its own replay buffer with its own ``generator``,
+            and every critic and actor step averages the ranks' gradients, so the ranks'
+            copies stay equal and each step learns from ``world.size`` minibatches.  Every
+            rank must call :meth:`learn` equally often.  In a world of one nothing changes.
     """
 
     def __init__(
@@ -125,6 +133,7 @@ class ADHDP(nn.Module):
         noise_clip: float = 0.5,
         warmup: int = 0,
         generator: torch.Generator | None = None,
+        world: World | None = None,
     ) -> None:
         super().__init__()
         choose(form, FORMS, "ADHDP form")
@@ -146,6 +155,13 @@ class ADHDP(nn.Module):
             raise ValueError(f"tau must lie in (0, 1], got {tau}")
         self.actor = SquashedActor(actor, bound, features)
         self.critic, self.features = critic, features
+        self.world = world or World()
+        # the training paths (out of the module tree: the state dict holds each net once);
+        # wrapping broadcasts rank 0's parameters, so it comes before the targets are copied
+        self._trained = (
+            data_parallel(self.actor, self.world),
+            data_parallel(self.critic, self.world),
+        )
         self.action_size = n
         self.gamma, self.value_scale = float(gamma), float(value_scale)
         self.exploration = float(exploration)
@@ -164,6 +180,7 @@ class ADHDP(nn.Module):
             self.target_critic = copy.deepcopy(critic).requires_grad_(False)
             self.buffer = ReplayBuffer(buffer_size)
         self.critic_steps = 0
+        self._last = None  # the last learn()'s transitions (the paper form's pad)
         self.last = {"td_error": float("nan"), "actor_objective": float("nan")}
 
     # ----------------------------------------------------------------- the two networks
@@ -176,7 +193,8 @@ class ADHDP(nn.Module):
         critic = self.critic if critic is None else critic
         x = state if self.features is None else self.features(state)
         a = action / self.bound.to(action)
-        inputs = torch.cat([x.to(critic.dtype), a.to(critic.dtype)], -1)
+        dtype = self.critic.dtype
+        inputs = torch.cat([x.to(dtype), a.to(dtype)], -1)
         return self.value_scale * critic(inputs)[..., 0]
 
     def behaviour(self, state: Tensor) -> Tensor:
@@ -212,13 +230,14 @@ class ADHDP(nn.Module):
             else:
                 next_q = self.q(next_state, self.actor(next_state))
             target = td_target(reward.to(next_q), next_q, terminated, self.gamma)
-        error = (self.q(state, action) - target) / self.value_scale
+        error = (self.q(state, action, self._trained[1]) - target) / self.value_scale
         return error.square().mean()
 
     def actor_loss(self, state: Tensor) -> Tensor:
         """``−Q(s, π(s)) / value_scale`` averaged: its gradient in the actor's parameters is
         ``∂Q/∂a · ∂π/∂θ``."""
-        return -self.q(state, self.actor(state)).mean() / self.value_scale
+        # the critic outside its DDP wrapper: its gradient here is discarded, not averaged
+        return -self.q(state, self._trained[0](state)).mean() / self.value_scale
 
     def _step_critic(self, batch: dict[str, Tensor]) -> None:
         loss = self.critic_loss(
@@ -250,6 +269,8 @@ class ADHDP(nn.Module):
         }  # fmt: skip
         warm = self.control_steps >= self.warmup
         self.control_steps += 1
+        self._last = tuple(batch[k] for k in ("state", "action", "reward", "next_state",
+                                              "terminated"))  # fmt: skip
         with torch.enable_grad():
             if self.form == "paper":
                 self._step_critic(batch)
@@ -257,14 +278,67 @@ class ADHDP(nn.Module):
                     self._step_actor(batch["state"])
                 return dict(self.last)
             self.buffer.add(batch)
-            for _ in range(self.updates):
-                sample = self.buffer.sample(self.batch_size, self.generator)
-                self._step_critic(sample)
-                if warm and self.critic_steps % self.policy_delay == 0:
-                    self._step_actor(sample["state"])
-                    polyak_update(self.target_actor, self.actor, self.tau)
-                    polyak_update(self.target_critic, self.critic, self.tau)
+            self._replay_updates(warm)
         return dict(self.last)
+
+    def pad(self, steps: int) -> None:
+        """``steps`` learning steps without new transitions (the stable form's replay
+        updates; the paper form's step on its last transitions again).  Under
+        ``torchrun`` every rank must take the same number of steps, in the same order: a
+        rank whose plants all finished before the others' pads its rollout with these."""
+        if steps < 0:
+            raise ValueError(f"steps must be non-negative, got {steps}")
+        if steps and self.form == "paper" and self._last is None:
+            raise ValueError("the paper form pads with its last transitions: learn first")
+        for _ in range(steps):
+            if self.form == "paper":
+                self.learn(*self._last)
+                continue
+            warm = self.control_steps >= self.warmup
+            self.control_steps += 1
+            with torch.enable_grad():
+                self._replay_updates(warm)
+
+    def _replay_updates(self, warm: bool) -> None:
+        for _ in range(self.updates):
+            sample = self.buffer.sample(self.batch_size, self.generator)
+            self._step_critic(sample)
+            if warm and self.critic_steps % self.policy_delay == 0:
+                self._step_actor(sample["state"])
+                polyak_update(self.target_actor, self.actor, self.tau)
+                polyak_update(self.target_critic, self.critic, self.tau)
+
+    def training_state(self) -> dict:
+        """Everything learning depends on, for a checkpoint: the networks (with targets),
+        both optimisers, the replay buffer, the step counters and the random stream; what
+        :meth:`load_training_state` continues from exactly."""
+        return {
+            "modules": self.state_dict(),
+            "actor_optimizer": self.actor_optimizer.state_dict(),
+            "critic_optimizer": self.critic_optimizer.state_dict(),
+            "buffer": self.buffer.state_dict() if self.form == "stable" else None,
+            "control_steps": self.control_steps,
+            "critic_steps": self.critic_steps,
+            "last": dict(self.last),
+            "last_batch": self._last,
+            "generator": None if self.generator is None else self.generator.get_state(),
+        }
+
+    def load_training_state(self, state: dict) -> None:
+        """Continue from :meth:`training_state` (an ADHDP of the same form and networks)."""
+        if (state["buffer"] is None) != (self.form == "paper"):
+            raise ValueError(f"a checkpoint of the other form cannot load into form {self.form!r}")
+        self.load_state_dict(state["modules"])
+        self.actor_optimizer.load_state_dict(state["actor_optimizer"])
+        self.critic_optimizer.load_state_dict(state["critic_optimizer"])
+        if self.form == "stable":
+            self.buffer.load_state_dict(state["buffer"])
+        self.control_steps, self.critic_steps = state["control_steps"], state["critic_steps"]
+        self.last, self._last = dict(state["last"]), state["last_batch"]
+        if state["generator"] is not None:
+            if self.generator is None:
+                raise ValueError("the checkpoint has a random stream; give the ADHDP a generator")
+            self.generator.set_state(state["generator"])
 
     def observe(self, index: Tensor, state: Tensor, action: Tensor, step: PlantStep) -> None:
         """The learner hook of :class:`~torchfuzzy.control.Mocca` (an ``on_step`` of

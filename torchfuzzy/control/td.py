@@ -27,6 +27,7 @@ from torch import Tensor, nn
 
 from torchfuzzy.control.mocca import Transitions
 from torchfuzzy.control.values import path_columns
+from torchfuzzy.distributed import World, data_parallel, shard_rows
 from torchfuzzy.function import Function
 
 
@@ -111,6 +112,11 @@ class TDCritic(nn.Module):
         goal_value: a terminal state's value.
         lr: Adam learning rate.
         batch_size: steps per gradient step.
+        world: a :class:`~torchfuzzy.distributed.World` of several ranks (under
+            ``torchrun``) trains data-parallel: ``f`` is wrapped in DistributedDataParallel,
+            every rank holds the same transitions and draws the same minibatches, computes
+            the loss on its share of each minibatch's rows, and the averaged gradient steps
+            every rank's copy alike.  In a world of one (the default) nothing changes.
     """
 
     def __init__(
@@ -122,6 +128,7 @@ class TDCritic(nn.Module):
         goal_value: float = 100.0,
         lr: float = 3e-3,
         batch_size: int = 1024,
+        world: World | None = None,
     ) -> None:
         super().__init__()
         if function.out_features != 1:
@@ -133,11 +140,16 @@ class TDCritic(nn.Module):
         self.function, self.features = function, features
         self.gamma, self.lam, self.goal_value = float(gamma), float(lam), float(goal_value)
         self.batch_size = int(batch_size)
+        self.world = world or World()
+        # the training path: rank 0's parameters on every rank, gradients averaged
+        # (kept out of the module tree, so that the state dict holds f's parameters once)
+        self._trained = (data_parallel(function, self.world),)
         self.optimizer = torch.optim.Adam(function.parameters(), lr=lr)
 
-    def _raw(self, state: Tensor) -> Tensor:
+    def _raw(self, state: Tensor, train: bool = False) -> Tensor:
         x = state if self.features is None else self.features(state)
-        return self.function(x.to(self.function.dtype))[..., 0]
+        f = self._trained[0] if train else self.function
+        return f(x.to(self.function.dtype))[..., 0]
 
     def forward(self, state: Tensor) -> Tensor:
         return (self.goal_value * self._raw(state)).to(state.dtype)
@@ -176,7 +188,7 @@ class TDCritic(nn.Module):
     ) -> float:
         """``epochs`` passes: λ-returns recomputed with the current critic, then shuffled
         minibatches of ``(V(s) − G)²``.  Returns the last pass's RMS error to the returns
-        (value units)."""
+        (value units; over this rank's rows in a world of several)."""
         if epochs < 1:
             raise ValueError(f"epochs must be positive, got {epochs}")
         n = transitions.state.shape[0]
@@ -186,13 +198,17 @@ class TDCritic(nn.Module):
         for _ in range(epochs):
             target = self.returns(transitions, path) / self.goal_value
             order = torch.randperm(n, generator=generator).to(path.device)
-            total = 0.0
+            total, count = 0.0, 0
             for rows in order.split(self.batch_size):
-                loss = self._raw(transitions.state[rows]) - target[rows].to(self.function.dtype)
-                loss = loss.square().mean()
+                mine = shard_rows(rows, self.world)
+                error = self._raw(transitions.state[mine], train=True) - target[mine].to(
+                    self.function.dtype
+                )
+                loss = error.square().mean()
                 self.optimizer.zero_grad()
                 loss.backward()
                 self.optimizer.step()
-                total += float(loss.detach()) * rows.numel()
-            last = (total / n) ** 0.5 * self.goal_value
+                total += float(loss.detach()) * mine.numel()
+                count += mine.numel()
+            last = (total / count) ** 0.5 * self.goal_value
         return last

@@ -1,0 +1,165 @@
+"""A map sweep: the headline pipeline (``train/evaluator_control.py``: explore the map, learn
+the critic, evaluator-based control, the harness) on many maps, one line each in a summary
+table (markdown, JSON, TensorBoard).
+
+    python train/sweep.py --maps wall,open,path/to/map.txt [--maps-dir DIR] [--critic td-rbf]
+        [--trials 100] [--horizon 50] [--starts 400] [--quick] [--seed 0] [--device cpu]
+        [--logdir DIR] [--summary-json PATH] [--resume RUN_DIR]
+    torchrun --nproc-per-node N train/sweep.py …   (the maps shared among N processes)
+
+Each map is one run of ``evaluator_control.py`` with the same settings, as a process of its
+own (nothing is tuned per map); its row is that run's summary.  Under ``torchrun`` the ranks
+take the maps from one queue (whichever rank is free takes the next map) and rank 0 writes
+the table; on several machines each rank's runs write under the run folder of its own
+machine and the rows come to rank 0 over the process group.  Every finished map's row is
+saved under ``RUN_DIR/rows/``: ``--resume RUN_DIR`` (same settings) runs only the missing maps.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from arm_env import ArmSim
+from torchfuzzy.distributed import World
+from torchfuzzy.experiment import (
+    finish_run,
+    markdown_table,
+    parse,
+    row_jobs,
+    run_main,
+    run_rows,
+    run_script,
+    start_run,
+)
+
+HERE = Path(__file__).resolve().parent
+COLUMNS = (
+    "success_rate",
+    "reachable_success_rate",
+    "path_ratio",
+    "mean_final_distance",
+    "value_rmse",
+    "train_seconds",
+    "seconds",
+)
+
+
+@dataclass
+class Args:
+    maps: str = field(default="", metadata={"help": "comma-separated map names or files"})
+    maps_dir: str = field(default="", metadata={"help": "a folder: every *.txt map in it too"})
+    critic: str = field(default="td-rbf", metadata={"help": "evaluator_control.py --critic"})
+    quick: bool = field(default=False, metadata={"help": "a CI-sized run"})
+    device: str = field(default="cpu", metadata={"help": "torch device"})
+    seed: int = field(default=0, metadata={"help": "random seed"})
+    logdir: str = field(default="", metadata={"help": "TensorBoard folder"})
+    summary_json: str = field(default="", metadata={"help": "write the rows here"})
+    trials: int = field(default=100, metadata={"help": "evaluation trials per map"})
+    horizon: int = field(default=50, metadata={"help": "control steps per trial"})
+    starts: int = field(default=400, metadata={"help": "starts explored per map"})
+    resume: str = field(default="", metadata={"help": "run folder of a killed run to finish"})
+    jobs: int = field(default=0, metadata={"help": "rows at a time (0: one per core/rank)"})
+
+
+def map_list(args) -> list[str]:
+    """The maps asked for, in order (the folder's sorted), each loaded once to fail early."""
+    maps = [m for m in args.maps.split(",") if m]
+    if args.maps_dir:
+        folder = Path(args.maps_dir)
+        if not folder.is_dir():
+            raise SystemExit(f"--maps-dir {folder} is not a folder")
+        maps += [str(p) for p in sorted(folder.glob("*.txt"))]
+    if not maps:
+        raise SystemExit("give the maps: --maps wall,open,… and/or --maps-dir DIR")
+    if len(set(maps)) != len(maps):
+        raise SystemExit(f"a map is named twice in {maps}")
+    for m in maps:
+        try:
+            ArmSim(m)
+        except (OSError, ValueError) as error:
+            raise SystemExit(f"map {m!r}: {error}") from None
+    return maps
+
+
+def main() -> None:
+    args = parse(Args, __doc__.splitlines()[0])
+    maps = map_list(args)
+    if args.quick:  # what evaluator_control.py --quick runs
+        args.trials, args.horizon = min(args.trials, 16), min(args.horizon, 30)
+    if args.resume:
+        if not (Path(args.resume) / "rows" / "manifest.pt").exists():
+            raise SystemExit(f"--resume {args.resume}: no sweep checkpoints there")
+        if args.logdir and Path(args.logdir) != Path(args.resume):
+            raise SystemExit("--resume continues in its own run folder; leave out --logdir")
+        args.logdir = args.resume
+    begin = time.perf_counter()
+    world = World.from_env(args.device)
+    writer, logdir = start_run("sweep", args, world)
+    jobs, threads = row_jobs(args.jobs, world)
+    settings = {k: getattr(args, k) for k in ("critic", "quick", "device", "seed", "trials",
+                "horizon", "starts")}  # fmt: skip
+    # the maps by content, so that a resumed sweep refuses a map file that changed
+    settings["maps"] = [[m, ArmSim(m).map.to_text()] for m in maps]
+
+    def run_row(i: int) -> dict:
+        out = logdir / f"{i:03d}-{Path(maps[i]).stem}"
+        argv = [
+            sys.executable, str(HERE / "evaluator_control.py"),
+            "--map", maps[i],
+            "--critic", args.critic,
+            "--seed", str(args.seed),
+            "--device", args.device,
+            "--trials", str(args.trials),
+            "--horizon", str(args.horizon),
+            "--starts", str(args.starts),
+            "--logdir", str(out),
+            "--summary-json", str(out / "summary.json"),
+            "--save-trajectories", str(out / "trajectories.pt"),
+        ]  # fmt: skip
+        if args.quick:
+            argv.append("--quick")
+        start = time.perf_counter()
+        row = {"map": maps[i], **run_script(argv, out / "summary.json", maps[i], threads)}
+        row["map_name"], row["map"] = row.pop("map"), maps[i]
+        print(f"{maps[i]}: success {row['success_rate']:.3f} ({time.perf_counter() - start:.0f} s)")
+        return row
+
+    rows = run_rows(world, logdir / "rows", settings, len(maps), run_row, jobs=jobs)
+    if rows is None:
+        world.close()
+        return
+    for i, row in enumerate(rows):
+        for key in COLUMNS:
+            value = row.get(key)
+            if isinstance(value, (int, float)) and math.isfinite(value):
+                writer.add_scalar(f"sweep/{key}", value, i)
+    table = markdown_table(rows, "map", COLUMNS)
+    (logdir / "sweep.md").write_text(table)
+    writer.add_text("sweep/table", table)
+    print(table)
+    success = [row["success_rate"] for row in rows]
+    figures = {
+        "maps": len(rows),
+        "critic": args.critic,
+        "trials": args.trials,
+        "world_size": world.size,
+        "mean_success_rate": sum(success) / len(success),
+        "min_success_rate": min(success),
+        "seconds": time.perf_counter() - begin,
+    }
+    document = json.dumps({**figures, "rows": rows}, indent=2)
+    (logdir / "sweep.json").write_text(document)
+    if args.summary_json:
+        Path(args.summary_json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.summary_json).write_text(document)
+    finish_run(writer, logdir, figures, None)
+    world.close()
+
+
+if __name__ == "__main__":
+    run_main(main)
