@@ -4,6 +4,7 @@ dataset, and checkpoints of another run are refused."""
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -18,10 +19,10 @@ from arm_env.explore import Solutions, default_ga, explore_block, explore_sharde
 from torchfuzzy.distributed import BlockCheckpoints, CheckpointError, World, block_generator
 
 ROOT = Path(__file__).resolve().parents[2]
-# a small run: 10 blocks of 4 starts, a short GA (one trial, 40 generations)
-RUN = ["--map", "wall", "--starts", "40", "--block-size", "4", "--trials", "1",
-       "--max-generations", "40", "--consistency-starts", "0", "--pictures", "0"]  # fmt: skip
-BLOCKS = 10
+# a small run: 8 blocks of 3 starts, a short GA (one trial, 20 generations)
+RUN = ["--map", "wall", "--starts", "24", "--block-size", "3", "--trials", "1",
+       "--max-generations", "20", "--consistency-starts", "0", "--pictures", "0"]  # fmt: skip
+STARTS, BLOCK, BLOCKS = 24, 3, 8
 
 
 def _explore(folder: Path, *extra: str, torchrun: int = 0, check: bool = True):
@@ -54,10 +55,15 @@ def _assert_same(a: dict, b: dict) -> None:
 
 
 @pytest.fixture(scope="module")
-def single(tmp_path_factory) -> dict:
+def single_run(tmp_path_factory) -> Path:
     folder = tmp_path_factory.mktemp("single")
     _explore(folder)
-    return _solutions(folder)
+    return folder
+
+
+@pytest.fixture(scope="module")
+def single(single_run) -> dict:
+    return _solutions(single_run)
 
 
 def test_block_streams_depend_on_seed_and_block_only():
@@ -85,7 +91,7 @@ def test_two_gloo_processes_give_the_single_process_dataset(single, tmp_path):
     two = _solutions(tmp_path / "two")
     _assert_same(single, two)
     assert two["provenance"]["world_size"] == 2 and single["provenance"]["world_size"] == 1
-    assert two["provenance"]["block_size"] == 4
+    assert two["provenance"]["block_size"] == BLOCK
 
 
 def test_killed_run_resumes_to_the_uninterrupted_dataset(single, tmp_path):
@@ -104,10 +110,11 @@ def test_killed_run_resumes_to_the_uninterrupted_dataset(single, tmp_path):
     assert 3 <= finished < BLOCKS and not (folder / "exploration.pt").exists()
     _explore(folder, "--resume", str(folder), "--summary-json", str(tmp_path / "s.json"))
     summary = json.loads((tmp_path / "s.json").read_text())
-    assert summary["explored_starts"] == 40 - 4 * finished  # the finished blocks not redone
+    assert summary["explored_starts"] == STARTS - BLOCK * finished  # finished blocks not redone
     resumed = _solutions(folder)
     _assert_same(single, resumed)
-    assert resumed["starts"].shape[0] == 40  # none lost, none duplicated
+    assert resumed["starts"].shape[0] == STARTS  # none lost
+    assert torch.unique(resumed["starts"], dim=0).shape[0] == STARTS  # none duplicated
     assert len(list(checkpoints.glob("block-*.pt"))) == BLOCKS
     assert not list(checkpoints.glob(".*tmp"))
 
@@ -134,9 +141,9 @@ def test_resume_with_other_settings_or_a_corrupt_block_is_refused(tmp_path):
         explore_sharded(sim, 6, seed=0, ga=ga, block_size=3, checkpoints=folder, progress=False)
 
 
-def test_script_refuses_a_mismatched_resume(tmp_path):
+def test_script_refuses_a_mismatched_resume(single_run, tmp_path):
     folder = tmp_path / "run"
-    _explore(folder)
+    shutil.copytree(single_run, folder)
     done = _explore(folder, "--resume", str(folder), "--seed", "1", check=False)
     assert done.returncode != 0 and "seed: checkpoint 0, this run 1" in done.stderr
     done = _explore(tmp_path, "--resume", str(tmp_path / "nothing"), check=False)

@@ -12,7 +12,14 @@ import torch.multiprocessing as mp
 from torchfuzzy import MLP
 from torchfuzzy.control import ADHDP, Transitions
 from torchfuzzy.control.td import TDCritic
-from torchfuzzy.distributed import Progress, World, atomic_save, blocks, shard_rows
+from torchfuzzy.distributed import (
+    Progress,
+    World,
+    atomic_save,
+    blocks,
+    shard_rows,
+    single_process_env,
+)
 
 
 def _free_port() -> int:
@@ -144,3 +151,19 @@ def test_shards_and_blocks():
     assert World(1, 3).share(range(7)) == [1, 4]
     with pytest.raises(ValueError, match="block_size"):
         blocks(3, 0)
+
+
+def test_a_world_without_torchrun_is_one_process_and_a_half_set_one_is_refused(monkeypatch):
+    monkeypatch.delenv("WORLD_SIZE", raising=False)
+    assert World.from_env() == World()
+    monkeypatch.setenv("WORLD_SIZE", "2")
+    monkeypatch.delenv("RANK", raising=False)
+    with pytest.raises(RuntimeError, match="start the script with torchrun"):
+        World.from_env()
+
+
+def test_single_process_env_drops_torchruns_variables_only():
+    env = single_process_env(
+        {"RANK": "1", "WORLD_SIZE": "2", "MASTER_PORT": "1", "OMP_NUM_THREADS": "1"}
+    )
+    assert env == {"OMP_NUM_THREADS": "1"}
