@@ -490,17 +490,28 @@ def explore_and_save(
     max_generations: int = 300,
     world: World | None = None,
     checkpoints: str | Path | None = None,
+    block_size: int | None = None,
 ) -> Path | None:
     """The global exploration a learning script runs when it is given no dataset:
     ``starts`` random free starts (tip outside the goal) in blocks (:func:`explore_sharded`,
     shared among the ranks of ``world``), the GA of Table 7.1 with ``trials`` trials, the
-    dataset saved at ``path`` by rank 0 (:func:`save_dataset`; ``None`` on other ranks)."""
+    dataset saved at ``path`` by rank 0 (:func:`save_dataset`; ``None`` on other ranks).
+
+    ``block_size`` ``None``: one block of all the starts in a world of one — a learning
+    script's few hundred starts are then one GA batch, whose bigger tensors use a second
+    thread (400 starts on 2 cores: 123 s in one block, 218 s in blocks of 100) — and blocks
+    of :data:`BLOCK_SIZE` in a world of several, so that the ranks have blocks to share
+    (the dataset then differs from the one-process one: other blocks, other streams)."""
     world = world or World()
+    if block_size is None:
+        block_size = BLOCK_SIZE if world.distributed else starts
     ga = default_ga(sim, trials=trials, max_generations=max_generations)
-    solutions = explore_sharded(sim, starts, seed, ga, world=world, checkpoints=checkpoints)
+    solutions = explore_sharded(
+        sim, starts, seed, ga, block_size=block_size, world=world, checkpoints=checkpoints
+    )
     if solutions is None:
         return None
-    return save_dataset(path, sim, solutions, ga, seed, "global", world.size, BLOCK_SIZE)
+    return save_dataset(path, sim, solutions, ga, seed, "global", world.size, block_size)
 
 
 def load_dataset(path: str | Path, sim: ArmSim | None = None) -> dict:

@@ -42,10 +42,11 @@ def test_evaluator_control_under_torchrun_judges_the_single_process_trials(tmp_p
     a = torch.load(tmp_path / "one.pt", weights_only=True)
     b = torch.load(tmp_path / "two.pt", weights_only=True)
     assert torch.equal(a["q"][:, 0], b["q"][:, 0])  # the same starts, in trial order
-    # the dataset both explored is the same (blocks of starts, streams of their own)
+    # one process explores its starts as one block, two ranks share blocks of 100
     da = torch.load(tmp_path / "one" / "exploration.pt", weights_only=True)
     db = torch.load(tmp_path / "two" / "exploration.pt", weights_only=True)
-    assert torch.equal(da["actions"], db["actions"])
+    assert da["provenance"]["block_size"] == da["starts"].shape[0] == db["starts"].shape[0]
+    assert db["provenance"]["block_size"] == 100 and db["provenance"]["world_size"] == 2
 
 
 def test_adhdp_under_torchrun_learns_on_both_ranks(tmp_path):
