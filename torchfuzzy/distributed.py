@@ -217,6 +217,18 @@ class CheckpointError(ValueError):
     """A checkpoint that cannot be used: corrupt, or made with other settings."""
 
 
+def finished_parts(folder: str | Path, prefix: str = "block") -> list[int]:
+    """The indices of the ``<prefix>-NNNNNN.pt`` files in ``folder`` (none if it does not
+    exist): the parts of a run that :class:`BlockCheckpoints` has saved there."""
+    found = []
+    for p in Path(folder).glob(f"{prefix}-*.pt"):
+        try:
+            found.append(int(p.stem.split("-", 1)[1]))
+        except ValueError:
+            continue
+    return sorted(found)
+
+
 class BlockCheckpoints:
     """Finished blocks of one run, one file each (``block-000012.pt``; ``prefix`` names
     other kinds of parts, such as ``rank`` for each rank's training state) under ``folder``,
@@ -271,13 +283,7 @@ class BlockCheckpoints:
 
     def finished(self) -> list[int]:
         """The blocks with a saved file (temporary files of a killed write are ignored)."""
-        found = []
-        for p in self.folder.glob(f"{self.prefix}-*.pt"):
-            try:
-                found.append(int(p.stem.split("-", 1)[1]))
-            except ValueError:
-                continue
-        return sorted(found)
+        return finished_parts(self.folder, self.prefix)
 
     def save(self, block: int, payload: dict[str, Any]) -> Path:
         return atomic_save(

@@ -50,6 +50,34 @@ def parse(args_type: type, description: str):
     return args
 
 
+def resume_into(args, checkpoints: str, what: str) -> None:
+    """``--resume RUN_DIR``: check that ``RUN_DIR/<checkpoints>/`` holds a run's manifest
+    and make ``RUN_DIR`` the run folder (``args.logdir``); nothing without ``--resume``."""
+    if not args.resume:
+        return
+    if not (Path(args.resume) / checkpoints / "manifest.pt").exists():
+        raise SystemExit(f"--resume {args.resume}: no {what} checkpoints there")
+    if args.logdir and Path(args.logdir) != Path(args.resume):
+        raise SystemExit("--resume continues in its own run folder; leave out --logdir")
+    args.logdir = args.resume
+
+
+def write_table(
+    writer, logdir: Path, kind: str, table: str, figures: dict, rows: list, summary_json: str
+) -> None:
+    """A table script's outputs: ``<kind>.md`` and the table in TensorBoard, printed, then
+    ``<kind>.json`` (the figures and every row; also at ``summary_json``) and the summary."""
+    (logdir / f"{kind}.md").write_text(table)
+    writer.add_text(f"{kind}/table", table)
+    print(table)
+    document = json.dumps({**figures, "rows": rows}, indent=2)
+    (logdir / f"{kind}.json").write_text(document)
+    if summary_json:
+        Path(summary_json).parent.mkdir(parents=True, exist_ok=True)
+        Path(summary_json).write_text(document)
+    finish_run(writer, logdir, figures, None)
+
+
 class DiscardingWriter:
     """A stand-in for :class:`SummaryWriter` on ranks other than 0: every call does nothing."""
 

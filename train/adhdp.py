@@ -44,7 +44,6 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import torch
 from tqdm import tqdm
@@ -57,7 +56,7 @@ from arm_env.value import angle_features
 from torchfuzzy import ANFIS, MLP, GaussianFFN
 from torchfuzzy.control import ADHDP, FORMS, Mocca, Rewarder
 from torchfuzzy.distributed import BlockCheckpoints, World, block_generator
-from torchfuzzy.experiment import finish_run, parse, run_main, start_run
+from torchfuzzy.experiment import finish_run, parse, resume_into, run_main, start_run
 
 ACTORS = ("mlp", "ffn", "anfis")
 CRITICS = ("mlp", "ffn")
@@ -140,12 +139,7 @@ def main() -> None:
         args.warmup, args.hidden = min(args.warmup, 10), "32,32"
     if args.checkpoint_every < 1:
         raise SystemExit("--checkpoint-every must be positive")
-    if args.resume:
-        if not (Path(args.resume) / "checkpoints" / "manifest.pt").exists():
-            raise SystemExit(f"--resume {args.resume}: no ADHDP checkpoints there")
-        if args.logdir and Path(args.logdir) != Path(args.resume):
-            raise SystemExit("--resume continues in its own run folder; leave out --logdir")
-        args.logdir = args.resume
+    resume_into(args, "checkpoints", "ADHDP")
     begin = time.perf_counter()
     world = World.from_env(args.device)
     args.device = world.device(args.device)

@@ -37,14 +37,15 @@ from arm_env import ArmSim
 from arm_env.explore import explore_and_save, load_dataset
 from torchfuzzy.distributed import World, atomic_save
 from torchfuzzy.experiment import (
-    finish_run,
     markdown_table,
     parse,
+    resume_into,
     row_jobs,
     run_main,
     run_rows,
     run_script,
     start_run,
+    write_table,
 )
 
 HERE = Path(__file__).resolve().parent
@@ -122,12 +123,7 @@ def main() -> None:
         raise SystemExit(f"unknown controllers {unknown}; valid: {', '.join(CONTROLLERS)}")
     if args.quick:
         args.starts, args.trials = min(args.starts, 12), min(args.trials, 16)
-    if args.resume:
-        if not (Path(args.resume) / "rows" / "manifest.pt").exists():
-            raise SystemExit(f"--resume {args.resume}: no comparison checkpoints there")
-        if args.logdir and Path(args.logdir) != Path(args.resume):
-            raise SystemExit("--resume continues in its own run folder; leave out --logdir")
-        args.logdir = args.resume
+    resume_into(args, "rows", "comparison")
     begin = time.perf_counter()
     world = World.from_env(args.device)
     writer, logdir = start_run("compare", args, world)
@@ -211,10 +207,6 @@ def main() -> None:
             value = row.get(key)
             if isinstance(value, (int, float)) and math.isfinite(value):
                 writer.add_scalar(f"compare/{key}/{name}", value, i)
-    table = markdown_table(rows, "controller", COLUMNS)
-    (logdir / "compare.md").write_text(table)
-    writer.add_text("compare/table", table)
-    print(table)
     figures = {
         "map": args.map,
         "trials": args.trials,
@@ -226,12 +218,8 @@ def main() -> None:
         "seconds": time.perf_counter() - begin,
     }
     # the JSON file: one row per controller, named, with its script's summary keys
-    document = json.dumps({**figures, "rows": rows}, indent=2)
-    (logdir / "compare.json").write_text(document)
-    if args.summary_json:
-        Path(args.summary_json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.summary_json).write_text(document)
-    finish_run(writer, logdir, figures, None)
+    table = markdown_table(rows, "controller", COLUMNS)
+    write_table(writer, logdir, "compare", table, figures, rows, args.summary_json)
     world.close()
 
 

@@ -26,7 +26,6 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 import torch
@@ -45,8 +44,8 @@ from arm_env.explore import (
     save_dataset,
 )
 from arm_env.render import log_image, render, save_png
-from torchfuzzy.distributed import World, blocks
-from torchfuzzy.experiment import finish_run, parse, run_main, start_run
+from torchfuzzy.distributed import World, blocks, finished_parts
+from torchfuzzy.experiment import finish_run, parse, resume_into, run_main, start_run
 
 
 @dataclass
@@ -77,12 +76,7 @@ def main() -> None:
         args.consistency_starts, args.consistency_repeats = 2, 2
     if args.starts < 1 or args.block_size < 1:
         raise SystemExit("--starts and --block-size must be >= 1")
-    if args.resume:
-        if not (Path(args.resume) / "checkpoints" / "manifest.pt").exists():
-            raise SystemExit(f"--resume {args.resume}: no exploration checkpoints there")
-        if args.logdir and Path(args.logdir) != Path(args.resume):
-            raise SystemExit("--resume continues in its own run folder; leave out --logdir")
-        args.logdir = args.resume
+    resume_into(args, "checkpoints", "exploration")
     world = World.from_env(args.device)
     args.device = world.device(args.device)
     writer, logdir = start_run("explore", args, world)  # rank 0's folder on every rank
@@ -108,7 +102,7 @@ def main() -> None:
         step[0] += 1
 
     checkpoints = logdir / "checkpoints"
-    before = {int(p.stem.split("-")[1]) for p in checkpoints.glob("block-*.pt")}
+    before = set(finished_parts(checkpoints))
     begin = time.perf_counter()
     solutions = explore_sharded(
         sim,

@@ -17,7 +17,6 @@ saved under ``RUN_DIR/rows/``: ``--resume RUN_DIR`` (same settings) runs only th
 
 from __future__ import annotations
 
-import json
 import math
 import sys
 import time
@@ -27,14 +26,15 @@ from pathlib import Path
 from arm_env import ArmSim
 from torchfuzzy.distributed import World
 from torchfuzzy.experiment import (
-    finish_run,
     markdown_table,
     parse,
+    resume_into,
     row_jobs,
     run_main,
     run_rows,
     run_script,
     start_run,
+    write_table,
 )
 
 HERE = Path(__file__).resolve().parent
@@ -91,12 +91,7 @@ def main() -> None:
     maps = map_list(args)
     if args.quick:  # what evaluator_control.py --quick runs
         args.trials, args.horizon = min(args.trials, 16), min(args.horizon, 30)
-    if args.resume:
-        if not (Path(args.resume) / "rows" / "manifest.pt").exists():
-            raise SystemExit(f"--resume {args.resume}: no sweep checkpoints there")
-        if args.logdir and Path(args.logdir) != Path(args.resume):
-            raise SystemExit("--resume continues in its own run folder; leave out --logdir")
-        args.logdir = args.resume
+    resume_into(args, "rows", "sweep")
     begin = time.perf_counter()
     world = World.from_env(args.device)
     writer, logdir = start_run("sweep", args, world)
@@ -138,10 +133,6 @@ def main() -> None:
             value = row.get(key)
             if isinstance(value, (int, float)) and math.isfinite(value):
                 writer.add_scalar(f"sweep/{key}", value, i)
-    table = markdown_table(rows, "map", COLUMNS)
-    (logdir / "sweep.md").write_text(table)
-    writer.add_text("sweep/table", table)
-    print(table)
     success = [row["success_rate"] for row in rows]
     figures = {
         "maps": len(rows),
@@ -152,12 +143,8 @@ def main() -> None:
         "min_success_rate": min(success),
         "seconds": time.perf_counter() - begin,
     }
-    document = json.dumps({**figures, "rows": rows}, indent=2)
-    (logdir / "sweep.json").write_text(document)
-    if args.summary_json:
-        Path(args.summary_json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.summary_json).write_text(document)
-    finish_run(writer, logdir, figures, None)
+    table = markdown_table(rows, "map", COLUMNS)
+    write_table(writer, logdir, "sweep", table, figures, rows, args.summary_json)
     world.close()
 
 

@@ -180,7 +180,7 @@ class ADHDP(nn.Module):
             self.target_critic = copy.deepcopy(critic).requires_grad_(False)
             self.buffer = ReplayBuffer(buffer_size)
         self.critic_steps = 0
-        self._last = None  # the last learn()'s transitions (the paper form's pad)
+        self._last = None  # the last learn()'s batch (the paper form's pad)
         self.last = {"td_error": float("nan"), "actor_objective": float("nan")}
 
     # ----------------------------------------------------------------- the two networks
@@ -267,18 +267,23 @@ class ADHDP(nn.Module):
             "state": state.detach(), "action": action.detach(), "reward": reward.detach(),
             "next_state": next_state.detach(), "terminated": terminated.detach(),
         }  # fmt: skip
+        self._last = batch
+        return self._control_step(batch)
+
+    def _control_step(self, batch: dict[str, Tensor] | None) -> dict[str, float]:
+        """One control step's learning; ``batch`` ``None``: no new transitions (the stable
+        form's replay updates alone)."""
         warm = self.control_steps >= self.warmup
         self.control_steps += 1
-        self._last = tuple(batch[k] for k in ("state", "action", "reward", "next_state",
-                                              "terminated"))  # fmt: skip
         with torch.enable_grad():
             if self.form == "paper":
                 self._step_critic(batch)
                 if warm:
                     self._step_actor(batch["state"])
-                return dict(self.last)
-            self.buffer.add(batch)
-            self._replay_updates(warm)
+            else:
+                if batch is not None:
+                    self.buffer.add(batch)
+                self._replay_updates(warm)
         return dict(self.last)
 
     def pad(self, steps: int) -> None:
@@ -291,13 +296,7 @@ class ADHDP(nn.Module):
         if steps and self.form == "paper" and self._last is None:
             raise ValueError("the paper form pads with its last transitions: learn first")
         for _ in range(steps):
-            if self.form == "paper":
-                self.learn(*self._last)
-                continue
-            warm = self.control_steps >= self.warmup
-            self.control_steps += 1
-            with torch.enable_grad():
-                self._replay_updates(warm)
+            self._control_step(self._last if self.form == "paper" else None)
 
     def _replay_updates(self, warm: bool) -> None:
         for _ in range(self.updates):
