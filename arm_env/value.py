@@ -5,7 +5,7 @@ and the value error against the exact planner.
 - :func:`angle_features`: ``(sin q, cos q)``; a state at +π and one at −π are the same
   point, so every critic sees the joint space's wrap-around.
 - :func:`distance_values`, :func:`end_values`: the value of a path's final state when it
-  ends short of the goal (§8.3.3 leaves it open).
+  ends short of the goal (0 by default; the thesis's distance rule on request).
 - :func:`path_dataset`: fractured GA paths → the single-pass samples of
   :func:`torchfuzzy.control.values.value_samples`.
 - :func:`collision_states`: random colliding states (the zero-value wall nodes of §8.3.5).
@@ -48,6 +48,10 @@ def tip_speed(sim: ArmSim) -> float:
     return sim.max_step * reach
 
 
+#: how a path that ends short of the goal values its final state (:func:`end_values`)
+END_RULES = ("zero", "distance")
+
+
 def distance_values(
     sim: ArmSim, distance: Tensor, gamma: float = 0.97, goal_value: float = 100.0
 ) -> Tensor:
@@ -62,24 +66,49 @@ def distance_values(
 
 
 def end_values(
-    sim: ArmSim, fractured: Fractured, gamma: float = 0.97, goal_value: float = 100.0
+    sim: ArmSim,
+    fractured: Fractured,
+    gamma: float = 0.97,
+    goal_value: float = 100.0,
+    rule: str = "zero",
 ) -> Tensor:
-    """``(P,)`` the value of each fractured path's final state by :func:`distance_values`
-    (used where a path ends short of the goal)."""
+    """``(P,)`` the value of each fractured path's final state, used where the path ends
+    short of the goal.
+
+    - ``"zero"`` (the default): 0.  A path that did not reach the goal shows no way to it, so
+      none of its states is credited with one; the Ant-Q continuation still raises those of
+      its states that meet a node of a path that did reach the goal.
+    - ``"distance"``: :func:`distance_values` of the final distance — the thesis's rule
+      (§8.3.3: the highest value of a path "resembles the overall fitness" of its GA
+      solution).  Walking such a path back from its end makes its *end* the best state on
+      it: where the GA was stuck (pushing against an obstacle a cell or two from the goal,
+      the goal many steps away around it) the critic gets a local maximum worth about one
+      step to the goal, and evaluator-based control stops there.  On ``wall`` (seed 0, 100
+      trials, NNC Ant-Q) this rule reached 88 % and ``"zero"`` 100 %; every failure of the
+      distance rule ended at such a state.
+    """
+    if rule not in END_RULES:
+        raise ValueError(f"rule must be one of {', '.join(END_RULES)}, got {rule!r}")
     last = path_ends(fractured.path)
     distance = torch.zeros(int(fractured.path.max()) + 1 if fractured.path.numel() else 0)
     distance = distance.to(fractured.next_distance)
+    if rule == "zero":
+        return torch.zeros_like(distance)
     distance[fractured.path[last]] = fractured.next_distance[last]
     return distance_values(sim, distance, gamma, goal_value)
 
 
 def path_dataset(
-    sim: ArmSim, fractured: Fractured, gamma: float = 0.97, goal_value: float = 100.0
+    sim: ArmSim,
+    fractured: Fractured,
+    gamma: float = 0.97,
+    goal_value: float = 100.0,
+    end_rule: str = "zero",
 ) -> tuple[Tensor, Tensor, Tensor]:
     """Fractured paths → ``(states (S, n), values (S,), path (S,))``: each path walked from
     its final state to its start, states valued by :func:`~torchfuzzy.control.values.path_values`
-    with :func:`end_values` for paths that end short."""
-    end = end_values(sim, fractured, gamma, goal_value)
+    with :func:`end_values` (``end_rule``) for paths that end short."""
+    end = end_values(sim, fractured, gamma, goal_value, end_rule)
     values = path_values(fractured.transitions, fractured.path, end, gamma, goal_value)
     return value_samples(fractured.transitions, fractured.path, values, end, gamma, goal_value)
 

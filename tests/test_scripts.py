@@ -265,6 +265,18 @@ def test_evaluator_control_quick_run_reports_the_critic_and_its_trajectories_rep
         assert "dream_reached_0" in summary and summary["trap_nodes"] >= 0
 
 
+@pytest.mark.parametrize(
+    ("option", "value"), [("--critic", "nnc-fitness"), ("--end-rule", "fitness")]
+)
+def test_evaluator_control_refuses_an_unknown_choice_by_name(option, value):
+    done = subprocess.run(
+        [sys.executable, "train/evaluator_control.py", option, value],
+        cwd=ROOT, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert done.returncode != 0
+    assert f"{option} must be one of" in done.stderr and repr(value) in done.stderr
+
+
 def test_compare_quick_run_writes_one_named_row_per_controller(tmp_path):
     names = ["local-flc", "global-mlp", "adhdp-paper", "ppo", "evaluator-exact"]
     _run(

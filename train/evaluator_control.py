@@ -23,6 +23,11 @@ Critics (``--critic``), all learning ``V = 100 · γ^k`` (``k`` control steps to
 - ``exact``: the planner's exact value — the upper bound, so that the table tells the
   critic's failures from the search's.
 
+The single-pass critics value the states of a GA path that ends short of the goal at 0
+(``--end-rule zero``); ``--end-rule distance`` is the thesis's rule, where such a path ends at
+a value that falls with its final distance — which makes the state where the GA got stuck
+a false maximum of the critic (``arm_env.value.end_values``).
+
 Lengths (the NNC radius and σ, the wall σ, the search box) are given in control steps
 (``max_step``), so that they mean the same on any map and arm; nothing is tuned to a map.
 Without ``--dataset`` the script explores the map itself (``--starts`` starts).
@@ -52,6 +57,7 @@ from arm_env.planner import Plan, cached_plan
 from arm_env.plant import ArmPlant, split_state, with_map_goal
 from arm_env.render import log_image, save_png
 from arm_env.value import (
+    END_RULES,
     angle_features,
     collision_states,
     path_dataset,
@@ -116,6 +122,9 @@ class Args:
     ga_trials: int = field(default=1, metadata={"help": "GA trials when exploring"})
     max_generations: int = field(default=300, metadata={"help": "GA generation cap"})
     gamma: float = field(default=0.97, metadata={"help": "discount per control step"})
+    end_rule: str = field(
+        default="zero", metadata={"help": "value where a GA path ends short: zero|distance"}
+    )
     radius: float = field(default=0.5, metadata={"help": "NNC radius, in control steps"})
     sigma: float = field(default=0.5, metadata={"help": "NNC σ, in control steps"})
     bias: float = field(default=0.01, metadata={"help": "biased activation (nnc-biased on)"})
@@ -211,7 +220,7 @@ def single_pass_critic(args, sim, fractured, features, writer, generator):
     paths it dreams its way along to the goal, with zero-value nodes at the traps where its
     dreams got stuck (the wall penalisation of §8.3.5 applied to the critic's own local
     maxima)."""
-    states, values, path = path_dataset(sim, fractured, args.gamma)
+    states, values, path = path_dataset(sim, fractured, args.gamma, end_rule=args.end_rule)
     evaluator, info = fit_single_pass(args, sim, states, values, path, features, generator)
     traps = states.new_zeros(0, sim.n_joints)
     for round_ in range(args.dream):
@@ -357,6 +366,8 @@ def main() -> None:
     args = parse(Args, __doc__.splitlines()[0])
     if args.critic not in CRITICS:
         raise SystemExit(f"--critic must be one of {', '.join(CRITICS)}, got {args.critic!r}")
+    if args.end_rule not in END_RULES:
+        raise SystemExit(f"--end-rule must be one of {', '.join(END_RULES)}, got {args.end_rule!r}")
     if args.quick:
         args.starts, args.max_generations = min(args.starts, 12), 30
         args.trials, args.horizon = min(args.trials, 16), min(args.horizon, 30)

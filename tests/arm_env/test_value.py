@@ -53,21 +53,30 @@ def test_path_values_on_fractured_paths(solved):
     # walking the optimal path back from the goal: 100, 100 γ, …, 100 γ^k
     expected = torch.tensor([100 * 0.9**i for i in range(k + 1)], dtype=torch.float64)
     torch.testing.assert_close(reached, expected)
-    # the path that ends short ends at the distance rule's value, below the goal's
-    end = end_values(sim, fractured, gamma=0.9)
+    # the path that ends short: every state worth 0 by default (no way to the goal shown)
+    assert bool((values[path == 1] == 0).all())
+    assert bool((end_values(sim, fractured, gamma=0.9) == 0).all())
+    # the thesis's rule: it ends at the distance rule's value, below the goal's, and walking
+    # back from there makes its end the best state on it
+    states, values, path = path_dataset(sim, fractured, gamma=0.9, end_rule="distance")
+    torch.testing.assert_close(values[path == 0], expected)
+    end = end_values(sim, fractured, gamma=0.9, rule="distance")
     distance = float(sim.distance(route[0]))
     assert float(end[1]) == pytest.approx(100 * 0.9 ** max(1, math.ceil(distance / tip_speed(sim))))
     assert float(values[path == 1][0]) == pytest.approx(float(end[1]))
+    assert float(values[path == 1][0]) == float(values[path == 1].max()) > 0
 
 
 def test_end_values_fall_with_the_final_distance(solved):
     sim, _ = solved
     q = sim.sample_free(64, torch.Generator().manual_seed(1), outside_goal=True)
     fractured = fracture(sim, q, torch.zeros(64, 1, 3, dtype=torch.float64))
-    end = end_values(sim, fractured)
+    end = end_values(sim, fractured, rule="distance")
     order = fractured.next_distance.argsort()
     assert bool((end[order][1:] <= end[order][:-1]).all())
     assert bool((end < 100).all())
+    with pytest.raises(ValueError, match="rule must be one of zero, distance"):
+        end_values(sim, fractured, rule="fitness")
 
 
 def test_collision_states_collide(solved):
