@@ -73,6 +73,11 @@ CONTROLLERS: dict[str, tuple[str, tuple[str, ...]]] = {
             "exact",
         )
     },
+    # the main job's critic: the single pass, then two rounds of dreaming
+    "evaluator-nnc-antq-walls-dream": (
+        "evaluator_control.py",
+        ("--critic", "nnc-antq-walls", "--dream", "2"),
+    ),
     "adhdp-stable": ("adhdp.py", ("--form", "stable")),
     "adhdp-paper": ("adhdp.py", ("--form", "paper")),
     "ppo": ("ppo.py", ()),

@@ -2,9 +2,9 @@
 the critic, evaluator-based control, the harness) on many maps, one line each in a summary
 table (markdown, JSON, TensorBoard).
 
-    python train/sweep.py --maps wall,open,path/to/map.txt [--maps-dir DIR] [--critic td-rbf]
-        [--trials 100] [--horizon 50] [--starts 400] [--quick] [--seed 0] [--device cpu]
-        [--logdir DIR] [--summary-json PATH] [--resume RUN_DIR]
+    python train/sweep.py --maps wall,open,path/to/map.txt [--maps-dir DIR]
+        [--critic nnc-antq-walls] [--dream 2] [--trials 100] [--horizon 50] [--starts 400]
+        [--quick] [--seed 0] [--device cpu] [--logdir DIR] [--summary-json PATH] [--resume RUN_DIR]
     torchrun --nproc-per-node N train/sweep.py …   (the maps shared among N processes)
 
 Each map is one run of ``evaluator_control.py`` with the same settings, as a process of its
@@ -53,7 +53,11 @@ COLUMNS = (
 class Args:
     maps: str = field(default="", metadata={"help": "comma-separated map names or files"})
     maps_dir: str = field(default="", metadata={"help": "a folder: every *.txt map in it too"})
-    critic: str = field(default="td-rbf", metadata={"help": "evaluator_control.py --critic"})
+    # the main job's critic (scripts/demo.sh)
+    critic: str = field(
+        default="nnc-antq-walls", metadata={"help": "evaluator_control.py --critic"}
+    )
+    dream: int = field(default=2, metadata={"help": "evaluator_control.py --dream (NNC)"})
     quick: bool = field(default=False, metadata={"help": "a CI-sized run"})
     device: str = field(default="cpu", metadata={"help": "torch device"})
     seed: int = field(default=0, metadata={"help": "random seed"})
@@ -96,8 +100,8 @@ def main() -> None:
     world = World.from_env(args.device)
     writer, logdir = start_run("sweep", args, world)
     jobs, threads = row_jobs(args.jobs, world)
-    settings = {k: getattr(args, k) for k in ("critic", "quick", "device", "seed", "trials",
-                "horizon", "starts")}  # fmt: skip
+    settings = {k: getattr(args, k) for k in ("critic", "dream", "quick", "device", "seed",
+                "trials", "horizon", "starts")}  # fmt: skip
     # the maps by content, so that a resumed sweep refuses a map file that changed
     settings["maps"] = [[m, ArmSim(m).map.to_text()] for m in maps]
 
@@ -107,6 +111,7 @@ def main() -> None:
             sys.executable, str(HERE / "evaluator_control.py"),
             "--map", maps[i],
             "--critic", args.critic,
+            "--dream", str(args.dream),
             "--seed", str(args.seed),
             "--device", args.device,
             "--trials", str(args.trials),
