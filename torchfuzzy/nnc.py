@@ -134,6 +134,18 @@ def nearest_within_grid(
     offsets = torch.cartesian_prod(*[torch.tensor([-1, 0, 1], device=x.device)] * n_dim)
     offsets = offsets.reshape(-1, n_dim)  # (3^D, D)
     neighbours = (cell_x * strides).sum(1)[:, None] + (offsets * strides).sum(1)  # (C, 3^D)
+    # Only rows with a node in one of their cells need the gather: few, when the centres are
+    # few and the samples many (a chunk's new leaders); the others have no node within reach.
+    near = (per_cell > 0).index_select(0, neighbours.flatten()).view_as(neighbours).any(1)
+    if not bool(near.any()):
+        nowhere = x.new_full((x.shape[0],), torch.inf)
+        return nowhere, torch.zeros(x.shape[0], dtype=torch.long, device=x.device)
+    if bool(near.all()):
+        rows = None
+    else:
+        rows = near.nonzero().squeeze(1)
+        x, neighbours = x[rows], neighbours[rows]
+        now = None if now is None else now[rows]
     cells = neighbours.flatten()
     d2 = None
     for d in range(n_dim):  # squares added in feature order (no fused multiply-add)
@@ -152,11 +164,15 @@ def nearest_within_grid(
     d2.scatter_(1, position[:, None], torch.inf)
     tied = (d2.amin(1) == best) & torch.isfinite(best)
     if bool(tied.any()):
-        rows = tied.nonzero().squeeze(1)
-        candidates = table.index_select(0, neighbours[rows].flatten()).view(rows.numel(), -1)
-        d2_rows = d2[rows].scatter_(1, position[rows, None], best[rows, None])
-        hits = torch.where(d2_rows == best[rows, None], candidates, m)
-        index[rows] = hits.amin(1)
+        tied_rows = tied.nonzero().squeeze(1)
+        candidates = table.index_select(0, neighbours[tied_rows].flatten())
+        candidates = candidates.view(tied_rows.numel(), -1)
+        d2_rows = d2[tied_rows].scatter_(1, position[tied_rows, None], best[tied_rows, None])
+        hits = torch.where(d2_rows == best[tied_rows, None], candidates, m)
+        index[tied_rows] = hits.amin(1)
+    if rows is not None:  # back to every row: no node within reach of the others
+        best = best.new_full((near.shape[0],), torch.inf).index_copy_(0, rows, best)
+        index = index.new_full((near.shape[0],), m).index_copy_(0, rows, index)
     return best, index.clamp_max(m - 1)
 
 
