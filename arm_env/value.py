@@ -89,11 +89,11 @@ def end_values(
     """
     if rule not in END_RULES:
         raise ValueError(f"rule must be one of {', '.join(END_RULES)}, got {rule!r}")
-    last = path_ends(fractured.path)
-    distance = torch.zeros(int(fractured.path.max()) + 1 if fractured.path.numel() else 0)
-    distance = distance.to(fractured.next_distance)
+    paths = int(fractured.path.max()) + 1 if fractured.path.numel() else 0
+    distance = fractured.next_distance.new_zeros(paths)
     if rule == "zero":
-        return torch.zeros_like(distance)
+        return distance
+    last = path_ends(fractured.path)
     distance[fractured.path[last]] = fractured.next_distance[last]
     return distance_values(sim, distance, gamma, goal_value)
 
