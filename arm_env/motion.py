@@ -13,7 +13,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from arm_env.sim import ArmSim, wrap_angle
+from arm_env.ccd import wrap_angle
+from arm_env.sim import ArmSim
 
 #: the longest motion :func:`move` and :func:`execute` accept, in control steps
 MAX_CONTROL_STEPS = 1 << 20
@@ -47,7 +48,7 @@ def execute(sim: ArmSim, q0: Tensor, actions: Tensor) -> tuple[Tensor, Tensor]:
             f"an action is too large: a motion of {float(count.max()):.3g} control steps "
             f"(at most {MAX_CONTROL_STEPS})"
         )
-    ends, blocked = sim._advance(q0, piece, count)
+    ends, blocked = sim.ccd.advance(q0, piece, count)
     return wrap_angle(ends), blocked
 
 

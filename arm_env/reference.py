@@ -13,7 +13,7 @@ from collections import deque
 
 import numpy as np
 
-from arm_env.sim import ArmSim
+from arm_env import ccd
 
 
 def forward_kinematics(q: np.ndarray, lengths: np.ndarray) -> np.ndarray:
@@ -120,7 +120,7 @@ def parabola_room(gap, rate, acceleration) -> float:
     return (rate + math.sqrt(rate * rate + 2 * acceleration * gap)) / acceleration
 
 
-EDGE_CLEAR = ArmSim.EDGE_CLEAR  # joints this far from the edge always leave it out
+EDGE_CLEAR = ccd.EDGE_CLEAR  # joints this far from the edge always leave it out
 
 
 def measure(q, dq, lengths, occupancy, boxes, floor, margin, cap=None):

@@ -12,20 +12,15 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import NamedTuple
 
 import torch
 from torch import Tensor
 
-from arm_env.collision import ObstacleIndex, Segments, _first_order_room, _parabola_room
+from arm_env.ccd import ContinuousCollision, wrap_angle
+from arm_env.collision import ObstacleIndex
 from arm_env.distance import bfs_distance, corner_table, smooth_distance
 from arm_env.maps import GridMap, load_map
 from torchfuzzy.records import TensorRecord
-
-
-def wrap_angle(q: Tensor) -> Tensor:
-    """Wrap angles into ``(-π, π]``."""
-    return math.pi - torch.remainder(math.pi - q, 2 * math.pi)
 
 
 @dataclass(frozen=True)
@@ -76,34 +71,6 @@ class StepResult(TensorRecord):
     reward: Tensor
 
 
-class _Advance(NamedTuple):
-    """The state of continuous collision (:meth:`ArmSim._advance`), one arm per column.
-
-    ``q`` ``(n, A)`` the start of the current step, ``dq`` the step; ``t``, ``room`` and
-    ``nearest`` ``(A,)`` the last measurement (motion parameter, room, clearance);
-    ``left`` steps after this one in the current action; ``phase`` (0: measure the step's
-    start, 1: advancing, 2: done, 4: the action stopped, to be recorded); ``blocked`` (the
-    current action stopped short); ``ahead`` (the motion parameter up to which the arm is
-    proven to stay beyond the coasting floor); ``action`` (its index).  ``pieces``
-    ``(M, n, A)`` and ``counts`` ``(M, A)`` every action's step and number of steps;
-    ``ends`` ``(M, n, A)`` and ``stops`` ``(M, A)`` the results of the actions done."""
-
-    q: Tensor
-    dq: Tensor
-    t: Tensor
-    room: Tensor
-    nearest: Tensor
-    left: Tensor
-    phase: Tensor
-    blocked: Tensor
-    ahead: Tensor
-    action: Tensor
-    pieces: Tensor
-    counts: Tensor
-    ends: Tensor
-    stops: Tensor
-
-
 class ArmSim:
     r"""An n-segment arm in a grid-world with obstacles, batched over any number of arms.
 
@@ -116,6 +83,9 @@ class ArmSim:
         collision: how obstacles are enumerated for the exact segment test (see
             :mod:`arm_env.collision`): ``"auto"``, ``"rectangles"`` or ``"window"``.
         contact_tolerance: see :class:`ArmParams` (cells).
+        backend: what runs continuous collision (:mod:`arm_env.ccd`): ``"auto"`` (the
+            compiled kernel on the CPU where it builds, else eager torch operations),
+            ``"eager"`` or ``"compiled"``; :attr:`ccd` ``.backend`` says which runs.
 
     States ``q`` are ``(..., n)`` relative joint angles (``q1`` from the +x axis, ``q_i``
     relative to segment ``i-1``); goals, where given, are ``(..., 2)`` integer ``(row, col)``
@@ -139,6 +109,7 @@ class ArmSim:
         effort_weight: float = 0.1,
         collision: str = "auto",
         contact_tolerance: float = 1e-3,
+        backend: str = "auto",
     ) -> None:
         lengths = tuple(float(v) for v in lengths)
         if not lengths or any(not (v > 0 and math.isfinite(v)) for v in lengths):
@@ -168,22 +139,17 @@ class ArmSim:
         self.obstacles = ObstacleIndex(
             self.map.occupancy, max(lengths), collision, self.device, dtype
         )
-        # the floors of continuous collision: contact and coasting (see advance)
-        self._floors = torch.tensor(
-            [contact_tolerance / 2, self.COAST * contact_tolerance], device=self.device, dtype=dtype
-        )
         self._goal_table: Tensor | None = None
         self._goal_table_corners: Tensor | None = None
-        # joint j stays within lengths[0] + … + lengths[j] of the base
-        self._edge_reachable = torch.tensor(
-            [
-                sum(lengths[: j + 1]) > min(self.height, self.width) / 2 - self.EDGE_CLEAR
-                for j in range(len(lengths))
-            ],
-            device=self.device,
-        )
+        self._kernel_tables: dict[bool, Tensor] = {}
+        self._no_offset = torch.zeros(1, dtype=torch.long)  # the compiled step's goal rows
+        self.ccd = ContinuousCollision(
+            self.lengths, self.height, self.width, self.obstacles, contact_tolerance,
+            self.margin, backend,
+        )  # fmt: skip
         if self.map.goal is not None:
             self.goal = torch.tensor(self.map.goal, device=self.device)
+            self._goal_cells = self.goal[None]
             self.goal_field = bfs_distance(self.occupancy, self.map.goal).to(dtype)
             self._goal_corners = corner_table(self.goal_field)  # for smooth_distance
         else:
@@ -272,8 +238,8 @@ class ArmSim:
         configuration that touches an obstacle or lies within rounding error of one (such
         an arm cannot move).  The window collision method caps it at one cell."""
         q = self.check_state(q)
-        flat = q.reshape(-1, self.n_joints).T.contiguous()
-        return self._measure(flat, torch.zeros_like(flat))[1].reshape(q.shape[:-1])
+        flat = q.reshape(-1, self.n_joints)
+        return self.ccd.measure(flat, torch.zeros_like(flat))[1].reshape(q.shape[:-1])
 
     # ------------------------------------------------------------------ goal
     def distance(self, q: Tensor, goal: Tensor | None = None) -> Tensor:
@@ -287,12 +253,15 @@ class ArmSim:
         if index is None:
             field, table = self.goal_field, self._goal_corners
         else:
-            field = self.goal_table()
-            if self._goal_table_corners is None:
-                self._goal_table_corners = corner_table(field)
-            table = self._goal_table_corners
+            field, table = self.goal_table(), self._distance_table()
         value = smooth_distance(field, tip, index, self.unreachable, table)
         return torch.where(torch.isfinite(value), value, self.unreachable)
+
+    def _distance_table(self) -> Tensor:
+        """The corner table (:func:`~arm_env.distance.corner_table`) of every goal cell."""
+        if self._goal_table_corners is None:
+            self._goal_table_corners = corner_table(self.goal_table())
+        return self._goal_table_corners
 
     def reached(self, q: Tensor, goal: Tensor | None = None) -> Tensor:
         """``(...)``: is the tip inside the goal cell (closed square)?"""
@@ -317,9 +286,15 @@ class ArmSim:
         """One control step: clip ``dq`` to ``±max_step`` and move all joints together
         along the straight line from ``q`` to ``q + dq`` until the first contact (see
         :meth:`advance`).  A non-finite ``q`` or ``dq`` leaves the arm where it is,
-        ``blocked``: a controller's NaN never spreads into the batch."""
+        ``blocked``: a controller's NaN never spreads into the batch.
+
+        With the compiled backend the whole step — clipping, collision, kinematics,
+        distance, reward — is one kernel (:func:`arm_env._ccd_kernel.step_batch`) that
+        mirrors the operations below."""
+        if self.ccd.backend == "compiled":
+            return self._compiled_step(*self._motion(q, dq), goal)
         q, dq = self._check_action(q, dq)
-        end, blocked = self._advance(q, dq[..., None, :])
+        end, blocked = self.ccd.advance(q, dq[..., None, :])
         end, blocked = end[..., 0, :], blocked[..., 0]
         effort = (end - q).abs().sum(-1)
         effort = torch.where(torch.isfinite(effort), effort, 0.0)
@@ -338,11 +313,34 @@ class ArmSim:
             reward=reward,
         )
 
+    def _compiled_step(self, q: Tensor, dq: Tensor, goal: Tensor | None) -> StepResult:
+        index = self._goal_index(goal, q.shape[:-1])
+        if index is None:
+            table, offsets, goals = self._kernel_table(False), self._no_offset, self._goal_cells
+        else:
+            self._distance_table()
+            blocks = (self.height + 1) * (self.width + 1) * 4  # table rows per goal
+            table, offsets = self._kernel_table(True), index.reshape(-1) * blocks
+            goals = goal.to(self.device).long().expand(*q.shape[:-1], 2).reshape(-1, 2)
+        out = self.ccd.compiled.step(
+            q, dq, self.max_step, table, offsets, goals, self.params.effort_weight,
+            self.unreachable,
+        )  # fmt: skip
+        return StepResult(*out)
+
+    def _kernel_table(self, per_arm: bool) -> Tensor:
+        """The corner table of the map's goal, or of every goal cell (``per_arm``), as the
+        compiled step reads it: float64 rows of 5, made once."""
+        if per_arm not in self._kernel_tables:
+            table = self._distance_table() if per_arm else self._goal_corners
+            self._kernel_tables[per_arm] = table.reshape(-1, 5).double().contiguous()
+        return self._kernel_tables[per_arm]
+
     def blocked(self, q: Tensor, dq: Tensor) -> Tensor:
         """``(...)``: would the step from ``q`` by ``dq`` stop short (the collision rule of
         :meth:`step` alone, for planners)?"""
         q, dq = self._check_action(q, dq)
-        return self._advance(q, dq[..., None, :])[1][..., 0]
+        return self.ccd.advance(q, dq[..., None, :])[1][..., 0]
 
     def control_steps(self, dq: Tensor) -> tuple[Tensor, Tensor]:
         """How a motion ``dq`` of any size is executed: ``k = ⌈max_j |dq_j| / max_step⌉``
@@ -378,247 +376,12 @@ class ArmSim:
         moves from ``q`` towards ``q + dq`` (``dq`` not clipped) and stops at its first
         contact.  Returns the configuration where it stops (not wrapped) and ``blocked``.
 
-        Conservative advancement: at a configuration ``q + t·dq`` the arm measures, for
-        every segment and obstacle, how far ``t`` may grow before the segment could come
-        within ``floor = tolerance / 2`` of the obstacle (:meth:`ObstacleIndex.clearance`:
-        the larger of a first-order bound from the segment's speed and a second-order one
-        from a separating line), jumps there and measures again.  With ``tolerance`` the
-        simulator's :attr:`ArmParams.contact_tolerance`:
-
-        - the arm never comes closer than ``floor`` to an obstacle or the map edge (nor,
-          where it starts closer, closer than it starts), so no motion passes through one
-          at any resolution;
-        - it stops, ``blocked``, at the first measured configuration within ``tolerance``
-          of an obstacle (a contact); from a start within ``tolerance`` it moves only
-          while each measurement finds it farther away (by more than ``tolerance / 64``):
-          an arm resting against a wall can leave it but not push into or slide along it;
-        - a start that touches an obstacle (or lies within rounding of one) cannot move.
-
-        A motion of several control steps (:func:`arm_env.motion.execute`) skips, without a
-        measurement, every whole step that a measurement has proven to stay beyond :attr:`COAST`
-        tolerances of everything (such a step cannot meet a contact, so it ends where it is
-        aimed, as :meth:`step` ends it), and a step that stopped where it began ends the
-        motion (every later step would repeat it).
-
-        The number of measurements is data-dependent (one or two far from obstacles, a
-        few when closing in on a contact), so the batch is advanced in rounds of
-        :attr:`ROUND` measurements with one host synchronisation per round; arms that are
-        done leave the batch.
+        The rule (conservative advancement, contacts, coasting) is
+        :meth:`arm_env.ccd.ContinuousCollision.advance`'s, run by :attr:`ccd`.
         """
         q, dq = self._motion(q, dq)
-        end, blocked = self._advance(q, dq[..., None, :])
+        end, blocked = self.ccd.advance(q, dq[..., None, :])
         return end[..., 0, :], blocked[..., 0]
-
-    #: measurements per round of :meth:`advance` between host synchronisations
-    ROUND = 2
-    #: the coasting floor, in contact tolerances: a motion proven to stay this far from
-    #: everything cannot meet a contact and is not measured (see :meth:`_advance_iteration`)
-    COAST = 2.0
-    #: a guard that is never reached: the measurements of a motion are finite (see
-    #: :meth:`_advance_iteration`)
-    MAX_ROUNDS = 1 << 22
-
-    def _advance(self, q: Tensor, dq: Tensor, count: Tensor | None = None) -> tuple[Tensor, Tensor]:
-        """Actions one after another from ``q`` ``(..., n)``: action ``m`` is ``count[..., m]``
-        (default 1) consecutive steps by ``dq[..., m, :]`` ``(..., M, n)``, each as
-        :meth:`advance`, the next from where the last stopped, wrapped.  Returns the end
-        configuration of every action ``(..., M, n)`` (not wrapped) and whether any of its
-        steps stopped short ``(..., M)``.
-
-        All actions of all arms advance in one loop (an arm goes on to its next action as
-        soon as it ends one), so a batch pays the few last measurements of its slowest arm
-        once, not once per action."""
-        shape, n = dq.shape, self.n_joints
-        if count is None:
-            count = torch.ones(shape[:-1], device=self.device, dtype=self.dtype)
-        pieces = dq.reshape(-1, *shape[-2:]).permute(1, 2, 0)  # (M, n, A)
-        state = self._advance_start(q.reshape(-1, n).T, pieces, count.reshape(-1, shape[-2]).T)
-        final = state
-        idx = torch.arange(pieces.shape[-1], device=self.device)  # arms in state's columns
-        rounds = 0
-        while idx.numel():
-            state = self._advance_round(state)
-            done = state.phase == 2
-            if bool(done.any()):
-                final = _Advance(*(f.index_copy(-1, idx, g) for f, g in zip(final, state)))
-                keep = (~done).nonzero().squeeze(-1)
-                idx = idx[keep]
-                state = _Advance(*(f.index_select(-1, keep) for f in state))
-            rounds += 1
-            if rounds > self.MAX_ROUNDS:
-                raise RuntimeError("continuous collision did not converge (please report)")
-        ends = final.ends.permute(2, 0, 1).reshape(shape)
-        return ends, final.stops.T.bool().reshape(shape[:-1])
-
-    def _advance_start(self, q: Tensor, pieces: Tensor, counts: Tensor) -> _Advance:
-        """The state of :meth:`_advance` (see :class:`_Advance`) before its first action."""
-        zero = torch.zeros_like(q[0])
-        state = _Advance(
-            q, pieces[0], zero, zero, zero, counts[0] - 1, zero, zero, zero, zero,
-            pieces, counts, torch.zeros_like(pieces), torch.zeros_like(counts),
-        )  # fmt: skip
-        return self._begin_action(state, torch.ones_like(zero, dtype=torch.bool))
-
-    def _begin_action(self, s: _Advance, mask: Tensor) -> _Advance:
-        """Where ``mask``: the current action begins from ``s.q``, to be measured first.  A
-        non-finite step becomes no motion, blocked (a controller's NaN never spreads); a
-        non-finite start is stuck where it is, blocked, at its first measurement."""
-        bad = mask & ~torch.isfinite(s.dq).all(0)  # a non-finite start is stuck anyway
-        zero = torch.zeros_like(s.t)
-        return s._replace(
-            dq=torch.where(bad, 0.0, s.dq),
-            t=torch.where(mask, zero, s.t),
-            ahead=torch.where(mask, zero, s.ahead),
-            blocked=torch.where(mask, bad.to(zero), s.blocked),
-            phase=torch.where(mask, zero, s.phase),
-        )
-
-    def _finish_action(self, s: _Advance, mask: Tensor) -> _Advance:
-        """Where ``mask``: record the current action's end (``q + dq·t``) and whether it was
-        blocked; begin the next action from there (wrapped), or be done."""
-        m = s.action.long()
-        end = s.q + s.dq * s.t
-        slot = mask & (torch.arange(s.stops.shape[0], device=m.device)[:, None] == m)  # (M, A)
-        s = s._replace(
-            ends=torch.where(slot[:, None], end, s.ends),
-            stops=torch.where(slot, s.blocked, s.stops),
-        )
-        nxt = mask & (m + 1 < s.stops.shape[0])
-        m = (m + 1).clamp_max(s.stops.shape[0] - 1)
-        piece = s.pieces.gather(0, m.expand(1, *s.q.shape))[0]
-        s = s._replace(
-            q=torch.where(nxt, wrap_angle(end), s.q),
-            dq=torch.where(nxt, piece, s.dq),
-            left=torch.where(nxt, s.counts.gather(0, m[None])[0] - 1, s.left),
-            action=torch.where(nxt, m.to(s.action), s.action),
-            phase=torch.where(mask & ~nxt, 2.0, s.phase),
-        )
-        return self._begin_action(s, nxt)
-
-    def _advance_round(self, state: _Advance) -> _Advance:
-        """:attr:`ROUND` measurements."""
-        for _ in range(self.ROUND):
-            state = self._advance_iteration(state)
-        return state
-
-    def _advance_iteration(self, s: _Advance) -> _Advance:
-        """One measurement for every arm (see :class:`_Advance`).
-
-        Finitely many per step: an advancing arm more than ``tolerance`` from every
-        obstacle has room of at least ``tolerance / (2 b)`` (``b`` its speed bound), and
-        one within ``tolerance`` goes on only while it gains ``tolerance / 64`` per
-        measurement."""
-        tolerance = self.params.contact_tolerance
-        q, dq, t, room, nearest, left, phase, blocked, ahead = s[:9]
-        # a step whose room reaches its end is done without another measurement; the
-        # next step, if any, starts there and is measured now
-        ends = (phase == 1) & (t + room >= 1)
-        more = ends & (left > 0)
-        q = torch.where(more, wrap_angle(q + dq), q)  # = q + dq · t at t = 1, as step ends
-        left, ahead = left - more.to(left), ahead - more.to(ahead)
-        # coasting: a whole step proven to stay beyond the coasting floor (farther than
-        # the tolerance from everything) ends where it is aimed, unblocked, whatever it
-        # would measure on the way — it is skipped without a measurement
-        coast = more & (ahead >= 1) & (left > 0)
-        while bool(coast.any()):
-            q = torch.where(coast, wrap_angle(q + dq), q)
-            left, ahead = left - coast.to(left), ahead - coast.to(ahead)
-            coast &= (ahead >= 1) & (left > 0)
-        last = more & (ahead >= 1) & (left == 0)  # the last step, proven clear to its end
-        ends, more = ends & ~more | last, more & ~last
-        t = torch.where(more, 0.0, torch.where(ends, 1.0, t))
-        phase = torch.where(more, 0.0, phase)
-        # actions that end here or stopped at the last measurement: the next one begins
-        finish = ends | (phase == 4)
-        s = self._finish_action(s._replace(q=q, t=t, left=left, phase=phase, ahead=ahead), finish)
-        q, dq, t, room, nearest, left, phase, blocked, ahead = s[:9]
-        init, moving = phase == 0, phase == 1
-        t_try = torch.where(moving, t + room, 0.0)
-        hits, near_new, (room_new, coast_new) = self._measure(q + dq * t_try, dq)
-        # a start that touches (or is within rounding of) an obstacle cannot move
-        stuck = init & (hits | ~(near_new > 0))
-        begin = init & ~stuck
-        in_zone, was_in_zone = near_new <= tolerance, nearest <= tolerance
-        gains = near_new > nearest + tolerance / 64
-        lost = hits | ~torch.isfinite(near_new)  # never: the room is proven (a safeguard)
-        back = moving & (lost | (in_zone & was_in_zone & ~gains))  # stays where it was
-        arrive = moving & ~back & in_zone & ~was_in_zone  # the first contact: stops there
-        accept = begin | (moving & ~back)
-        t = torch.where(accept, t_try, t)
-        room = torch.where(accept, room_new, room)
-        nearest = torch.where(accept, near_new, nearest)
-        ahead = torch.where(accept, torch.maximum(ahead, t_try + coast_new), ahead)
-        stopped = stuck | back | arrive
-        # a step stopped where it began starts the next one from the same configuration,
-        # which then stops there too, and so on: the action's remaining steps are done
-        again = stopped & (t == 0) & ((wrap_angle(q) == q) | ~torch.isfinite(q)).all(0)
-        left = torch.where(again, 0.0, left)
-        more = stopped & (left > 0)  # the next step starts where this one stopped
-        q = torch.where(more, wrap_angle(q + dq * t), q)
-        t, ahead = torch.where(more, 0.0, t), torch.where(more, 0.0, ahead)
-        left = left - more.to(left)
-        phase = torch.where(begin, 1.0, phase)
-        phase = torch.where(more, 0.0, torch.where(stopped, 4.0, phase))  # 4: to finish
-        blocked = torch.where(stopped, 1.0, blocked)
-        return s._replace(
-            q=q, t=t, room=room, nearest=nearest, left=left, phase=phase, blocked=blocked,
-            ahead=ahead,
-        )  # fmt: skip
-
-    #: joints this far (cells) or farther from the map edge in every configuration leave
-    #: the edge out of the clearance
-    EDGE_CLEAR = 0.1
-
-    def _measure(self, q: Tensor, dq: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        """Configurations in columns ``q`` ``(n, A)`` moving by ``dq`` per unit of the
-        motion parameter → ``hits`` ``(A,)`` (the exact test of :meth:`collides`), the
-        clearance to the obstacles and the map edge less a rounding margin, and the rooms
-        ``(2, A)`` (see :meth:`advance`) to the contact floor and to the coasting floor.
-
-        All segments (and, in :meth:`ObstacleIndex.clearance`, all obstacle boxes) are
-        measured by one broadcast expression: a measurement is a fixed number of tensor
-        operations whatever the arm and the map, which is what it costs for the few arms
-        left in the last rounds of a motion."""
-        h, w, margin, floors = self.height, self.width, self.margin, self._floors
-        lengths = self.lengths[:, None]  # (n, 1)
-        phi, omega = q.cumsum(0), dq.cumsum(0)  # (n, A) absolute angles and turn rates
-        cos, sin = phi.cos(), phi.sin()
-        turn = omega * lengths  # each segment's far end about its near end
-        start = torch.zeros_like(q[:1])
-        inf = torch.full_like(start, math.inf)
-
-        def chain(step: Tensor) -> Tensor:  # (n, A) per segment → (n + 1, A) per point
-            return torch.cat([start, step.cumsum(0)])
-
-        # base, joints and tip: positions, velocities, acceleration bounds (n + 1, A)
-        x, y = chain(cos * lengths), chain(sin * lengths)
-        vx, vy = chain(-sin * turn), chain(cos * turn)
-        acc = chain(turn.abs() * omega.abs())
-        speed = turn.abs().cumsum(0)  # (n, A) bounds the speed of every point of a segment
-        # the map's inside is convex: a segment leaves it only at an end; the base never
-        # does, nor a joint that cannot come within EDGE_CLEAR of the edge
-        px, py, reach = x[1:], y[1:], self._edge_reachable[:, None]
-        edge = torch.where(reach, torch.minimum(w / 2 - px.abs(), h / 2 - py.abs()), math.inf)
-        hits = (edge <= 0).any(0)
-        sides = torch.stack(
-            [w / 2 - margin - px, w / 2 - margin + px, h / 2 - margin - py, h / 2 - margin + py]
-        )
-        rates = torch.stack([-vx[1:], vx[1:], -vy[1:], vy[1:]])  # (4, n, A)
-        edge = torch.minimum(torch.cat([inf, edge[:-1]]), edge)  # (n, A) per segment
-        segments = Segments(
-            x[:-1], y[:-1], x[1:], y[1:], vx[:-1], vy[:-1], vx[1:], vy[1:], acc[:-1], acc[1:], speed
-        )
-        meets, distance, box_rooms = self.obstacles.clearance(segments, floors, margin)
-        hits = hits | meets.any(0)
-        nearest = (torch.minimum(distance, edge) - margin).amin(0)
-        floor = floors.view(-1, 1, 1, 1)  # (F, 1, 1, 1) against (4, n, A)
-        point_room = _parabola_room(sides - floor, rates, acc[1:]).amin(1)  # (F, n, A)
-        point_room = torch.where(reach, point_room, math.inf)
-        line_room = torch.minimum(
-            torch.cat([inf.expand_as(point_room[:, :1]), point_room[:, :-1]], 1), point_room
-        )
-        edge_room = torch.maximum(_first_order_room(edge - margin - floor[:, 0], speed), line_room)
-        return hits, nearest, torch.minimum(box_rooms, edge_room).amin(1)  # rooms (F, A)
 
     def sample_free(
         self,

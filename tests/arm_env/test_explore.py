@@ -3,7 +3,7 @@ import math
 import pytest
 import torch
 
-from arm_env import ArmSim
+from arm_env import ArmSim, ccd
 from arm_env.explore import (
     Fractured,
     Solutions,
@@ -178,21 +178,22 @@ def test_move_stops_at_the_map_edge():
 
 def _counting_measurements(sim):
     calls = []
-    measure = sim._measure
+    measure = sim.ccd._measure
 
     def counted(q, dq):
         calls.append(q.shape[1])
         return measure(q, dq)
 
-    sim._measure = counted
+    sim.ccd._measure = counted
     return calls
 
 
 def test_move_coasts_through_clear_steps_and_ends_a_repeating_stop():
     # three cells from the wall, a sweep of 20 control steps needs far fewer measurements
     # than steps (coasting: 6 here, 20 without) and ends where the 20 steps end; one that
-    # stops where it begins is done in one round of measurements
-    sim = ArmSim("wall", dtype=torch.float64)
+    # stops where it begins is done in one round of measurements (counted on the eager
+    # backend, whose measurements are Python calls)
+    sim = ArmSim("wall", dtype=torch.float64, backend="eager")
     calls = _counting_measurements(sim)
     q = torch.tensor([[-math.pi / 2, 0.3, -0.3]], dtype=torch.float64)
     sweep = torch.tensor([[0.0, 20 * sim.max_step, 0.0]], dtype=torch.float64)
@@ -205,7 +206,7 @@ def test_move_coasts_through_clear_steps_and_ends_a_repeating_stop():
     calls.clear()
     stuck = torch.tensor([[math.pi / 2, 0.0, 0.0]], dtype=torch.float64)  # crosses the wall
     moved, blocked = move(sim, stuck, torch.full_like(stuck, 20 * sim.max_step))
-    assert bool(blocked) and torch.equal(moved, stuck) and len(calls) <= sim.ROUND
+    assert bool(blocked) and torch.equal(moved, stuck) and len(calls) <= ccd.ROUND
 
 
 def test_fractured_transitions_mark_goal_and_path_ends():
