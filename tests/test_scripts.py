@@ -45,6 +45,10 @@ def test_benchmarks_print_the_json_convention():
         last = _run(f"benchmarks/{name}.py", "--quick", "--repeats", "1").strip().splitlines()[-1]
         result = json.loads(last)
         assert result["benchmark"] == name and result["ratio"] > 0 and result["device"] == "cpu"
+        if name == "sim":  # both backends, measured side by side, on the same motions
+            assert set(result["compiled_vs_eager"]) == {"64", "512"}
+            assert set(result["arm_steps_per_second"]) == {"eager", "compiled"}
+            assert result["blocked_agreement"] == 1.0 and result["reference_agreement"] == 1.0
 
 
 def test_anfis_mackey_glass_reaches_jangs_checking_error(tmp_path):

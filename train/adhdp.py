@@ -70,6 +70,9 @@ class Args:
     map: str = field(default="wall", metadata={"help": "shipped map name or map file path"})
     quick: bool = field(default=False, metadata={"help": "a CI-sized run"})
     device: str = field(default="cpu", metadata={"help": "torch device"})
+    sim_backend: str = field(
+        default="auto", metadata={"help": "continuous collision: auto, eager or compiled"}
+    )
     seed: int = field(default=0, metadata={"help": "random seed"})
     logdir: str = field(default="", metadata={"help": "TensorBoard folder"})
     summary_json: str = field(default="", metadata={"help": "write the final figures here"})
@@ -144,7 +147,7 @@ def main() -> None:
     world = World.from_env(args.device)
     args.device = world.device(args.device)
     writer, logdir = start_run("adhdp", args, world)
-    sim = ArmSim(args.map, device=args.device)
+    sim = ArmSim(args.map, device=args.device, backend=args.sim_backend)
     n = sim.n_joints
     g = torch.Generator().manual_seed(args.seed)  # the networks' initialisation
     # the arms' starts, exploration and replay: one stream per rank (g alone in one process)
@@ -254,6 +257,7 @@ def main() -> None:
     figures = evaluation.summary()
     summary = {
         "map": sim.map.name,
+        "sim_backend": sim.ccd.backend,
         "actor": args.actor,
         "critic": args.critic,
         "form": args.form,

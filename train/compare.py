@@ -33,7 +33,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from arm_env import ArmSim
+from arm_env import ArmSim, load_map
 from arm_env.explore import explore_and_save, load_dataset
 from torchfuzzy.distributed import World, atomic_save
 from torchfuzzy.experiment import (
@@ -109,6 +109,9 @@ class Args:
     controllers: str = field(default="", metadata={"help": "comma-separated subset (all)"})
     quick: bool = field(default=False, metadata={"help": "a CI-sized run"})
     device: str = field(default="cpu", metadata={"help": "torch device"})
+    sim_backend: str = field(
+        default="auto", metadata={"help": "continuous collision: auto, eager or compiled"}
+    )
     seed: int = field(default=0, metadata={"help": "random seed"})
     logdir: str = field(default="", metadata={"help": "TensorBoard folder"})
     summary_json: str = field(default="", metadata={"help": "write the rows here"})
@@ -136,11 +139,11 @@ def main() -> None:
     # what the rows depend on: a resumed comparison must have been started with the same
     settings = {k: getattr(args, k) for k in ("map", "dataset", "quick", "device", "seed",
                 "trials", "horizon", "starts", "ga_trials")}  # fmt: skip
-    settings["map_text"] = ArmSim(args.map).map.to_text()
+    settings["map_text"] = load_map(args.map).to_text()
     dataset = args.dataset
     explore_seconds = 0.0
     if not dataset and any(CONTROLLERS[v][0] not in ONLINE for v in names):
-        sim = ArmSim(args.map, device=world.device(args.device))
+        sim = ArmSim(args.map, device=world.device(args.device), backend=args.sim_backend)
         start = time.perf_counter()
         generations = 30 if args.quick else GENERATIONS
         path = logdir / "exploration.pt"
@@ -174,6 +177,7 @@ def main() -> None:
             *extra,
             "--seed", str(args.seed),
             "--device", args.device,
+            "--sim-backend", args.sim_backend,
             "--trials", str(args.trials),
             "--horizon", str(args.horizon),
             "--logdir", str(out),
@@ -217,6 +221,7 @@ def main() -> None:
         "trials": args.trials,
         "horizon": args.horizon,
         "controllers": len(rows),
+        "sim_backend": args.sim_backend,
         "world_size": world.size,
         "explore_seconds": explore_seconds,
         "dataset": dataset,

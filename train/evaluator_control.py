@@ -112,6 +112,9 @@ class Args:
     dataset: str = field(default="", metadata={"help": "a saved exploration to learn from"})
     quick: bool = field(default=False, metadata={"help": "a CI-sized run"})
     device: str = field(default="cpu", metadata={"help": "torch device"})
+    sim_backend: str = field(
+        default="auto", metadata={"help": "continuous collision: auto, eager or compiled"}
+    )
     seed: int = field(default=0, metadata={"help": "random seed"})
     logdir: str = field(default="", metadata={"help": "TensorBoard folder"})
     summary_json: str = field(default="", metadata={"help": "write the final figures here"})
@@ -382,7 +385,7 @@ def main() -> None:
     world = World.from_env(args.device)
     args.device = world.device(args.device)
     writer, logdir = start_run("evaluator_control", args, world)
-    sim = ArmSim(args.map, device=args.device)
+    sim = ArmSim(args.map, device=args.device, backend=args.sim_backend)
     n = sim.n_joints
     g = torch.Generator().manual_seed(args.seed)
     explore_seconds = 0.0
@@ -452,6 +455,7 @@ def main() -> None:
     figures = evaluation.summary()
     summary = {
         "map": sim.map.name,
+        "sim_backend": sim.ccd.backend,
         "critic": args.critic,
         **{k: figures[k] for k in HEADLINE_KEYS},
         "mean_steps": figures["mean_steps"],

@@ -55,6 +55,9 @@ class Args:
     local: bool = field(default=False, metadata={"help": "local exploration (§8.1.2)"})
     quick: bool = field(default=False, metadata={"help": "a CI-sized run"})
     device: str = field(default="cpu", metadata={"help": "torch device"})
+    sim_backend: str = field(
+        default="auto", metadata={"help": "continuous collision: auto, eager or compiled"}
+    )
     seed: int = field(default=0, metadata={"help": "random seed"})
     logdir: str = field(default="", metadata={"help": "TensorBoard folder"})
     summary_json: str = field(default="", metadata={"help": "write the final figures here"})
@@ -83,6 +86,7 @@ def main() -> None:
     sim = ArmSim(
         "open" if args.local and args.map == "wall" else args.map,
         device=args.device,
+        backend=args.sim_backend,
     )
     ga = default_ga(
         sim,
@@ -178,6 +182,7 @@ def main() -> None:
     end_gap = wrap_angle(saved.next_state[last] - solutions.states[:, -1].cpu()).abs()
     summary = {
         "map": sim.map.name,
+        "sim_backend": sim.ccd.backend,
         "kind": "local" if args.local else "global",
         "starts": args.starts,
         "reached_fraction": float(reached.float().mean()),

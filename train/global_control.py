@@ -45,6 +45,9 @@ class Args:
     dataset: str = field(default="", metadata={"help": "a saved exploration to learn from"})
     quick: bool = field(default=False, metadata={"help": "a CI-sized run"})
     device: str = field(default="cpu", metadata={"help": "torch device"})
+    sim_backend: str = field(
+        default="auto", metadata={"help": "continuous collision: auto, eager or compiled"}
+    )
     seed: int = field(default=0, metadata={"help": "random seed"})
     logdir: str = field(default="", metadata={"help": "TensorBoard folder"})
     summary_json: str = field(default="", metadata={"help": "write the final figures here"})
@@ -108,7 +111,7 @@ def main() -> None:
         args.epochs, args.centers = min(args.epochs, 20), min(args.centers, 20)
     begin = time.perf_counter()
     writer, logdir = start_run("global_control", args)
-    sim = ArmSim(args.map, device=args.device)
+    sim = ArmSim(args.map, device=args.device, backend=args.sim_backend)
     n = sim.n_joints
     g = torch.Generator().manual_seed(args.seed)
     if args.dataset:
@@ -188,6 +191,7 @@ def main() -> None:
     figures = evaluation.summary()
     summary = {
         "map": sim.map.name,
+        "sim_backend": sim.ccd.backend,
         "model": args.model,
         **{k: figures[k] for k in HEADLINE_KEYS},
         "trials": args.trials,

@@ -47,6 +47,9 @@ class Args:
     dataset: str = field(default="", metadata={"help": "a saved local exploration"})
     quick: bool = field(default=False, metadata={"help": "a CI-sized run"})
     device: str = field(default="cpu", metadata={"help": "torch device"})
+    sim_backend: str = field(
+        default="auto", metadata={"help": "continuous collision: auto, eager or compiled"}
+    )
     seed: int = field(default=0, metadata={"help": "random seed"})
     logdir: str = field(default="", metadata={"help": "TensorBoard folder"})
     summary_json: str = field(default="", metadata={"help": "write the final figures here"})
@@ -159,7 +162,7 @@ def main() -> None:
         args.epochs = min(args.epochs, 30)
     begin = time.perf_counter()
     writer, logdir = start_run("local_control", args)
-    sim = ArmSim(args.map, device=args.device)
+    sim = ArmSim(args.map, device=args.device, backend=args.sim_backend)
     if sim.map.occupancy.any():
         raise SystemExit(f"local control runs on an obstacle-free map; {args.map!r} has obstacles")
     n, step = sim.n_joints, sim.max_step
@@ -202,7 +205,11 @@ def main() -> None:
         if isinstance(function, GaussianFFN):
             (logdir / "rules.txt").write_text(function.rules_text())
     # judged on local tasks of this map, or (--eval-map) on another map's goal
-    task = ArmSim(args.eval_map, device=args.device) if args.eval_map else sim
+    task = (
+        ArmSim(args.eval_map, device=args.device, backend=args.sim_backend)
+        if args.eval_map
+        else sim
+    )
     actor = local_actor_on(task, function)
     controller = Mocca(plant=ArmPlant(task), policy=actor if isinstance(actor, Policy) else None)
     act = controller.actor("policy") if controller.policy is not None else actor
@@ -239,6 +246,7 @@ def main() -> None:
     figures = evaluation.summary()
     summary = {
         "map": sim.map.name,
+        "sim_backend": sim.ccd.backend,
         "model": args.model,
         # the reachable figures are NaN: every trial has its own goal and the exact plan is per
         # goal (a minute each); the targets are cells of tips of free states, reachable by

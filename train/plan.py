@@ -21,6 +21,9 @@ class Args:
     map: str = field(default="wall", metadata={"help": "shipped map name or map file path"})
     quick: bool = field(default=False, metadata={"help": "kept for the common interface"})
     device: str = field(default="cpu", metadata={"help": "torch device"})
+    sim_backend: str = field(
+        default="auto", metadata={"help": "continuous collision: auto, eager or compiled"}
+    )
     seed: int = field(default=0, metadata={"help": "random seed (the pictured start)"})
     logdir: str = field(default="", metadata={"help": "TensorBoard folder"})
     summary_json: str = field(default="", metadata={"help": "write the final figures here"})
@@ -31,7 +34,7 @@ class Args:
 def main() -> None:
     args = parse(Args, __doc__.splitlines()[0])
     writer, logdir = start_run("plan", args)
-    sim = ArmSim(args.map, device=args.device)
+    sim = ArmSim(args.map, device=args.device, backend=args.sim_backend)
     solved = plan(sim)
     steps, free = solved.steps, solved.free
     reachable = steps >= 0
@@ -46,6 +49,7 @@ def main() -> None:
     log_image(writer, "plan/optimal_path", picture)
     summary = {
         "map": args.map,
+        "sim_backend": sim.ccd.backend,
         "points_per_joint": solved.points_per_joint,
         "grid_states": int(steps.numel()),
         "free_states": int(free.sum()),

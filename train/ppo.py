@@ -33,6 +33,9 @@ class Args:
     map: str = field(default="wall", metadata={"help": "shipped map name or map file path"})
     quick: bool = field(default=False, metadata={"help": "a CI-sized run"})
     device: str = field(default="cpu", metadata={"help": "torch device"})
+    sim_backend: str = field(
+        default="auto", metadata={"help": "continuous collision: auto, eager or compiled"}
+    )
     seed: int = field(default=0, metadata={"help": "random seed"})
     logdir: str = field(default="", metadata={"help": "TensorBoard folder"})
     summary_json: str = field(default="", metadata={"help": "write the final figures here"})
@@ -60,7 +63,7 @@ def main() -> None:
         raise SystemExit("--steps, --arms and --n-steps must be positive")
     begin = time.perf_counter()
     writer, logdir = start_run("ppo", args)
-    sim = ArmSim(args.map, device=args.device)
+    sim = ArmSim(args.map, device=args.device, backend=args.sim_backend)
     n = sim.n_joints
     env = VecMonitor(
         ArmSB3VecEnv(args.arms, sim=sim, max_episode_steps=args.horizon, seed=args.seed)
@@ -94,6 +97,7 @@ def main() -> None:
     figures = evaluation.summary()
     summary = {
         "map": sim.map.name,
+        "sim_backend": sim.ccd.backend,
         "controller": "ppo",
         **{k: figures[k] for k in HEADLINE_KEYS},
         "mean_steps": figures["mean_steps"],

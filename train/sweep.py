@@ -23,7 +23,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from arm_env import ArmSim
+from arm_env import load_map
 from torchfuzzy.distributed import World
 from torchfuzzy.experiment import (
     markdown_table,
@@ -60,6 +60,9 @@ class Args:
     dream: int = field(default=2, metadata={"help": "evaluator_control.py --dream (NNC)"})
     quick: bool = field(default=False, metadata={"help": "a CI-sized run"})
     device: str = field(default="cpu", metadata={"help": "torch device"})
+    sim_backend: str = field(
+        default="auto", metadata={"help": "continuous collision: auto, eager or compiled"}
+    )
     seed: int = field(default=0, metadata={"help": "random seed"})
     logdir: str = field(default="", metadata={"help": "TensorBoard folder"})
     summary_json: str = field(default="", metadata={"help": "write the rows here"})
@@ -84,7 +87,7 @@ def map_list(args) -> list[str]:
         raise SystemExit(f"a map is named twice in {maps}")
     for m in maps:
         try:
-            ArmSim(m)
+            load_map(m)
         except (OSError, ValueError) as error:
             raise SystemExit(f"map {m!r}: {error}") from None
     return maps
@@ -103,7 +106,7 @@ def main() -> None:
     settings = {k: getattr(args, k) for k in ("critic", "dream", "quick", "device", "seed",
                 "trials", "horizon", "starts")}  # fmt: skip
     # the maps by content, so that a resumed sweep refuses a map file that changed
-    settings["maps"] = [[m, ArmSim(m).map.to_text()] for m in maps]
+    settings["maps"] = [[m, load_map(m).to_text()] for m in maps]
 
     def run_row(i: int) -> dict:
         out = logdir / f"{i:03d}-{Path(maps[i]).stem}"
@@ -114,6 +117,7 @@ def main() -> None:
             "--dream", str(args.dream),
             "--seed", str(args.seed),
             "--device", args.device,
+            "--sim-backend", args.sim_backend,
             "--trials", str(args.trials),
             "--horizon", str(args.horizon),
             "--starts", str(args.starts),
@@ -142,6 +146,7 @@ def main() -> None:
     figures = {
         "maps": len(rows),
         "critic": args.critic,
+        "sim_backend": args.sim_backend,
         "trials": args.trials,
         "world_size": world.size,
         "mean_success_rate": sum(success) / len(success),

@@ -180,13 +180,14 @@ def test_a_one_segment_arm_stops_just_short_of_the_first_contact(dtype):
     torch.testing.assert_close(back.q, result.q - 0.5)
 
 
+@pytest.mark.parametrize("backend", ["compiled", "eager"])
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 @pytest.mark.parametrize("method", ["rectangles", "window"])
-def test_no_executed_motion_collides_at_any_resolution(dtype, method):
+def test_no_executed_motion_collides_at_any_resolution(dtype, method, backend):
     # random maps, random states, long actions: every motion checked every 0.01 cell
     for seed in range(2):
         grid = random_map(16, 20, density=0.2, walls=3, seed=seed) if seed else "wall"
-        sim = ArmSim(grid, dtype=dtype, collision=method)
+        sim = ArmSim(grid, dtype=dtype, collision=method, backend=backend)
         g = torch.Generator().manual_seed(seed)
         q = sim.sample_free(200, g)
         blocked = 0
@@ -241,10 +242,11 @@ def test_a_non_finite_action_or_state_leaves_the_arm_where_it_is():
     assert bool(out.blocked[0]) and bool(out.q[0].isnan().any()) and not bool(out.blocked[3])
 
 
-def test_no_tunnelling_through_a_one_cell_wall():
+@pytest.mark.parametrize("backend", ["compiled", "eager"])
+def test_no_tunnelling_through_a_one_cell_wall(backend):
     # a full-height wall one cell thick at x ∈ [4, 5]
     grid = _open(obstacles=[(r, 14) for r in range(20)], goal=(10, 3))
-    sim = ArmSim(grid, dtype=torch.float64)
+    sim = ArmSim(grid, dtype=torch.float64, backend=backend)
     g = torch.Generator().manual_seed(1)
     q = sim.sample_free(4000, g)
     for _ in range(10):  # sweep everything as fast as allowed, many times
