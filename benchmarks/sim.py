@@ -74,7 +74,7 @@ def main() -> None:
     t_base = median_seconds(baseline, args.repeats) / 64
     rates = {b: {} for b in backends}
     memory = {}
-    exact = {b: ArmSim("wall", device=args.device, dtype=torch.float64, backend=b) for b in backends}
+    exact = {b: ArmSim("wall", device=args.device, dtype=torch.float64, backend=b) for b in sims}
     agree, agree32, motions = 0, 0, 0
     for size in sizes:
         q = sim.sample_free(size, g).to(args.device)
