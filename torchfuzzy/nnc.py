@@ -37,6 +37,23 @@ NNC_MODES: dict[str, str] = {
 }
 
 
+def _softmax_kernel():
+    """The compiled local sum (:mod:`torchfuzzy._nnc_kernel`), or None where numba is
+    missing or the kernel does not build (the torch path then runs)."""
+    global _KERNEL
+    if _KERNEL is None:
+        try:
+            from torchfuzzy._nnc_kernel import softmax_rows
+
+            _KERNEL = softmax_rows
+        except Exception:  # numba missing: the torch path is the same sum
+            _KERNEL = False
+    return _KERNEL or None
+
+
+_KERNEL = None
+
+
 def squared_distances(a: Tensor, b: Tensor) -> Tensor:
     """``|a_i - b_j|^2`` as ``(N, M)``, by explicit differences: exact, and adding the squares in
     the same order as a plain per-sample loop does, so both decide the radius test alike."""
@@ -433,12 +450,20 @@ class NNC(RuleText, Function):
             return self.forward_dense(x)
         return self._forward_local(x)
 
+    #: rows of an ``(N, M)`` node-activation block: about a million entries, which stay in
+    #: the cache through the block's few elementwise passes (a block that spills to memory
+    #: is several times slower); each row is computed alone, so the split changes nothing
+    BLOCK_ENTRIES = 1 << 20
+
+    def _blocks(self, x: Tensor) -> list[Tensor]:
+        return x.split(max(1, self.BLOCK_ENTRIES // self.n_nodes))
+
     def forward_dense(self, x: Tensor) -> Tensor:
         """Eq 2.11 over every node (the exact reference of the local evaluation)."""
-        rows = max(1, (1 << 24) // self.n_nodes)  # bound the (N, M) working set
-        if x.shape[0] <= rows:
+        blocks = self._blocks(x)
+        if len(blocks) == 1:
             return self._combine(self.node_logits(x))
-        return torch.cat([self._combine(self.node_logits(c)) for c in x.split(rows)])
+        return torch.cat([self._combine(self.node_logits(b)) for b in blocks])
 
     #: the local evaluation's guarantee: each output lies within this share of ``max |v|``
     #: of the sum over every node
@@ -476,8 +501,19 @@ class NNC(RuleText, Function):
             return self.forward_dense(x)
         graph = tree.radius_neighbors_graph(points, mode="connectivity")
         indptr = torch.from_numpy(graph.indptr).to(x.device)
-        node = torch.from_numpy(graph.indices).to(device=x.device, dtype=torch.long)
         per_row = indptr[1:] - indptr[:-1]
+        # the softmax branch below, in one compiled pass, where no gradient is asked for
+        plain = self.mode != "wta" and x.device.type == "cpu"
+        grad = torch.is_grad_enabled() and (x.requires_grad or self.values.requires_grad)
+        kernel = _softmax_kernel() if plain and not grad else None
+        if kernel is not None:
+            shift = self.counts.log() if self.mode == "mean" else self.counts.new_zeros(m)
+            out, kept = kernel(
+                x, self.centers, self.sigmas, shift, self.values, self.bias, graph.indptr,
+                graph.indices,
+            )  # fmt: skip
+            return self._dense_where_loose(x, out, kept, per_row == 0)
+        node = torch.from_numpy(graph.indices).to(device=x.device, dtype=torch.long)
         row = torch.repeat_interleave(torch.arange(n, device=x.device), per_row)
         dist2 = (x[row] - self.centers[node]).square().sum(-1)
         logits = -dist2 / self.sigmas[node].square()
@@ -510,10 +546,15 @@ class NNC(RuleText, Function):
             out = numerator / torch.where(denominator > 0, denominator, 1.0)[:, None]
             kept = total * top.exp()
             loose = per_row == 0
-        # what the left-out nodes (each beyond cutoff · σ) could add to the total activation
-        weight = float(self.counts.sum()) if self.mode == "mean" else float(m)
+        return self._dense_where_loose(x, out, kept, loose)
+
+    def _dense_where_loose(self, x: Tensor, out: Tensor, kept: Tensor, loose: Tensor) -> Tensor:
+        """The local outputs ``out``, summed over every node instead in the rows ``loose``
+        and in those whose neighbours' activation ``kept`` is too small for the left-out
+        nodes (each beyond ``cutoff · σ``) to be negligible."""
+        weight = float(self.counts.sum()) if self.mode == "mean" else float(self.n_nodes)
         left_out = weight * float(np.exp(-(self.cutoff**2)))
-        loose |= 2 * left_out > self.LOCAL_TOLERANCE * (kept + self.bias)
+        loose = loose | (2 * left_out > self.LOCAL_TOLERANCE * (kept + self.bias))
         if bool(loose.any()):
             rows = loose.nonzero().squeeze(1)
             out[rows] = self.forward_dense(x[rows])
@@ -523,7 +564,8 @@ class NNC(RuleText, Function):
         """Index ``(*,)`` of the most activated node for each input."""
         x = self.check_input(x)
         flat = x.reshape(-1, self.in_features)
-        return self.node_logits(flat).argmax(1).reshape(x.shape[:-1])
+        best = [self.node_logits(b).argmax(1) for b in self._blocks(flat)]
+        return torch.cat(best).reshape(x.shape[:-1])
 
     # --------------------------------------------------------------------- rules
     def rules(

@@ -2,6 +2,7 @@ import pytest
 import torch
 
 from torchfuzzy import NNC, NNC_MODES, NotFittedError
+from torchfuzzy import nnc as nnc_module
 from torchfuzzy.reference import nnc_fit_reference, nnc_predict_reference
 
 
@@ -192,6 +193,23 @@ def test_nearest_picks_the_most_activated_node():
     assert nnc.nearest(torch.zeros(2, 4, 1)).shape == (2, 4)
 
 
+def test_blocks_of_rows_change_no_result(monkeypatch):
+    # nearest and the dense sum work through blocks of rows that fit the cache; every row
+    # is computed alone, so any split gives the one-block result bit for bit
+    g = torch.Generator().manual_seed(0)
+    x = torch.rand(3000, 4, generator=g)
+    nnc = NNC(4, 1, radius=0.05, sigma=0.1).fit(x, x.sum(1, keepdim=True))
+    queries = torch.rand(5000, 4, generator=g)
+    monkeypatch.setattr(NNC, "BLOCK_ENTRIES", 1 << 40)  # one block
+    assert len(nnc._blocks(queries)) == 1
+    whole = nnc.nearest(queries), nnc.forward_dense(queries)
+    monkeypatch.setattr(NNC, "BLOCK_ENTRIES", 7 * nnc.n_nodes)  # blocks of 7 rows
+    assert len(nnc._blocks(queries)) == 715
+    assert torch.equal(nnc.nearest(queries), whole[0])
+    assert torch.equal(nnc.forward_dense(queries), whole[1])
+    assert nnc.nearest(queries[:0]).shape == (0,)
+
+
 def test_state_dict_loads_into_an_unfitted_nnc_and_reproduces_outputs():
     x, y = _data(400, seed=9)
     kw = dict(radius=0.3, sigma=0.25, mode="max", bias=0.05, dtype=torch.float64)
@@ -236,6 +254,14 @@ def test_local_inference_stays_within_its_bound_of_the_dense_sum(mode, bias, mon
     assert float((local - exact).abs().max()) <= bound
     if mode == "wta":  # the same winner: equal to rounding
         torch.testing.assert_close(local, exact, rtol=1e-12, atol=1e-12)
+    else:  # the compiled local sum is the torch one (kept for autograd and other devices)
+        monkeypatch.setattr(nnc_module, "_KERNEL", False)
+        torch.testing.assert_close(nnc(x), local, rtol=1e-12, atol=1e-12)
+        single = nnc.to(torch.float32)
+        monkeypatch.setattr(nnc_module, "_KERNEL", None)
+        compiled = single(x.float())
+        monkeypatch.setattr(nnc_module, "_KERNEL", False)
+        torch.testing.assert_close(compiled, single(x.float()), rtol=1e-6, atol=1e-4)
 
 
 def test_local_inference_keeps_the_gradient_and_can_be_turned_off():
