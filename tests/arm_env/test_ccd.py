@@ -156,3 +156,24 @@ def test_cuda_runs_the_eager_backend_as_the_cpu_does():
     a, b = gpu.step(q.cuda(), dq.cuda()), cpu.step(q, dq)
     assert torch.equal(a.blocked.cpu(), b.blocked)
     torch.testing.assert_close(a.q.cpu(), b.q, atol=1e-9, rtol=0)
+
+
+def test_a_ga_exploration_is_the_same_on_both_backends():
+    # float64: the GA sees the same fitness on either backend (to 1e-12 or so), selects the
+    # same chromosomes and ends with the same solutions
+    from arm_env.explore import default_ga, explore_global
+
+    compiled, eager = _pair("wall")
+    starts = eager.sample_free(24, torch.Generator().manual_seed(6), outside_goal=True)
+    found = [
+        explore_global(
+            sim, starts, default_ga(sim, trials=1, max_generations=40),
+            torch.Generator().manual_seed(7),
+        )  # fmt: skip
+        for sim in (compiled, eager)
+    ]
+    a, b = found
+    assert torch.equal(a.generations, b.generations) and torch.equal(a.reached, b.reached)
+    torch.testing.assert_close(a.actions, b.actions, atol=1e-9, rtol=0)
+    torch.testing.assert_close(a.fitness, b.fitness, atol=0, rtol=1e-9)
+    assert int(a.reached.sum()) > 0
