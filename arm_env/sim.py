@@ -322,10 +322,11 @@ class ArmSim:
             blocks = (self.height + 1) * (self.width + 1) * 4  # table rows per goal
             table, offsets = self._kernel_table(True), index.reshape(-1) * blocks
             goals = goal.to(self.device).long().expand(*q.shape[:-1], 2).reshape(-1, 2)
+        # the clip bound in the states' dtype, as the eager step's clamp rounds it
+        bound = float(torch.tensor(self.max_step, dtype=self.dtype))
         out = self.ccd.compiled.step(
-            q, dq, self.max_step, table, offsets, goals, self.params.effort_weight,
-            self.unreachable,
-        )  # fmt: skip
+            q, dq, bound, table, offsets, goals, self.params.effort_weight, self.unreachable
+        )
         return StepResult(*out)
 
     def _kernel_table(self, per_arm: bool) -> Tensor:

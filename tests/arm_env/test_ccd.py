@@ -177,3 +177,21 @@ def test_a_ga_exploration_is_the_same_on_both_backends():
     torch.testing.assert_close(a.actions, b.actions, atol=1e-9, rtol=0)
     torch.testing.assert_close(a.fitness, b.fitness, atol=0, rtol=1e-9)
     assert int(a.reached.sum()) > 0
+
+
+def test_full_control_steps_fracture_where_the_motion_ends_in_float32():
+    # actions of whole control steps: their steps are float32(max_step), a hair above the
+    # float64 max_step; the compiled step must clip them as the float32 states do (not to
+    # the float64 bound), or a solution and its fractured steps part by an ulp
+    from arm_env.explore import fracture
+
+    sim = ArmSim("wall", backend="compiled")
+    g = torch.Generator().manual_seed(8)
+    starts = sim.sample_free(400, g)
+    whole = torch.randint(-12, 13, (400, 3, 3), generator=g).float()
+    actions = whole * torch.tensor(sim.max_step, dtype=torch.float32)
+    states, _ = execute(sim, starts, actions)
+    parts = fracture(sim, starts, actions)
+    last = torch.cumsum(parts.lengths, 0) - 1
+    assert float(parts.action.abs().max()) == float(torch.tensor(sim.max_step).float())
+    assert torch.equal(parts.next_state[last], states[:, -1])
