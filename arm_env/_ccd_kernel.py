@@ -1,32 +1,36 @@
 """The compiled backend of continuous collision (:mod:`arm_env.ccd`): one numba kernel runs
 each arm's whole loop — measurements, jumps, coasting, every step of every action — and
-the arms in parallel (``prange``) on as many threads as torch uses.
+the arms in parallel (``prange``) on as many threads as torch uses; :func:`step_batch` is
+the whole control step of :meth:`ArmSim.step <arm_env.sim.ArmSim.step>` in one kernel.
 
-Every expression below mirrors one of the eager backend (:meth:`ContinuousCollision._measure
-<arm_env.ccd.ContinuousCollision._measure>`, :meth:`~arm_env.collision.ObstacleIndex.clearance`,
-``_closest``, ``_box_room``, ``_parabola_room``, ``_first_order_room`` and the state machine
-of ``_iteration``), in the same order of floating-point operations, so that in float64 the
-two agree to the last bits of ``cos`` and ``sin`` (torch's vectorised ones and libm's may
-differ by an ulp).  The kernel computes in float64 whatever the simulator's dtype.
+Every expression mirrors one of the eager backend (``ContinuousCollision._measure``,
+``ObstacleIndex.clearance``, ``_closest``, ``_box_room``, ``_parabola_room``,
+``_first_order_room`` and the state machine of ``ContinuousCollision._iteration``), so that
+in float64 the two take the same decisions and agree to the last bits of ``cos`` and
+``sin`` (torch's vectorised ones and libm's may differ by an ulp).  Two things differ, and
+neither changes a decision (see :func:`_measure` and :func:`_advance_arm`): a measurement
+is one running minimum over segments and boxes that skips the pairs whose lower bounds
+cannot lower it, and it is capped where its value no longer matters.  The kernels compute
+in float64 whatever the simulator's dtype; a float32 simulator's states are rounded and
+wrapped as torch wraps float32 tensors (:func:`_wrap_as`), after every control step.
 
-Importing this module imports numba; the kernels compile on their first call (a few
-seconds) and are cached on disk beside this file (``cache=True``), so a later process loads
-them in a fraction of a second.
+Importing this module imports numba; the kernels compile on their first call (about 9 s)
+and are cached on disk beside this file (``cache=True``), so a later process loads them in
+well under a second.
 """
 
 from __future__ import annotations
 
 import math
-import threading
 from typing import NamedTuple
 
-import numba
 import numpy as np
 import torch
 from numba import njit, prange
 from torch import Tensor
 
 from arm_env.ccd import MAX_ROUNDS
+from torchfuzzy._numba import LOCK, threads, use_threads
 
 PI = math.pi
 TWO_PI = 2 * math.pi
@@ -347,13 +351,13 @@ def _measure(q, dq, buf, g, coast, near_cap, room_cap, coast_cap):
     return hits, near - m, room0, room1
 
 
-def _split(arms: int, threads: int) -> tuple[int, int]:
+def _split(arms: int, count: int) -> tuple[int, int]:
     """Threads and chunks of arms for a batch: one thread below :data:`PARALLEL_ARMS` arms
     (waking a second costs more than it gains), else chunks that balance arms whose
     motions take different numbers of measurements."""
-    if arms < PARALLEL_ARMS or threads == 1:
+    if arms < PARALLEL_ARMS or count == 1:
         return 1, 1
-    return threads, min(arms, threads * CHUNKS_PER_THREAD)
+    return count, min(arms, count * CHUNKS_PER_THREAD)
 
 
 #: how far (in the motion parameter) the caps of :func:`_measure` lie beyond the values
@@ -368,20 +372,34 @@ CHUNKS_PER_THREAD = 8
 SCRATCH_ROWS = 14
 
 
-@njit(cache=True, parallel=True, error_model="numpy")
-def measure_batch(q, dq, g, chunks, hits, nearest, rooms):
-    """:func:`_measure` (both floors, uncapped) of configurations ``q`` ``(A, n)`` moving
-    by ``dq`` ``(A, n)`` into ``hits``, ``nearest`` ``(A,)`` and ``rooms`` ``(2, A)``."""
+@njit(cache=True, error_model="numpy")
+def _measure_chunk(c, chunks, q, dq, g, hits, nearest, rooms, scratch):
+    """:func:`_measure` (both floors, uncapped) of the arms of chunk ``c``: configurations
+    ``q`` ``(A, n)`` moving by ``dq`` ``(A, n)`` into ``hits``, ``nearest`` ``(A,)`` and
+    ``rooms`` ``(2, A)``."""
     arms, n = q.shape
-    scratch = np.empty((chunks, SCRATCH_ROWS, n + 1))
+    buf, point, motion = scratch[:9], scratch[9, :n], scratch[10, :n]
+    for a in range(c * arms // chunks, (c + 1) * arms // chunks):
+        for j in range(n):
+            point[j], motion[j] = q[a, j], dq[a, j]
+        hits[a], nearest[a], rooms[0, a], rooms[1, a] = _measure(
+            point, motion, buf, g, True, INF, INF, INF
+        )
+    return True
+
+
+@njit(cache=True, error_model="numpy")
+def measure_serial(q, dq, g, chunks, hits, nearest, rooms):
+    scratch = np.empty((SCRATCH_ROWS, q.shape[1] + 1))
+    for c in range(chunks):
+        _measure_chunk(c, chunks, q, dq, g, hits, nearest, rooms, scratch)
+
+
+@njit(cache=True, parallel=True, error_model="numpy")
+def measure_parallel(q, dq, g, chunks, hits, nearest, rooms):
+    scratch = np.empty((chunks, SCRATCH_ROWS, q.shape[1] + 1))
     for c in prange(chunks):
-        buf, point, motion = scratch[c, :9], scratch[c, 9, :n], scratch[c, 10, :n]
-        for a in range(c * arms // chunks, (c + 1) * arms // chunks):
-            for j in range(n):
-                point[j], motion[j] = q[a, j], dq[a, j]
-            hits[a], nearest[a], rooms[0, a], rooms[1, a] = _measure(
-                point, motion, buf, g, True, INF, INF, INF
-            )
+        _measure_chunk(c, chunks, q, dq, g, hits, nearest, rooms, scratch[c])
 
 
 @njit(cache=True, error_model="numpy")
@@ -484,23 +502,36 @@ def _advance_arm(q, pieces, counts, ends, stops, dq, probe, buf, g):
     return True
 
 
-@njit(cache=True, parallel=True, error_model="numpy")
-def advance_batch(q0, pieces, counts, g, chunks, ends, stops):
-    """``ContinuousCollision.advance`` of ``q0`` ``(A, n)`` by ``pieces`` ``(A, M, n)`` and
-    ``counts`` ``(A, M)`` into ``ends`` ``(A, M, n)`` (not wrapped) and ``stops``
-    ``(A, M)``; False where an arm did not converge."""
+@njit(cache=True, error_model="numpy")
+def _advance_chunk(c, chunks, q0, pieces, counts, g, ends, stops, scratch):
+    """``ContinuousCollision.advance`` of the arms of chunk ``c``: ``q0`` ``(A, n)`` by
+    ``pieces`` ``(A, M, n)`` and ``counts`` ``(A, M)`` into ``ends`` ``(A, M, n)`` (not
+    wrapped) and ``stops`` ``(A, M)``; False where an arm did not converge."""
     arms, actions, n = pieces.shape
-    scratch = np.empty((chunks, SCRATCH_ROWS, n + 1))
+    buf, q, dq, probe = scratch[:9], scratch[9, :n], scratch[10, :n], scratch[11, :n]
+    ok = True
+    for a in range(c * arms // chunks, (c + 1) * arms // chunks):
+        for j in range(n):
+            q[j] = q0[a, j]
+        ok &= _advance_arm(q, pieces[a], counts[a], ends[a], stops[a], dq, probe, buf, g)
+    return ok
+
+
+@njit(cache=True, error_model="numpy")
+def advance_serial(q0, pieces, counts, g, chunks, ends, stops):
+    scratch = np.empty((SCRATCH_ROWS, q0.shape[1] + 1))
+    ok = True
+    for c in range(chunks):
+        ok &= _advance_chunk(c, chunks, q0, pieces, counts, g, ends, stops, scratch)
+    return ok
+
+
+@njit(cache=True, parallel=True, error_model="numpy")
+def advance_parallel(q0, pieces, counts, g, chunks, ends, stops):
+    scratch = np.empty((chunks, SCRATCH_ROWS, q0.shape[1] + 1))
     converged = np.ones(chunks, np.bool_)
     for c in prange(chunks):
-        buf, q = scratch[c, :9], scratch[c, 9, :n]
-        dq, probe = scratch[c, 10, :n], scratch[c, 11, :n]
-        ok = True  # a local: chunks' flags share a cache line
-        for a in range(c * arms // chunks, (c + 1) * arms // chunks):
-            for j in range(n):
-                q[j] = q0[a, j]
-            ok &= _advance_arm(q, pieces[a], counts[a], ends[a], stops[a], dq, probe, buf, g)
-        converged[c] = ok
+        converged[c] = _advance_chunk(c, chunks, q0, pieces, counts, g, ends, stops, scratch[c])
     return converged.all()
 
 
@@ -530,9 +561,9 @@ def _smooth_distance(x, y, g, table, offset, unreachable):
     return value
 
 
-@njit(cache=True, parallel=True, error_model="numpy")
-def step_batch(q0, dq0, g, chunks, max_step, table, offsets, goals, weight, out):
-    """``ArmSim.step`` of ``q0`` by ``dq0`` ``(A, n)`` in one kernel: the clipped step,
+@njit(cache=True, error_model="numpy")
+def _step_chunk(c, chunks, q0, dq0, g, max_step, table, offsets, goals, weight, out, scratch):
+    """``ArmSim.step`` of the arms of chunk ``c`` of ``q0`` by ``dq0`` ``(A, n)``: the clipped step,
     its continuous collision, the wrapped end (as :func:`_wrap_as` stores it: what follows
     is computed from the state the caller gets), the points, the smoothed distance
     of the tip to each arm's goal (``table`` rows from ``offsets`` ``(A,)`` or ``(1,)``,
@@ -540,41 +571,65 @@ def step_batch(q0, dq0, g, chunks, max_step, table, offsets, goals, weight, out)
     ``out`` = (new_q, points, blocked, reached, distance, effort, reward, unreachable)."""
     new_q, points, blocked, reached, distance, effort, reward, unreachable = out
     arms, n = q0.shape
-    scratch = np.empty((chunks, SCRATCH_ROWS, n + 1))
+    buf, q, dq = scratch[:9], scratch[9, :n], scratch[10, :n]
+    probe, piece, end = scratch[11, :n], scratch[12:13, :n], scratch[13:14, :n]
+    stop, count = np.zeros(1, np.bool_), np.ones(1)
+    ok = True
+    for a in range(c * arms // chunks, (c + 1) * arms // chunks):
+        for j in range(n):  # clipped, but a non-finite command stays non-finite
+            v = dq0[a, j]
+            piece[0, j] = _minimum(_maximum(v, -max_step), max_step) if math.isfinite(v) else v
+            q[j] = q0[a, j]
+        ok &= _advance_arm(q, piece, count, end, stop, dq, probe, buf, g)
+        blocked[a] = stop[0]
+        spent = 0.0
+        for j in range(n):
+            spent += abs(end[0, j] - q0[a, j])
+        spent = spent if math.isfinite(spent) else 0.0
+        phi = x = y = 0.0
+        points[a, 0, 0] = points[a, 0, 1] = 0.0
+        for j in range(n):
+            angle = _wrap_as(end[0, j], g.single)
+            new_q[a, j] = angle
+            phi += angle
+            x += math.cos(phi) * g.lengths[j]
+            y += math.sin(phi) * g.lengths[j]
+            points[a, j + 1, 0], points[a, j + 1, 1] = x, y
+        i = a if offsets.shape[0] > 1 else 0
+        d = _smooth_distance(x, y, g, table, offsets[i], unreachable)
+        distance[a], effort[a], reward[a] = d, spent, -(d + weight * spent)
+        left = goals[i, 1] - g.w / 2.0
+        top = g.h / 2.0 - goals[i, 0]
+        reached[a] = x >= left and x <= left + 1.0 and y <= top and y >= top - 1.0
+    return ok
+
+
+@njit(cache=True, error_model="numpy")
+def step_serial(q0, dq0, g, chunks, max_step, table, offsets, goals, weight, out):
+    scratch = np.empty((SCRATCH_ROWS, q0.shape[1] + 1))
+    ok = True
+    for c in range(chunks):
+        ok &= _step_chunk(
+            c, chunks, q0, dq0, g, max_step, table, offsets, goals, weight, out, scratch
+        )
+    return ok
+
+
+@njit(cache=True, parallel=True, error_model="numpy")
+def step_parallel(q0, dq0, g, chunks, max_step, table, offsets, goals, weight, out):
+    scratch = np.empty((chunks, SCRATCH_ROWS, q0.shape[1] + 1))
     converged = np.ones(chunks, np.bool_)
     for c in prange(chunks):
-        buf, q, dq = scratch[c, :9], scratch[c, 9, :n], scratch[c, 10, :n]
-        probe, piece, end = scratch[c, 11, :n], scratch[c, 12:13, :n], scratch[c, 13:14, :n]
-        stop, count = np.zeros(1, np.bool_), np.ones(1)
-        ok = True  # a local: chunks' flags share a cache line
-        for a in range(c * arms // chunks, (c + 1) * arms // chunks):
-            for j in range(n):  # clipped, but a non-finite command stays non-finite
-                v = dq0[a, j]
-                piece[0, j] = _minimum(_maximum(v, -max_step), max_step) if math.isfinite(v) else v
-                q[j] = q0[a, j]
-            ok &= _advance_arm(q, piece, count, end, stop, dq, probe, buf, g)
-            blocked[a] = stop[0]
-            spent = 0.0
-            for j in range(n):
-                spent += abs(end[0, j] - q0[a, j])
-            spent = spent if math.isfinite(spent) else 0.0
-            phi = x = y = 0.0
-            points[a, 0, 0] = points[a, 0, 1] = 0.0
-            for j in range(n):
-                angle = _wrap_as(end[0, j], g.single)
-                new_q[a, j] = angle
-                phi += angle
-                x += math.cos(phi) * g.lengths[j]
-                y += math.sin(phi) * g.lengths[j]
-                points[a, j + 1, 0], points[a, j + 1, 1] = x, y
-            i = a if offsets.shape[0] > 1 else 0
-            d = _smooth_distance(x, y, g, table, offsets[i], unreachable)
-            distance[a], effort[a], reward[a] = d, spent, -(d + weight * spent)
-            left = goals[i, 1] - g.w / 2.0
-            top = g.h / 2.0 - goals[i, 0]
-            reached[a] = x >= left and x <= left + 1.0 and y <= top and y >= top - 1.0
-        converged[c] = ok
+        converged[c] = _step_chunk(
+            c, chunks, q0, dq0, g, max_step, table, offsets, goals, weight, out, scratch[c]
+        )
     return converged.all()
+
+
+#: the batch kernels, serial and parallel (see :func:`torchfuzzy._numba.variants`)
+MEASURE = {False: measure_serial, True: measure_parallel}
+ADVANCE = {False: advance_serial, True: advance_parallel}
+STEP = {False: step_serial, True: step_parallel}
 
 
 class Geometry(NamedTuple):
@@ -602,10 +657,6 @@ class CompiledCollision:
     as NumPy arrays, the kernels called on zero-copy views of CPU tensors of the
     simulator's dtype (the kernels compute in float64 and write in that dtype)."""
 
-    #: concurrent calls from several Python threads take turns: numba's threads are set
-    #: per call from torch's, and its threading layer runs one parallel region at a time
-    _lock = threading.Lock()
-
     def __init__(self, engine) -> None:
         obstacles = engine.obstacles
         self.dtype = engine.dtype
@@ -632,21 +683,20 @@ class CompiledCollision:
         self.advance(one, one[:, None], torch.ones(1, 1, dtype=self.dtype))
         self.measure(one, one)
 
-    def _split(self, arms: int) -> int:
-        """Sets numba's threads for a batch (torch's intra-op threads at most) and returns
-        the number of chunks."""
-        threads = max(1, min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS))
-        threads, chunks = _split(arms, threads)
-        numba.set_num_threads(threads)
-        return chunks
+    def _split(self, arms: int) -> tuple[bool, int]:
+        """Whether a batch runs in parallel (torch's intra-op threads at most, set as
+        numba's) and in how many chunks."""
+        count, chunks = _split(arms, threads())
+        return use_threads(count), chunks
 
     def advance(self, q: Tensor, steps: Tensor, counts: Tensor) -> tuple[Tensor, Tensor]:
         ends = torch.empty(steps.shape, dtype=self.dtype)
         stops = torch.empty(steps.shape[:-1], dtype=torch.bool)
-        with self._lock:
-            converged = advance_batch(
-                _array(q), _array(steps), _array(counts), self.geometry,
-                self._split(q.shape[0]), ends.numpy(), stops.numpy(),
+        with LOCK:
+            parallel, chunks = self._split(q.shape[0])
+            converged = ADVANCE[parallel](
+                _array(q), _array(steps), _array(counts), self.geometry, chunks, ends.numpy(),
+                stops.numpy(),
             )  # fmt: skip
         _check(converged)
         return ends, stops
@@ -655,10 +705,11 @@ class CompiledCollision:
         arms = q.shape[0]
         hits = torch.empty(arms, dtype=torch.bool)
         nearest, rooms = torch.empty(arms, dtype=self.dtype), torch.empty(2, arms, dtype=self.dtype)
-        with self._lock:
-            measure_batch(
-                _array(q), _array(dq), self.geometry, self._split(arms), hits.numpy(),
-                nearest.numpy(), rooms.numpy(),
+        with LOCK:
+            parallel, chunks = self._split(arms)
+            MEASURE[parallel](
+                _array(q), _array(dq), self.geometry, chunks, hits.numpy(), nearest.numpy(),
+                rooms.numpy(),
             )  # fmt: skip
         return hits, nearest, rooms
 
@@ -678,9 +729,10 @@ class CompiledCollision:
         )
         rows = (v.numpy().reshape(-1, *v.shape[len(shape) :]) for v in out)
         q, dq = _array(q).reshape(-1, n), _array(dq).reshape(-1, n)
-        with self._lock:
-            converged = step_batch(
-                q, dq, self.geometry, self._split(q.shape[0]), max_step, table.numpy(),
+        with LOCK:
+            parallel, chunks = self._split(q.shape[0])
+            converged = STEP[parallel](
+                q, dq, self.geometry, chunks, max_step, table.numpy(),
                 offsets.numpy(), goals.numpy(), weight, (*rows, unreachable),
             )  # fmt: skip
         _check(converged)

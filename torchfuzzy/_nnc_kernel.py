@@ -11,55 +11,68 @@ Importing this module imports numba; the kernel compiles on first use and is cac
 from __future__ import annotations
 
 import math
-import threading
 
-import numba
 import numpy as np
 import torch
 from numba import njit, prange
 from torch import Tensor
 
-_lock = threading.Lock()
+from torchfuzzy._numba import LOCK, threads, use_threads
+
+
+@njit(cache=True, error_model="numpy")
+def _softmax_row(i, x, centers, square, shift, values, bias, indptr, indices, out, kept):
+    """For query ``i`` and its neighbours ``indices[indptr[i]:indptr[i + 1]]``: logits
+    ``−|x − c|² / σ² + shift`` (``square`` = σ², ``shift`` the log counts or 0), the softmax
+    over them and a bias node of activation ``bias``, weighing ``values``; ``kept`` the
+    total activation of the neighbours."""
+    features, outputs = x.shape[1], values.shape[1]
+    start, stop = indptr[i], indptr[i + 1]
+    top = -math.inf
+    for k in range(start, stop):
+        node = indices[k]
+        d2 = 0.0
+        for f in range(features):
+            d = np.float64(x[i, f]) - centers[node, f]
+            d2 += d * d
+        top = max(top, -d2 / square[node] + shift[node])
+    if not math.isfinite(top):
+        top = 0.0
+    total = 0.0
+    for o in range(outputs):
+        out[i, o] = 0.0
+    for k in range(start, stop):
+        node = indices[k]
+        d2 = 0.0
+        for f in range(features):
+            d = np.float64(x[i, f]) - centers[node, f]
+            d2 += d * d
+        g = math.exp(-d2 / square[node] + shift[node] - top)
+        total += g
+        for o in range(outputs):
+            out[i, o] += g * values[node, o]
+    denominator = total + bias * math.exp(-top)
+    denominator = denominator if denominator > 0.0 else 1.0
+    for o in range(outputs):
+        out[i, o] /= denominator
+    kept[i] = total * math.exp(top)
+
+
+@njit(cache=True, error_model="numpy")
+def softmax_serial(x, centers, square, shift, values, bias, indptr, indices, out, kept):
+    for i in range(x.shape[0]):
+        _softmax_row(i, x, centers, square, shift, values, bias, indptr, indices, out, kept)
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
-def _softmax_rows(x, centers, square, shift, values, bias, indptr, indices, out, kept):
-    """For query ``i`` and its neighbours ``indices[indptr[i]:indptr[i + 1]]``: logits
-    ``−|x − c|² / σ² + shift`` (``square`` = σ², ``shift`` the log counts or 0), the
-    softmax over them and a bias node of activation ``bias``, weighing ``values``; ``kept``
-    the total activation of the neighbours."""
-    rows, features = x.shape
-    outputs = values.shape[1]
-    for i in prange(rows):
-        start, stop = indptr[i], indptr[i + 1]
-        top = -math.inf
-        for k in range(start, stop):
-            node = indices[k]
-            d2 = 0.0
-            for f in range(features):
-                d = np.float64(x[i, f]) - centers[node, f]
-                d2 += d * d
-            top = max(top, -d2 / square[node] + shift[node])
-        if not math.isfinite(top):
-            top = 0.0
-        total = 0.0
-        for o in range(outputs):
-            out[i, o] = 0.0
-        for k in range(start, stop):
-            node = indices[k]
-            d2 = 0.0
-            for f in range(features):
-                d = np.float64(x[i, f]) - centers[node, f]
-                d2 += d * d
-            g = math.exp(-d2 / square[node] + shift[node] - top)
-            total += g
-            for o in range(outputs):
-                out[i, o] += g * values[node, o]
-        denominator = total + bias * math.exp(-top)
-        denominator = denominator if denominator > 0.0 else 1.0
-        for o in range(outputs):
-            out[i, o] /= denominator
-        kept[i] = total * math.exp(top)
+def softmax_parallel(x, centers, square, shift, values, bias, indptr, indices, out, kept):
+    for i in prange(x.shape[0]):
+        _softmax_row(i, x, centers, square, shift, values, bias, indptr, indices, out, kept)
+
+
+SOFTMAX_ROWS = {False: softmax_serial, True: softmax_parallel}
+#: the fewest queries summed on several threads
+PARALLEL_ROWS = 256
 
 
 def softmax_rows(
@@ -72,10 +85,9 @@ def softmax_rows(
     out = np.empty((n, values.shape[1]))
     kept = np.empty(n)
     array = lambda t: t.detach().double().contiguous().numpy()  # noqa: E731
-    with _lock:  # numba's threads follow torch's; one parallel region at a time
-        threads = min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS)
-        numba.set_num_threads(max(1, threads))
-        _softmax_rows(
+    with LOCK:
+        parallel = use_threads(threads() if n >= PARALLEL_ROWS else 1)
+        SOFTMAX_ROWS[parallel](
             x.detach().contiguous().numpy(), array(centers), array(sigmas.square()),
             array(shift), array(values), float(bias), indptr, indices, out, kept,
         )  # fmt: skip

@@ -167,7 +167,9 @@ def test_a_ga_exploration_is_the_same_on_both_backends():
     starts = eager.sample_free(24, torch.Generator().manual_seed(6), outside_goal=True)
     found = [
         explore_global(
-            sim, starts, default_ga(sim, trials=1, max_generations=40),
+            sim,
+            starts,
+            default_ga(sim, trials=1, max_generations=40),
             torch.Generator().manual_seed(7),
         )  # fmt: skip
         for sim in (compiled, eager)
