@@ -37,6 +37,12 @@ backend runs (``auto``), with its one synchronisation per round and none per arm
 ``backend="auto"`` picks ``compiled`` on the CPU where numba imports (it is a dependency
 of the project) and ``eager`` elsewhere; where the kernel cannot be built or loaded,
 ``auto`` falls back to ``eager`` with one warning.
+
+The one op torch code calls is :meth:`ContinuousCollision.advance` (and the fused step
+behind :meth:`ArmSim.step <arm_env.sim.ArmSim.step>`), a method rather than a
+``torch.library`` operator: an operator's dispatch would add tens of microseconds to a call
+that takes about 80 for 64 arms, and nothing here traces through the simulator
+(``torch.compile``, autograd) — collision is not differentiable.
 """
 
 from __future__ import annotations
