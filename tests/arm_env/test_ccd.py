@@ -45,7 +45,8 @@ def _motions(sim, g, arms):
     [("wall", "auto"), ("open", "auto"), ("random", "rectangles"), ("random", "window")],
 )
 def test_compiled_steps_equal_eager_ones(grid, method):
-    # about 10^5 motions over the four cases (with the long ones below)
+    # 75,000 motions over the four cases; with the 24,000 long ones below and the rest of
+    # this file, over 10^5 in float64
     arms = 20_000
     if grid == "random":
         grid, arms = random_map(20, 20, density=0.15, walls=3, seed=3), 10_000
@@ -75,8 +76,8 @@ def test_compiled_long_motions_equal_eager_ones(grid):
         grid = random_map(16, 20, density=0.08, walls=2, seed=5)
     compiled, eager = _pair(grid)
     g = torch.Generator().manual_seed(1)
-    q = eager.sample_free(3000, g)
-    actions = (torch.rand(3000, 3, 3, generator=g, dtype=torch.float64) * 2 - 1) * PI
+    q = eager.sample_free(4000, g)
+    actions = (torch.rand(4000, 3, 3, generator=g, dtype=torch.float64) * 2 - 1) * PI
     actions[:100, 1, 0] = math.nan
     (end_a, stop_a), (end_b, stop_b) = execute(compiled, q, actions), execute(eager, q, actions)
     assert torch.equal(stop_a, stop_b)
