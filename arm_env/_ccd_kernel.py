@@ -234,28 +234,9 @@ def _separation(x0, y0, x1, y1, cx, cy, ex, ey):
 
 
 @njit(cache=True, error_model="numpy")
-def _box(g, b, x0, y0, x1, y1):
-    """Box ``b`` of a segment's measurement: a rectangle, or a cell of the window method
-    (see :func:`_present`): centre and half sizes."""
-    if g.method == RECTANGLES:
-        return g.boxes[b, 0], g.boxes[b, 1], g.boxes[b, 2], g.boxes[b, 3]
-    # the window method: cell b of the segment's window grown by one cell on every side
-    size = g.k + 2
-    col0 = int(math.ceil(_minimum(x0, x1) + g.w / 2.0)) - 2
-    row0 = int(math.ceil(g.h / 2.0 - _maximum(y0, y1))) - 2
-    row, col = row0 + b // size, col0 + b % size
-    return col - g.w / 2.0 + 0.5, g.h / 2.0 - row - 0.5, 0.5, 0.5
-
-
-@njit(cache=True, error_model="numpy")
-def _present(g, b, x0, y0, x1, y1):
-    """Does box ``b`` hold an obstacle (always, for the rectangles)?"""
-    if g.method == RECTANGLES:
-        return True
-    size, pad = g.k + 2, g.pad
-    col0 = int(math.ceil(_minimum(x0, x1) + g.w / 2.0)) - 2
-    row0 = int(math.ceil(g.h / 2.0 - _maximum(y0, y1))) - 2
-    row, col = row0 + b // size, col0 + b % size
+def _holds_obstacle(g, row, col):
+    """Is cell ``(row, col)`` an obstacle (cells off the map read as free)?"""
+    pad = g.pad
     index = (_clamp(row, -pad, g.h + pad - 1) + pad) * (g.w + 2 * pad)
     return g.padded[index + _clamp(col, -pad, g.w + pad - 1) + pad]
 
@@ -318,18 +299,28 @@ def _measure(q, dq, buf, g, coast, near_cap, room_cap, coast_cap):
             line1 = _minimum(buf[PR1, i - 1], buf[PR1, i]) if i > 0 else buf[PR1, i]
             room1 = _minimum(room1, _maximum(_first_order_room(seg_edge - m - f1, speed), line1))
         xa, ya, xe, ye = buf[X, i], buf[Y, i], buf[X, i + 1], buf[Y, i + 1]
+        row0 = col0 = 0  # the window method's first cell (below)
         if g.method == WINDOW:
+            row0 = int(math.ceil(h / 2.0 - _maximum(ya, ye))) - 2
+            col0 = int(math.ceil(_minimum(xa, xe) + w / 2.0)) - 2
             # every cell beyond the window is a cell away at least: distance capped at 1
             hits = hits or _hits_window(xa, ya, xe, ye, h, w, g.k, g.pad, g.padded)
             near = _minimum(near, 1.0)
             room0 = _minimum(room0, _first_order_room(1.0 - m - f0, speed))
             if coast:
                 room1 = _minimum(room1, _first_order_room(1.0 - m - f1, speed))
-        boxes = g.boxes.shape[0] if g.method == RECTANGLES else (g.k + 2) * (g.k + 2)
+        # the boxes: every rectangle, or the obstacle cells of the segment's window grown
+        # by one cell on every side (size × size cells from row0, col0)
+        size = g.k + 2
+        boxes = g.boxes.shape[0] if g.method == RECTANGLES else size * size
         for b in range(boxes):
-            if not _present(g, b, xa, ya, xe, ye):
-                continue
-            cx, cy, ex, ey = _box(g, b, xa, ya, xe, ye)
+            if g.method == RECTANGLES:
+                cx, cy, ex, ey = g.boxes[b, 0], g.boxes[b, 1], g.boxes[b, 2], g.boxes[b, 3]
+            else:
+                row, col = row0 + b // size, col0 + b % size
+                if not _holds_obstacle(g, row, col):
+                    continue
+                cx, cy, ex, ey = col - w / 2.0 + 0.5, h / 2.0 - row - 0.5, 0.5, 0.5
             bound, overlap = _separation(xa, ya, xe, ye, cx, cy, ex, ey)
             if not overlap and bound >= near:
                 skip = _first_order_room(bound - m - f0, speed) >= room0

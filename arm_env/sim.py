@@ -143,6 +143,9 @@ class ArmSim:
         self._goal_table_corners: Tensor | None = None
         self._kernel_tables: dict[bool, Tensor] = {}
         self._no_offset = torch.zeros(1, dtype=torch.long)  # the compiled step's goal rows
+        # the compiled step's clip bound: max_step in the states' dtype, as the eager
+        # step's clamp rounds it (float32(π/20) is a hair above π/20)
+        self._clip_bound = float(torch.tensor(max_step, dtype=dtype))
         self.ccd = ContinuousCollision(
             self.lengths, self.height, self.width, self.obstacles, contact_tolerance,
             self.margin, backend,
@@ -318,15 +321,13 @@ class ArmSim:
         if index is None:
             table, offsets, goals = self._kernel_table(False), self._no_offset, self._goal_cells
         else:
-            self._distance_table()
             blocks = (self.height + 1) * (self.width + 1) * 4  # table rows per goal
             table, offsets = self._kernel_table(True), index.reshape(-1) * blocks
             goals = goal.to(self.device).long().expand(*q.shape[:-1], 2).reshape(-1, 2)
-        # the clip bound in the states' dtype, as the eager step's clamp rounds it
-        bound = float(torch.tensor(self.max_step, dtype=self.dtype))
         out = self.ccd.compiled.step(
-            q, dq, bound, table, offsets, goals, self.params.effort_weight, self.unreachable
-        )
+            q, dq, self._clip_bound, table, offsets, goals, self.params.effort_weight,
+            self.unreachable,
+        )  # fmt: skip
         return StepResult(*out)
 
     def _kernel_table(self, per_arm: bool) -> Tensor:

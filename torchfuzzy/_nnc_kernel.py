@@ -21,33 +21,34 @@ from torchfuzzy._numba import LOCK, threads, use_threads
 
 
 @njit(cache=True, error_model="numpy")
+def _logit(i, node, x, centers, square, shift):
+    """``−|x_i − c_node|² / σ² + shift``, in float64."""
+    d2 = 0.0
+    for f in range(x.shape[1]):
+        d = np.float64(x[i, f]) - centers[node, f]
+        d2 += d * d
+    return -d2 / square[node] + shift[node]
+
+
+@njit(cache=True, error_model="numpy")
 def _softmax_row(i, x, centers, square, shift, values, bias, indptr, indices, out, kept):
     """For query ``i`` and its neighbours ``indices[indptr[i]:indptr[i + 1]]``: logits
     ``−|x − c|² / σ² + shift`` (``square`` = σ², ``shift`` the log counts or 0), the softmax
     over them and a bias node of activation ``bias``, weighing ``values``; ``kept`` the
     total activation of the neighbours."""
-    features, outputs = x.shape[1], values.shape[1]
+    outputs = values.shape[1]
     start, stop = indptr[i], indptr[i + 1]
     top = -math.inf
     for k in range(start, stop):
-        node = indices[k]
-        d2 = 0.0
-        for f in range(features):
-            d = np.float64(x[i, f]) - centers[node, f]
-            d2 += d * d
-        top = max(top, -d2 / square[node] + shift[node])
+        top = max(top, _logit(i, indices[k], x, centers, square, shift))
     if not math.isfinite(top):
         top = 0.0
     total = 0.0
     for o in range(outputs):
         out[i, o] = 0.0
-    for k in range(start, stop):
+    for k in range(start, stop):  # the logits again: cheaper than a buffer per thread
         node = indices[k]
-        d2 = 0.0
-        for f in range(features):
-            d = np.float64(x[i, f]) - centers[node, f]
-            d2 += d * d
-        g = math.exp(-d2 / square[node] + shift[node] - top)
+        g = math.exp(_logit(i, node, x, centers, square, shift) - top)
         total += g
         for o in range(outputs):
             out[i, o] += g * values[node, o]
