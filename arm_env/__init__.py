@@ -1,5 +1,5 @@
 """arm_env: a torch-native, batched simulator of an n-segment planar arm in a grid-world
-(SPEC §5, thesis chapter 4): maps, obstacle-aware distance fields, collision, stepping,
+(thesis chapter 4): maps, obstacle-aware distance fields, collision, stepping,
 rendering, an exact joint-space planner, the episode API and the control plant, the
 evaluation harness and Gymnasium environments (the ``[gym]`` extra): ``arm_env.gym_env``
 (one arm, registered as ``arm_env/Wall-v0`` and ``arm_env/Arm-v0`` when gymnasium is

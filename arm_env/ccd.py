@@ -1,4 +1,4 @@
-"""Continuous collision of the arm (SPEC §5, thesis §4.2.3): the engine behind
+"""Continuous collision of the arm (thesis §4.2.3): the engine behind
 :meth:`ArmSim.step <arm_env.sim.ArmSim.step>`, :func:`arm_env.motion.execute` and every
 feasibility check.
 

@@ -1,4 +1,4 @@
-"""Exact segment-versus-obstacle tests, batched (SPEC §5: obstacle cells are closed squares,
+"""Exact segment-versus-obstacle tests, batched (obstacle cells are closed squares,
 touching one is a collision).
 
 Both tests use the separating-axis theorem for a segment against a closed axis-aligned box:

@@ -1,4 +1,4 @@
-"""Episodes on the arm in the gymnax shape (SPEC §5, Table 1.1): a torch state with a
+"""Episodes on the arm in the gymnax shape (thesis Table 1.1): a torch state with a
 leading batch dimension and pure functions ``reset``, ``observe`` and ``step``.
 
 The stateless simulator (:class:`~arm_env.sim.ArmSim`: ``step(q, dq)``, ``collides``,

@@ -1,4 +1,4 @@
-"""The evaluation harness: one way to judge every controller (SPEC §8, thesis §8.2.3).
+"""The evaluation harness: one way to judge every controller (thesis §1.5, §8.2.3).
 
 :func:`evaluate` runs ``trials`` episodes at once from uniformly random collision-free
 starts (tip outside the goal cell, drawn from a seeded generator) for at most ``horizon``
@@ -36,7 +36,7 @@ from torchfuzzy.records import TensorRecord
 Controller = Callable[[Tensor], Tensor]  # plant state (B, n + 2) → action (B, n)
 
 
-#: the harness figures every control script puts at the head of its summary (SPEC §8)
+#: the harness figures every control script puts at the head of its summary
 HEADLINE_KEYS = (
     "success_rate",
     "mean_final_distance",
@@ -84,7 +84,7 @@ class Evaluation(TensorRecord):
         return self.q.shape[1] - 1
 
     def summary(self) -> dict[str, float]:
-        """The figures every control script reports (SPEC §8)."""
+        """The figures every control script reports."""
         reached = self.reached
         reachable = torch.isfinite(self.optimal_steps)
         planned = not bool(torch.isnan(self.optimal_steps).any())
@@ -115,7 +115,7 @@ class Evaluation(TensorRecord):
 
     def save_trajectories(self, path: str | Path, sim: ArmSim) -> Path:
         """One ``torch.save`` of ``map_text``, ``lengths``, ``max_step``, ``q``, ``steps``
-        and ``reached`` (SPEC §8), so that the figures can be replayed under the simulator's
+        and ``reached``, so that the figures can be replayed under the simulator's
         rules."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -1,4 +1,4 @@
-"""Exploration by action evolution (thesis chapter 7, §8.1.2; SPEC §6): the GA finds action
+"""Exploration by action evolution (thesis chapter 7, §8.1.2): the GA finds action
 sequences that bring the tip to the goal, for many start states at once; fracturing cuts
 them into control steps; datasets keep the result with its provenance.
 

@@ -1,4 +1,4 @@
-"""Grid maps (SPEC §5, thesis §4.2.2): occupancy, goal cell, text files, a random generator.
+"""Grid maps (thesis §4.2.2): occupancy, goal cell, text files, a random generator.
 
 A map file is plain text, one line per grid row, the first line the top row (largest y):
 ``.`` free, ``#`` obstacle, ``G`` the goal (a free cell).  Cell ``(row, col)`` covers

@@ -1,4 +1,4 @@
-"""Motions of any size for exploration (SPEC §6): an action of the GA is a joint-space
+"""Motions of any size for exploration (thesis chapter 7): an action of the GA is a joint-space
 motion that may span many control steps; it is executed as its control steps, each exactly
 as :meth:`ArmSim.step <arm_env.sim.ArmSim.step>` executes one.  What an exploration
 solution does is therefore, bit for bit, what its fractured control steps do

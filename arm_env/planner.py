@@ -1,4 +1,4 @@
-"""The exact joint-space planner: the physical-limit baseline (SPEC §5, §7; thesis ch. 3).
+"""The exact joint-space planner: the physical-limit baseline (thesis ch. 3).
 
 Every joint angle is put on a grid of ``resolution`` spacing (default ``max_step``, wrapping
 around at ±π).  A move changes each joint by −1, 0 or +1 grid step and is allowed when the

@@ -1,4 +1,4 @@
-"""Pictures of the arm world (SPEC §5): map, goal, arms and trajectories as RGB arrays, PNG
+"""Pictures of the arm world (thesis chapter 4): map, goal, arms and trajectories as RGB arrays, PNG
 files and TensorBoard images (drawn with Pillow)."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The batched arm simulator (SPEC §5, thesis chapter 4, Table 1.1).
+"""The batched arm simulator (thesis chapter 4, Table 1.1).
 
 An n-segment planar arm, its base at the origin of a grid-world, moves by joint-angle
 increments under Aristotelian dynamics (§4.2.3: no momentum, all joints start and stop
@@ -374,7 +374,7 @@ class ArmSim:
         return q, torch.where(torch.isfinite(dq), dq.clamp(-self.max_step, self.max_step), dq)
 
     def advance(self, q: Tensor, dq: Tensor) -> tuple[Tensor, Tensor]:
-        """Continuous collision along one straight joint-space motion (SPEC §5): the arm
+        """Continuous collision along one straight joint-space motion (thesis §4.2.3): the arm
         moves from ``q`` towards ``q + dq`` (``dq`` not clipped) and stops at its first
         contact.  Returns the configuration where it stops (not wrapped) and ``blocked``.
 

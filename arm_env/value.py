@@ -1,4 +1,4 @@
-"""The arm's side of the critics (thesis §8.3, SPEC §7): features, the value of a path
+"""The arm's side of the critics (thesis §8.3): features, the value of a path
 that ends short, collision states for wall nodes, the candidate check of the action search,
 and the value error against the exact planner.
 

@@ -1,4 +1,4 @@
-"""The convention every benchmark follows (SPEC §11): baseline and ours in the same run, several
+"""The convention every benchmark follows : baseline and ours in the same run, several
 repetitions, medians, and one JSON object as the last printed line."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Jang's (1993) function-approximation benchmarks as tensors (SPEC §9).
+"""Jang's (1993) function-approximation benchmarks as tensors.
 
 - :func:`sinc_2d`: example 1, ``z = sinc(x) sinc(y)`` on an 11 × 11 grid over ``[-10, 10]²``.
 - :func:`three_input`: example 2, ``(1 + x^0.5 + y^-1 + z^-1.5)^2``; 216 training points on

@@ -1,4 +1,4 @@
-"""Scale-out over processes and machines with ``torch.distributed`` (SPEC §6, §11).
+"""Scale-out over processes and machines with ``torch.distributed``.
 
 The work this project scales is embarrassingly parallel (exploration over start states,
 evaluation over trials and maps) or data-parallel (critic training), so the machinery is

@@ -1,4 +1,4 @@
-"""What every training script shares (SPEC §10–11): argument parsing from a dataclass, seeding,
+"""What every training script shares: argument parsing from a dataclass, seeding,
 device selection, the TensorBoard writer with the hyper-parameters logged first, and the
 final summary (printed, saved in the run folder, optionally written as JSON).
 

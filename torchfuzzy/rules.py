@@ -1,4 +1,4 @@
-"""Rules a person can read, and back (SPEC §4).
+"""Rules a person can read, and back.
 
 Interpretable modules turn their parameters into :class:`Rule` objects and print them as::
 

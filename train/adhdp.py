@@ -1,4 +1,4 @@
-"""ADHDP (thesis §2.5.2.1, Appendix II; SPEC §7): an action-dependent actor-critic trained
+"""ADHDP (thesis §2.5.2.1, Appendix II): an action-dependent actor-critic trained
 online on the batched simulator, with no model of the arm — a configuration of the
 controller architecture (policy → plant, the rewarder's reward to the learner) evaluated by
 the harness.

@@ -1,4 +1,4 @@
-"""Jang's (1993) ANFIS benchmarks reproduced with hybrid learning (SPEC §9).
+"""Jang's (1993) ANFIS benchmarks reproduced with hybrid learning.
 
     python train/anfis_benchmarks.py [--example all|sinc|three-input|mackey-glass|
         mackey-glass-generated] [--quick] [--device cpu] [--logdir DIR] [--summary-json PATH]

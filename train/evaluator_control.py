@@ -1,4 +1,4 @@
-"""Evaluator-based control (thesis §8.3, SPEC §7): a critic of the joint space and, every
+"""Evaluator-based control (thesis §8.3): a critic of the joint space and, every
 control step, a batched search for the best-valued state near the arm (action evolution
 with action deduction) — a configuration of the controller architecture (optimiser →
 plant, judged by the evaluator) evaluated by the harness.

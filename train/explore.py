@@ -1,4 +1,4 @@
-"""Exploration by action evolution (thesis ch. 7, SPEC §6): the batched GA of Table 7.1 finds
+"""Exploration by action evolution (thesis ch. 7): the batched GA of Table 7.1 finds
 3-action sequences to the goal from many random start states at once; the solutions are
 fractured into control steps and saved as a dataset with their provenance.
 

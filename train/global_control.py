@@ -1,4 +1,4 @@
-"""Global control (thesis §8.2, SPEC §7): MLP (Table 8.6), RBF (Table 8.7) and NNC (Table 8.8,
+"""Global control (thesis §8.2): MLP (Table 8.6), RBF (Table 8.7) and NNC (Table 8.8,
 with the one-sample-per-cluster and winner-takes-all variants) policies learnt from the
 fractured GA solutions of a map, each a configuration of the controller architecture
 (policy → plant) and judged by the evaluation harness.

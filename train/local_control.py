@@ -1,4 +1,4 @@
-"""Local control (thesis §8.1, SPEC §7): the fuzzy logic controller of Table 8.2 through the
+"""Local control (thesis §8.1): the fuzzy logic controller of Table 8.2 through the
 per-joint transform of Fig 8.3, and MLP (Table 8.4) and GaussianFFN (Table 8.5) controllers
 on the Table 8.3 inputs learnt from local exploration (§8.1.2: the open map, random targets,
 one GA action each, fractured into control steps).  Each controller is a configuration of

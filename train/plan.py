@@ -1,5 +1,5 @@
 """The exact planner on a map: build figures, steps-to-goal statistics, and a picture of an
-optimal path from a random start (SPEC §5 "exact planner", §7 exact values).
+optimal path from a random start (the physical-limit baseline of thesis ch. 3).
 
     python train/plan.py [--map wall] [--seed 0] [--png PATH] [--logdir DIR] [--summary-json PATH]
 """

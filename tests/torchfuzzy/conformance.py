@@ -1,4 +1,4 @@
-"""The one conformance check every `Function` must pass (STYLE.md, gpytorch's base test case)."""
+"""The one conformance check every `Function` must pass (after gpytorch's base kernel test case)."""
 
 from __future__ import annotations
 

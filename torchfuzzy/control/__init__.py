@@ -1,5 +1,5 @@
 """Control: the blocks of the modular controller architecture, their assembly and the one
-batched rollout loop (thesis chapter 6; SPEC §7).  Nothing here imports ``arm_env``: any
+batched rollout loop (thesis chapter 6).  Nothing here imports ``arm_env``: any
 batched plant fits."""
 
 from torchfuzzy.control.adhdp import ADHDP, FORMS, SquashedActor

@@ -1,4 +1,4 @@
-"""A TD(λ) critic for any differentiable Function (SPEC §7, thesis §2.5.2).
+"""A TD(λ) critic for any differentiable Function (thesis §2.5.2).
 
 The critic learns the same value as single-pass value assignment
 (:mod:`torchfuzzy.control.values`): ``V(s) = goal_value · γ^k``, ``k`` the control steps

@@ -1,4 +1,4 @@
-"""Single-pass value assignment (thesis §8.3.3–8.3.5, SPEC §7): the values a critic learns
+"""Single-pass value assignment (thesis §8.3.3–8.3.5): the values a critic learns
 from solution paths, before any learning.
 
 The value of a state is the discounted goal value ``V = goal_value · γ^k``, ``k`` the
