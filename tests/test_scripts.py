@@ -277,8 +277,44 @@ def test_evaluator_control_refuses_an_unknown_choice_by_name(option, value):
         [sys.executable, "train/evaluator_control.py", option, value],
         cwd=ROOT, capture_output=True, text=True, timeout=120,
     )  # fmt: skip
-    assert done.returncode != 0
-    assert f"{option} must be one of" in done.stderr and repr(value) in done.stderr
+    assert done.returncode == 2
+    assert f"argument {option}: invalid choice: {value!r}" in done.stderr
+
+
+#: one bad value per script, each refused by the parser before any work starts
+BAD_OPTIONS = [
+    ("evaluator_control.py", "--trials", "0", "[1, inf)"),
+    ("evaluator_control.py", "--gamma", "1.5", "(0, 1]"),
+    ("evaluator_control.py", "--dream", "-1", "[0, inf)"),
+    ("evaluator_control.py", "--epsilon", "nan", "[0, 1]"),
+    ("compare.py", "--jobs", "-1", "[0, inf)"),
+    ("sweep.py", "--critic", "nnc-fitness", "invalid choice"),
+    ("adhdp.py", "--gamma", "0", "(0, 1]"),
+    ("global_control.py", "--test-fraction", "1", "[0, 1)"),
+    ("local_control.py", "--model", "rbf", "invalid choice"),
+    ("ppo.py", "--arms", "0", "[1, inf)"),
+    ("explore.py", "--block-size", "0", "[1, inf)"),
+    ("plan.py", "--sim-backend", "fast", "invalid choice"),
+    ("demo.py", "--rules", "0", "[1, inf)"),
+    ("anfis_benchmarks.py", "--example", "xor", "invalid choice"),
+]
+
+
+@pytest.mark.parametrize(("script", "option", "value", "said"), BAD_OPTIONS)
+def test_scripts_refuse_a_bad_option_before_any_work(tmp_path, script, option, value, said):
+    run = tmp_path / "run"
+    done = subprocess.run(
+        [sys.executable, f"train/{script}", option, value, "--logdir", str(run)],
+        cwd=ROOT, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert done.returncode == 2, done.stderr[-2000:]
+    assert f"argument {option}:" in done.stderr and said in done.stderr
+    assert not run.exists()  # refused before the run folder was made
+
+
+def test_every_script_has_a_bad_option_test():
+    scripts = {p.name for p in (ROOT / "train").glob("*.py")}
+    assert scripts == {script for script, *_ in BAD_OPTIONS}
 
 
 def test_compare_quick_run_writes_one_named_row_per_controller(tmp_path):

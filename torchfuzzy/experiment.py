@@ -14,6 +14,7 @@ import dataclasses
 import json
 import math
 import os
+import re
 import subprocess
 import time
 from collections.abc import Callable
@@ -27,8 +28,61 @@ from torch.utils.tensorboard import SummaryWriter
 from torchfuzzy.distributed import BlockCheckpoints, WorkQueue, World, single_process_env
 
 
-def parse(args_type: type, description: str):
-    """Build an ``argparse`` parser from a dataclass whose fields carry ``metadata["help"]``."""
+def option(default, help: str, choices=None, interval: str | None = None):
+    """A field of a script's ``Args`` dataclass: its default, its help, and what
+    :func:`parse` checks before the script does any work — ``choices`` (a collection of
+    allowed values) or ``interval`` (``"(0, 1]"``, ``"[1, inf)"``: brackets closed,
+    parentheses open)."""
+    metadata: dict[str, Any] = {"help": help}
+    if choices is not None:
+        metadata["choices"] = tuple(choices)
+    if interval is not None:
+        _interval(interval)  # a malformed interval is the script's bug: fail at import
+        metadata["interval"] = interval
+    return dataclasses.field(default=default, metadata=metadata)
+
+
+def _interval(text: str) -> tuple[float, float, bool, bool]:
+    match = re.fullmatch(r"\s*([\[(])\s*([^,\s]+)\s*,\s*([^\])\s]+)\s*([\])])\s*", text)
+    if match is None:
+        raise ValueError(f"an interval looks like '(0, 1]' or '[1, inf)', got {text!r}")
+    low_bracket, low, high, high_bracket = match.groups()
+    return float(low), float(high), low_bracket == "[", high_bracket == "]"
+
+
+def _bounded(kind: type, interval: str):
+    """An argparse ``type`` that converts with ``kind`` and refuses values outside
+    ``interval`` (argparse then names the option and exits with status 2)."""
+    low, high, low_closed, high_closed = _interval(interval)
+
+    def convert(text: str):
+        value = kind(text)
+        above = value >= low if low_closed else value > low
+        below = value <= high if high_closed else value < high
+        if not (above and below) or value != value:  # NaN lies in no interval
+            raise argparse.ArgumentTypeError(f"must lie in {interval.strip()}, got {text}")
+        return value
+
+    convert.__name__ = kind.__name__  # argparse names the type in its messages
+    return convert
+
+
+@dataclasses.dataclass
+class RunArgs:
+    """The options every training script takes (its ``Args`` extends this)."""
+
+    quick: bool = option(False, "a CI-sized run")
+    device: str = option("cpu", "torch device")
+    seed: int = option(0, "random seed")
+    logdir: str = option("", "TensorBoard folder")
+    summary_json: str = option("", "write the final figures here")
+
+
+def parse(args_type: type, description: str, argv: list[str] | None = None):
+    """Build an ``argparse`` parser from a dataclass whose fields carry ``metadata["help"]``
+    (and ``choices`` or ``interval``, see :func:`option`), parse ``argv`` (default the
+    command line) and return the dataclass.  A value outside its choices or interval ends
+    the script at once, before any work, with argparse's message and status 2."""
     parser = argparse.ArgumentParser(description=description)
     for f in dataclasses.fields(args_type):
         flag = "--" + f.name.replace("_", "-")
@@ -39,12 +93,18 @@ def parse(args_type: type, description: str):
             parser.add_argument(
                 flag, action=argparse.BooleanOptionalAction, default=f.default, help=help_
             )
-        else:
-            kind = {"int": int, "float": float, "str": str}.get(f.type, f.type)
-            parser.add_argument(
-                flag, type=kind, default=f.default, help=f"{help_} (default: {f.default})"
-            )
-    args = args_type(**vars(parser.parse_args()))
+            continue
+        kind = {"int": int, "float": float, "str": str}.get(f.type, f.type)
+        extra: dict[str, Any] = {}
+        if "choices" in f.metadata:
+            extra["choices"] = f.metadata["choices"]
+        if "interval" in f.metadata:
+            kind = _bounded(kind, f.metadata["interval"])
+            help_ = f"{help_}, in {f.metadata['interval']}"
+        parser.add_argument(
+            flag, type=kind, default=f.default, help=f"{help_} (default: {f.default})", **extra
+        )
+    args = args_type(**vars(parser.parse_args(argv)))
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         parser.error("--device cuda asked for, but torch.cuda.is_available() is False")
     return args
@@ -206,6 +266,23 @@ def run_main(main: Callable[[], None]) -> None:
         main()
     except CheckpointError as error:
         raise SystemExit(f"error: {error}") from None
+
+
+def log_rows(
+    writer,
+    kind: str,
+    rows: list[dict[str, Any]],
+    columns: tuple[str, ...],
+    names: list[str] | None = None,
+) -> None:
+    """A table's finite numeric cells as TensorBoard scalars: ``<kind>/<column>/<name>`` at
+    step ``i`` for row ``i`` (``<kind>/<column>`` without ``names``)."""
+    for i, row in enumerate(rows):
+        for key in columns:
+            value = row.get(key)
+            if isinstance(value, (int, float)) and math.isfinite(value):
+                tag = f"{kind}/{key}" if names is None else f"{kind}/{key}/{names[i]}"
+                writer.add_scalar(tag, value, i)
 
 
 def markdown_table(rows: list[dict[str, Any]], name: str, columns: tuple[str, ...]) -> str:

@@ -43,58 +43,47 @@ uninterrupted run would have.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import torch
 from tqdm import tqdm
 
 from arm_env import ArmSim
-from arm_env.evaluate import HEADLINE_KEYS, evaluate, log_evaluation
+from arm_env.evaluate import evaluate
 from arm_env.planner import cached_plan
 from arm_env.plant import ArmPlant, arm_reward, with_map_goal
+from arm_env.runs import ControlArgs, finish_evaluation, harness_generator
 from arm_env.value import angle_features
 from torchfuzzy import ANFIS, MLP, GaussianFFN
 from torchfuzzy.control import ADHDP, FORMS, Mocca, Rewarder
 from torchfuzzy.distributed import BlockCheckpoints, World, block_generator
-from torchfuzzy.experiment import finish_run, parse, resume_into, run_main, start_run
+from torchfuzzy.experiment import option, parse, resume_into, run_main, start_run
 
 ACTORS = ("mlp", "ffn", "anfis")
 CRITICS = ("mlp", "ffn")
 
 
 @dataclass
-class Args:
-    actor: str = field(default="ffn", metadata={"help": ", ".join(ACTORS)})
-    critic: str = field(default="mlp", metadata={"help": ", ".join(CRITICS)})
-    form: str = field(default="stable", metadata={"help": ", ".join(FORMS)})
-    map: str = field(default="wall", metadata={"help": "shipped map name or map file path"})
-    quick: bool = field(default=False, metadata={"help": "a CI-sized run"})
-    device: str = field(default="cpu", metadata={"help": "torch device"})
-    sim_backend: str = field(
-        default="auto", metadata={"help": "continuous collision: auto, eager or compiled"}
-    )
-    seed: int = field(default=0, metadata={"help": "random seed"})
-    logdir: str = field(default="", metadata={"help": "TensorBoard folder"})
-    summary_json: str = field(default="", metadata={"help": "write the final figures here"})
-    save_trajectories: str = field(default="", metadata={"help": "save the trials' paths here"})
-    trials: int = field(default=100, metadata={"help": "evaluation trials"})
-    horizon: int = field(default=50, metadata={"help": "control steps per trial and episode"})
-    steps: int = field(default=1_000_000, metadata={"help": "training budget, simulator steps"})
-    arms: int = field(default=256, metadata={"help": "arms simulated together in training"})
-    eval_every: int = field(default=10, metadata={"help": "rollouts between test evaluations"})
-    test_trials: int = field(default=100, metadata={"help": "fixed test starts"})
-    gamma: float = field(default=0.97, metadata={"help": "discount per control step"})
-    exploration: float = field(default=0.3, metadata={"help": "action noise, share of bound"})
-    actor_lr: float = field(default=1e-3, metadata={"help": "actor Adam learning rate"})
-    critic_lr: float = field(default=1e-3, metadata={"help": "critic Adam learning rate"})
-    batch_size: int = field(default=256, metadata={"help": "stable form: minibatch"})
-    updates: int = field(default=4, metadata={"help": "stable form: critic steps per step"})
-    warmup: int = field(default=50, metadata={"help": "first control steps: random actions"})
-    hidden: str = field(default="256,256", metadata={"help": "MLP hidden layer sizes"})
-    activation: str = field(default="relu", metadata={"help": "MLP hidden units"})
-    rules: int = field(default=32, metadata={"help": "GaussianFFN rules (actor and critic)"})
-    checkpoint_every: int = field(default=20, metadata={"help": "rollouts between checkpoints"})
-    resume: str = field(default="", metadata={"help": "run folder of a killed run to finish"})
+class Args(ControlArgs):
+    actor: str = option("ffn", "the actor's Function", choices=ACTORS)
+    critic: str = option("mlp", "the critic's Function", choices=CRITICS)
+    form: str = option("stable", "paper (Si & Wang) or stable (TD3's tricks)", choices=FORMS)
+    steps: int = option(1_000_000, "training budget, simulator steps", interval="[1, inf)")
+    arms: int = option(256, "arms simulated together in training", interval="[1, inf)")
+    eval_every: int = option(10, "rollouts between test evaluations", interval="[1, inf)")
+    test_trials: int = option(100, "fixed test starts", interval="[1, inf)")
+    gamma: float = option(0.97, "discount per control step", interval="(0, 1]")
+    exploration: float = option(0.3, "action noise, share of bound", interval="[0, inf)")
+    actor_lr: float = option(1e-3, "actor Adam learning rate", interval="(0, inf)")
+    critic_lr: float = option(1e-3, "critic Adam learning rate", interval="(0, inf)")
+    batch_size: int = option(256, "stable form: minibatch", interval="[1, inf)")
+    updates: int = option(4, "stable form: critic steps per step", interval="[1, inf)")
+    warmup: int = option(50, "first control steps: random actions", interval="[0, inf)")
+    hidden: str = option("256,256", "MLP hidden layer sizes")
+    activation: str = option("relu", "MLP hidden units")
+    rules: int = option(32, "GaussianFFN rules (actor and critic)", interval="[1, inf)")
+    checkpoint_every: int = option(20, "rollouts between checkpoints", interval="[1, inf)")
+    resume: str = option("", "run folder of a killed run to finish")
 
 
 def make_function(kind: str, d: int, out: int, args, sim: ArmSim, x: torch.Tensor):
@@ -127,21 +116,11 @@ def joint_names(n: int) -> tuple[list[str], list[str]]:
 
 def main() -> None:
     args = parse(Args, __doc__.splitlines()[0])
-    if args.actor not in ACTORS:
-        raise SystemExit(f"--actor must be one of {', '.join(ACTORS)}, got {args.actor!r}")
-    if args.critic not in CRITICS:
-        raise SystemExit(f"--critic must be one of {', '.join(CRITICS)}, got {args.critic!r}")
-    if args.form not in FORMS:
-        raise SystemExit(f"--form must be one of {', '.join(FORMS)}, got {args.form!r}")
-    if args.steps < 1 or args.arms < 1 or args.eval_every < 1:
-        raise SystemExit("--steps, --arms and --eval-every must be positive")
     if args.quick:
         args.steps, args.arms = min(args.steps, 2_000), min(args.arms, 32)
         args.trials, args.test_trials = min(args.trials, 16), min(args.test_trials, 16)
         args.horizon, args.rules = min(args.horizon, 30), min(args.rules, 8)
         args.warmup, args.hidden = min(args.warmup, 10), "32,32"
-    if args.checkpoint_every < 1:
-        raise SystemExit("--checkpoint-every must be positive")
     resume_into(args, "checkpoints", "ADHDP")
     begin = time.perf_counter()
     world = World.from_env(args.device)
@@ -178,12 +157,14 @@ def main() -> None:
     )
     plan = world.main_first(lambda: cached_plan(sim))
 
-    def test(trials: int, seed: int):
+    def test(trials: int, generator: torch.Generator):
         with torch.no_grad():
             return evaluate(
-                sim, adhdp.actor, trials, args.horizon, torch.Generator().manual_seed(seed),
-                plan=plan, world=world,
-            )  # fmt: skip
+                sim, adhdp.actor, trials, args.horizon, generator, plan=plan, world=world
+            )
+
+    def test_starts() -> torch.Generator:  # the test curve's fixed starts, not the harness's
+        return torch.Generator().manual_seed(args.seed + 2)
 
     # what the training depends on (a resumed run must match; --steps may grow)
     ignored = ("steps", "logdir", "summary_json", "save_trajectories", "resume", "trials")
@@ -224,7 +205,7 @@ def main() -> None:
         writer.add_scalar("train/return", float(done.reward.nan_to_num().sum(0).mean()), steps)
         if rollouts % args.eval_every == 0 or steps >= args.steps:
             test_begin = time.perf_counter()
-            figures = test(args.test_trials, args.seed + 2).summary()  # the same starts each time
+            figures = test(args.test_trials, test_starts()).summary()  # the same each time
             test_seconds += time.perf_counter() - test_begin
             writer.add_scalar("test/success_rate", figures["success_rate"], steps)
             writer.add_scalar("test/mean_final_distance", figures["mean_final_distance"], steps)
@@ -237,7 +218,7 @@ def main() -> None:
     bar.close()
     train_seconds = trained_before + time.perf_counter() - train_begin - test_seconds
     if not world.is_main:  # the final evaluation shares its trials, then rank 0 writes
-        test(args.trials, args.seed + 1)
+        test(args.trials, harness_generator(args.seed))
         world.close()
         return
 
@@ -250,23 +231,9 @@ def main() -> None:
         logdir / "adhdp.pt",
     )
 
-    evaluation = test(args.trials, args.seed + 1)
-    log_evaluation(writer, "evaluation", sim, evaluation, folder=logdir)
-    if args.save_trajectories:
-        evaluation.save_trajectories(args.save_trajectories, sim)
-    figures = evaluation.summary()
-    summary = {
-        "map": sim.map.name,
-        "sim_backend": sim.ccd.backend,
-        "actor": args.actor,
-        "critic": args.critic,
-        "form": args.form,
-        **{k: figures[k] for k in HEADLINE_KEYS},
-        "mean_steps": figures["mean_steps"],
-        "blocked_step_fraction": figures["blocked_step_fraction"],
-        "trials": args.trials,
-        "horizon": args.horizon,
-        "world_size": world.size,
+    evaluation = test(args.trials, harness_generator(args.seed))
+    identity = {"actor": args.actor, "critic": args.critic, "form": args.form}
+    figures = {
         "train_steps": steps,
         "train_rollouts": rollouts,
         "critic_steps": adhdp.critic_steps,
@@ -274,9 +241,8 @@ def main() -> None:
         "actor_objective": adhdp.last["actor_objective"],
         "train_seconds": train_seconds,
         "test_seconds": test_seconds,
-        "seconds": time.perf_counter() - begin,
     }
-    finish_run(writer, logdir, summary, args.summary_json or None)
+    finish_evaluation(writer, logdir, sim, evaluation, args, identity, figures, begin, world)
     world.close()
 
 

@@ -19,7 +19,7 @@ summary JSON holds ``train_rmse``, ``check_rmse``, ``ndei`` and ``seconds`` at t
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
@@ -28,7 +28,7 @@ from tqdm import tqdm
 from torchfuzzy import ANFIS
 from torchfuzzy import datasets as jang
 from torchfuzzy.anfis import rmse
-from torchfuzzy.experiment import finish_run, parse, start_run
+from torchfuzzy.experiment import RunArgs, finish_run, option, parse, start_run
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ("sinc", "three-input", "mackey-glass", "mackey-glass-generated")
@@ -41,18 +41,11 @@ PAPER = {
 
 
 @dataclass
-class Args:
-    example: str = field(default="all", metadata={"help": f"all or one of {', '.join(EXAMPLES)}"})
-    quick: bool = field(default=False, metadata={"help": "a CI-sized run (few epochs)"})
-    device: str = field(default="cpu", metadata={"help": "torch device"})
-    seed: int = field(default=0, metadata={"help": "random seed"})
-    logdir: str = field(default="", metadata={"help": "TensorBoard folder"})
-    summary_json: str = field(default="", metadata={"help": "write the final figures here"})
-    data_dir: str = field(
-        default=str(ROOT / "data" / "jang"), metadata={"help": "Jang's .trn/.chk files"}
-    )
-    epochs: int = field(default=0, metadata={"help": "epochs (0: the example's own)"})
-    step_size: float = field(default=0.1, metadata={"help": "Jang's initial step size k"})
+class Args(RunArgs):
+    example: str = option("all", "the example", choices=("all", *EXAMPLES))
+    data_dir: str = option(str(ROOT / "data" / "jang"), "Jang's .trn/.chk files")
+    epochs: int = option(0, "epochs (0: the example's own)", interval="[0, inf)")
+    step_size: float = option(0.1, "Jang's initial step size k", interval="(0, inf)")
 
 
 def run_example(name: str, args: Args, writer) -> dict[str, float]:
@@ -122,8 +115,6 @@ def run_example(name: str, args: Args, writer) -> dict[str, float]:
 
 def main() -> None:
     args = parse(Args, __doc__.splitlines()[0])
-    if args.example != "all" and args.example not in EXAMPLES:
-        raise SystemExit(f"--example must be all or one of {', '.join(EXAMPLES)}")
     writer, logdir = start_run("anfis_benchmarks", args)
     names = EXAMPLES if args.example == "all" else (args.example,)
     results = {name: run_example(name, args, writer) for name in names}

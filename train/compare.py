@@ -27,17 +27,19 @@ comparison without redoing them.
 from __future__ import annotations
 
 import json
-import math
-import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 from arm_env import ArmSim, load_map
+from arm_env.critics import CRITICS
 from arm_env.explore import explore_and_save, load_dataset
+from arm_env.runs import ArmRunArgs, ExplorationArgs, script_argv
 from torchfuzzy.distributed import World, atomic_save
 from torchfuzzy.experiment import (
+    log_rows,
     markdown_table,
+    option,
     parse,
     resume_into,
     row_jobs,
@@ -59,20 +61,7 @@ CONTROLLERS: dict[str, tuple[str, tuple[str, ...]]] = {
     "global-rbf": ("global_control.py", ("--model", "rbf")),
     "global-nnc": ("global_control.py", ("--model", "nnc")),
     "global-nnc-wta": ("global_control.py", ("--model", "nnc-wta")),
-    **{
-        f"evaluator-{critic}": ("evaluator_control.py", ("--critic", critic))
-        for critic in (
-            "nnc",
-            "nnc-biased",
-            "nnc-antq",
-            "nnc-antq-walls",
-            "td-mlp",
-            "td-rbf",
-            "td-ffn",
-            "td-anfis",
-            "exact",
-        )
-    },
+    **{f"evaluator-{critic}": ("evaluator_control.py", ("--critic", critic)) for critic in CRITICS},
     # the main job's critic: the single pass, then two rounds of dreaming
     "evaluator-nnc-antq-walls-dream": (
         "evaluator_control.py",
@@ -86,8 +75,6 @@ ONLINE = ("adhdp.py", "ppo.py")
 #: the order the rows are handed out in (the longest first, so that the last row to finish
 #: is a short one): PPO (about 10 min here), ADHDP (4 min), then the rest
 LONGEST_FIRST = {"ppo.py": 0, "adhdp.py": 1}
-#: the GA generation cap of the shared exploration (evaluator_control.py's default)
-GENERATIONS = 300
 COLUMNS = (
     "success_rate",
     "mean_final_distance",
@@ -103,24 +90,10 @@ COLUMNS = (
 
 
 @dataclass
-class Args:
-    map: str = field(default="wall", metadata={"help": "shipped map name or map file path"})
-    dataset: str = field(default="", metadata={"help": "a saved exploration to learn from"})
-    controllers: str = field(default="", metadata={"help": "comma-separated subset (all)"})
-    quick: bool = field(default=False, metadata={"help": "a CI-sized run"})
-    device: str = field(default="cpu", metadata={"help": "torch device"})
-    sim_backend: str = field(
-        default="auto", metadata={"help": "continuous collision: auto, eager or compiled"}
-    )
-    seed: int = field(default=0, metadata={"help": "random seed"})
-    logdir: str = field(default="", metadata={"help": "TensorBoard folder"})
-    summary_json: str = field(default="", metadata={"help": "write the rows here"})
-    trials: int = field(default=100, metadata={"help": "evaluation trials"})
-    horizon: int = field(default=50, metadata={"help": "control steps per trial"})
-    starts: int = field(default=400, metadata={"help": "starts explored without --dataset"})
-    ga_trials: int = field(default=1, metadata={"help": "GA trials when exploring"})
-    resume: str = field(default="", metadata={"help": "run folder of a killed run to finish"})
-    jobs: int = field(default=0, metadata={"help": "rows at a time (0: one per core/rank)"})
+class Args(ArmRunArgs, ExplorationArgs):
+    controllers: str = option("", "comma-separated subset (all)")
+    resume: str = option("", "run folder of a killed run to finish")
+    jobs: int = option(0, "rows at a time (0: one per core/rank)", interval="[0, inf)")
 
 
 def main() -> None:
@@ -138,14 +111,14 @@ def main() -> None:
     jobs, threads = row_jobs(args.jobs, world)
     # what the rows depend on: a resumed comparison must have been started with the same
     settings = {k: getattr(args, k) for k in ("map", "dataset", "quick", "device", "seed",
-                "trials", "horizon", "starts", "ga_trials")}  # fmt: skip
+                "trials", "horizon", "starts", "ga_trials", "max_generations")}  # fmt: skip
     settings["map_text"] = load_map(args.map).to_text()
     dataset = args.dataset
     explore_seconds = 0.0
     if not dataset and any(CONTROLLERS[v][0] not in ONLINE for v in names):
         sim = ArmSim(args.map, device=world.device(args.device), backend=args.sim_backend)
         start = time.perf_counter()
-        generations = 30 if args.quick else GENERATIONS
+        generations = 30 if args.quick else args.max_generations
         path = logdir / "exploration.pt"
         timing = logdir / "exploration_seconds.json"
         if world.broadcast(path.exists() and timing.exists()):  # a resumed run's exploration
@@ -171,27 +144,13 @@ def main() -> None:
         name = names[i]
         script, extra = CONTROLLERS[name]
         out = logdir / name
-        argv = [
-            sys.executable,
-            str(HERE / script),
-            *extra,
-            "--seed", str(args.seed),
-            "--device", args.device,
-            "--sim-backend", args.sim_backend,
-            "--trials", str(args.trials),
-            "--horizon", str(args.horizon),
-            "--logdir", str(out),
-            "--summary-json", str(out / "summary.json"),
-            "--save-trajectories", str(out / "trajectories.pt"),
-        ]  # fmt: skip
+        argv = [*script_argv(HERE / script, args, out), *extra]
         if script == "local_control.py":
             argv += ["--eval-map", args.map]
         elif script in ONLINE:
             argv += ["--map", args.map]
         else:
             argv += ["--map", args.map, "--dataset", dataset]
-        if args.quick:
-            argv.append("--quick")
         start = time.perf_counter()
         row = {"controller": name, **run_script(argv, out / "summary.json", name, threads)}
         if script != "local_control.py" and script not in ONLINE:
@@ -211,11 +170,7 @@ def main() -> None:
     if rows is None:
         world.close()
         return
-    for i, (name, row) in enumerate(zip(names, rows)):
-        for key in COLUMNS:
-            value = row.get(key)
-            if isinstance(value, (int, float)) and math.isfinite(value):
-                writer.add_scalar(f"compare/{key}/{name}", value, i)
+    log_rows(writer, "compare", rows, COLUMNS, names)
     figures = {
         "map": args.map,
         "trials": args.trials,

@@ -10,29 +10,22 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import torch
 from tqdm import tqdm
 
 from torchfuzzy import NNC, GaussianFFN
-from torchfuzzy.experiment import finish_run, parse, start_run
+from torchfuzzy.experiment import RunArgs, finish_run, option, parse, start_run
 
 
 @dataclass
-class Args:
-    quick: bool = field(default=False, metadata={"help": "a CI-sized run"})
-    device: str = field(default="cpu", metadata={"help": "torch device"})
-    seed: int = field(default=0, metadata={"help": "random seed"})
-    logdir: str = field(
-        default="", metadata={"help": "TensorBoard folder (default runs/demo/<run>)"}
-    )
-    summary_json: str = field(default="", metadata={"help": "write the final figures here as JSON"})
-    rules: int = field(default=16, metadata={"help": "GaussianFFN rules"})
-    epochs: int = field(default=300, metadata={"help": "GaussianFFN training epochs"})
-    samples: int = field(default=2000, metadata={"help": "training samples"})
-    radius: float = field(default=0.5, metadata={"help": "NNC cluster radius"})
-    sigma: float = field(default=0.4, metadata={"help": "NNC smoothing sigma"})
+class Args(RunArgs):
+    rules: int = option(16, "GaussianFFN rules", interval="[1, inf)")
+    epochs: int = option(300, "GaussianFFN training epochs", interval="[1, inf)")
+    samples: int = option(2000, "training samples", interval="[2, inf)")
+    radius: float = option(0.5, "NNC cluster radius", interval="(0, inf)")
+    sigma: float = option(0.4, "NNC smoothing sigma", interval="(0, inf)")
 
 
 def target(x: torch.Tensor) -> torch.Tensor:

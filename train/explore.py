@@ -25,12 +25,13 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 
-from arm_env import ArmSim, wrap_angle
+from arm_env import ArmSim
+from arm_env.ccd import BACKENDS, wrap_angle
 from arm_env.explore import (
     BLOCK_SIZE,
     Fractured,
@@ -45,31 +46,32 @@ from arm_env.explore import (
 )
 from arm_env.render import log_image, render, save_png
 from torchfuzzy.distributed import World, blocks, finished_parts
-from torchfuzzy.experiment import finish_run, parse, resume_into, run_main, start_run
+from torchfuzzy.experiment import (
+    RunArgs,
+    finish_run,
+    option,
+    parse,
+    resume_into,
+    run_main,
+    start_run,
+)
 
 
 @dataclass
-class Args:
-    map: str = field(default="wall", metadata={"help": "shipped map name or map file path"})
-    starts: int = field(default=1000, metadata={"help": "random start states to explore"})
-    local: bool = field(default=False, metadata={"help": "local exploration (§8.1.2)"})
-    quick: bool = field(default=False, metadata={"help": "a CI-sized run"})
-    device: str = field(default="cpu", metadata={"help": "torch device"})
-    sim_backend: str = field(
-        default="auto", metadata={"help": "continuous collision: auto, eager or compiled"}
-    )
-    seed: int = field(default=0, metadata={"help": "random seed"})
-    logdir: str = field(default="", metadata={"help": "TensorBoard folder"})
-    summary_json: str = field(default="", metadata={"help": "write the final figures here"})
-    population: int = field(default=100, metadata={"help": "GA population (Table 7.1)"})
-    trials: int = field(default=5, metadata={"help": "GA trials (Table 7.1)"})
-    stagnation: int = field(default=30, metadata={"help": "stop after this many stagnant gens"})
-    max_generations: int = field(default=300, metadata={"help": "generation cap per trial"})
-    consistency_starts: int = field(default=8, metadata={"help": "starts re-explored (§7.5)"})
-    consistency_repeats: int = field(default=3, metadata={"help": "repeats per such start"})
-    pictures: int = field(default=4, metadata={"help": "solutions drawn to TensorBoard"})
-    block_size: int = field(default=BLOCK_SIZE, metadata={"help": "starts per random stream"})
-    resume: str = field(default="", metadata={"help": "run folder of a killed run to finish"})
+class Args(RunArgs):
+    map: str = option("wall", "shipped map name or map file path")
+    sim_backend: str = option("auto", "continuous collision", choices=BACKENDS)
+    starts: int = option(1000, "random start states to explore", interval="[1, inf)")
+    local: bool = option(False, "local exploration (§8.1.2)")
+    population: int = option(100, "GA population (Table 7.1)", interval="[2, inf)")
+    trials: int = option(5, "GA trials (Table 7.1)", interval="[1, inf)")
+    stagnation: int = option(30, "stop after this many stagnant gens", interval="[1, inf)")
+    max_generations: int = option(300, "generation cap per trial", interval="[1, inf)")
+    consistency_starts: int = option(8, "starts re-explored (§7.5)", interval="[0, inf)")
+    consistency_repeats: int = option(3, "repeats per such start", interval="[1, inf)")
+    pictures: int = option(4, "solutions drawn to TensorBoard", interval="[0, inf)")
+    block_size: int = option(BLOCK_SIZE, "starts per random stream", interval="[1, inf)")
+    resume: str = option("", "run folder of a killed run to finish")
 
 
 def main() -> None:
@@ -77,8 +79,6 @@ def main() -> None:
     if args.quick:
         args.starts, args.trials, args.max_generations = min(args.starts, 24), 1, 40
         args.consistency_starts, args.consistency_repeats = 2, 2
-    if args.starts < 1 or args.block_size < 1:
-        raise SystemExit("--starts and --block-size must be >= 1")
     resume_into(args, "checkpoints", "exploration")
     world = World.from_env(args.device)
     args.device = world.device(args.device)

@@ -18,19 +18,25 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import torch
 
 from arm_env import ArmSim, wrap_angle
-from arm_env.evaluate import HEADLINE_KEYS, evaluate, log_evaluation
-from arm_env.explore import Fractured, explore_and_save, load_dataset
+from arm_env.evaluate import evaluate
 from arm_env.planner import cached_plan
 from arm_env.plant import ArmPlant
 from arm_env.render import line_chart, log_image, save_png
+from arm_env.runs import (
+    ControlArgs,
+    ExplorationArgs,
+    exploration_data,
+    finish_evaluation,
+    harness_generator,
+)
 from torchfuzzy import MLP, NNC, RBF
 from torchfuzzy.control import AdaptiveModel, Mocca, Policy
-from torchfuzzy.experiment import finish_run, parse, start_run
+from torchfuzzy.experiment import option, parse, start_run
 
 MODELS = ("mlp", "rbf", "nnc", "nnc-first", "nnc-wta")
 NNC_MODE = {"nnc": "mean", "nnc-first": "first", "nnc-wta": "wta"}
@@ -39,31 +45,16 @@ THESIS = {"nnc": {"success_rate": 0.28, "mean_final_distance": 9.75}}
 
 
 @dataclass
-class Args:
-    model: str = field(default="nnc", metadata={"help": "mlp, rbf, nnc, nnc-first or nnc-wta"})
-    map: str = field(default="wall", metadata={"help": "shipped map name or map file path"})
-    dataset: str = field(default="", metadata={"help": "a saved exploration to learn from"})
-    quick: bool = field(default=False, metadata={"help": "a CI-sized run"})
-    device: str = field(default="cpu", metadata={"help": "torch device"})
-    sim_backend: str = field(
-        default="auto", metadata={"help": "continuous collision: auto, eager or compiled"}
-    )
-    seed: int = field(default=0, metadata={"help": "random seed"})
-    logdir: str = field(default="", metadata={"help": "TensorBoard folder"})
-    summary_json: str = field(default="", metadata={"help": "write the final figures here"})
-    save_trajectories: str = field(default="", metadata={"help": "save the trials' paths here"})
-    trials: int = field(default=100, metadata={"help": "evaluation trials"})
-    horizon: int = field(default=50, metadata={"help": "control steps per trial"})
-    starts: int = field(default=100, metadata={"help": "starts explored without --dataset"})
-    ga_trials: int = field(default=1, metadata={"help": "GA trials when exploring"})
-    max_generations: int = field(default=300, metadata={"help": "GA generation cap"})
-    sigma: float = field(default=0.8, metadata={"help": "NNC σ (§8.2.3: best near 0.8)"})
-    radius: float = field(default=0.4, metadata={"help": "NNC cluster radius"})
-    hidden: str = field(default="20,12", metadata={"help": "MLP hidden layer sizes"})
-    centers: int = field(default=200, metadata={"help": "RBF hidden units (§8.2.2: 200)"})
-    epochs: int = field(default=200, metadata={"help": "MLP/RBF training epochs"})
-    lr: float = field(default=3e-3, metadata={"help": "MLP/RBF Adam learning rate"})
-    test_fraction: float = field(default=0.2, metadata={"help": "share of paths held out"})
+class Args(ControlArgs, ExplorationArgs):
+    model: str = option("nnc", "the global controller's Function", choices=MODELS)
+    starts: int = option(100, "starts explored without --dataset", interval="[1, inf)")
+    sigma: float = option(0.8, "NNC σ (§8.2.3: best near 0.8)", interval="(0, inf)")
+    radius: float = option(0.4, "NNC cluster radius", interval="(0, inf)")
+    hidden: str = option("20,12", "MLP hidden layer sizes")
+    centers: int = option(200, "RBF hidden units (§8.2.2: 200)", interval="[1, inf)")
+    epochs: int = option(200, "MLP/RBF training epochs", interval="[1, inf)")
+    lr: float = option(3e-3, "MLP/RBF Adam learning rate", interval="(0, inf)")
+    test_fraction: float = option(0.2, "share of paths held out", interval="[0, 1)")
 
 
 def rmse(model, x, y) -> float:
@@ -100,8 +91,6 @@ def fit_nnc(args, x, y, xt, yt, writer, sigma: float, tag: str | None) -> NNC:
 
 def main() -> None:
     args = parse(Args, __doc__.splitlines()[0])
-    if args.model not in MODELS:
-        raise SystemExit(f"--model must be one of {', '.join(MODELS)}, got {args.model!r}")
     if args.quick:
         args.starts, args.max_generations, args.trials = (
             min(args.starts, 12),
@@ -114,15 +103,7 @@ def main() -> None:
     sim = ArmSim(args.map, device=args.device, backend=args.sim_backend)
     n = sim.n_joints
     g = torch.Generator().manual_seed(args.seed)
-    if args.dataset:
-        data = load_dataset(args.dataset, sim)
-    else:
-        path = explore_and_save(
-            sim, args.starts, logdir / "exploration.pt", args.seed, args.ga_trials,
-            args.max_generations,
-        )  # fmt: skip
-        data = load_dataset(path, sim)
-    fractured = Fractured.from_dict(data["fractured"]).to(sim.device)
+    fractured, _ = exploration_data(args, sim, logdir)
     x, y = fractured.state.to(sim.dtype), fractured.action.to(sim.dtype)
     paths = fractured.lengths.shape[0]
     order = torch.randperm(paths, generator=g).to(sim.device)
@@ -173,7 +154,7 @@ def main() -> None:
         controller.actor("policy"),
         args.trials,
         args.horizon,
-        torch.Generator().manual_seed(args.seed + 1),
+        harness_generator(args.seed),
         plan=solved,
         on_step=controller.observe,
     )
@@ -185,30 +166,18 @@ def main() -> None:
         if xt.numel()
         else math.nan
     )
-    log_evaluation(writer, "evaluation", sim, evaluation, folder=logdir)
-    if args.save_trajectories:
-        evaluation.save_trajectories(args.save_trajectories, sim)
-    figures = evaluation.summary()
-    summary = {
-        "map": sim.map.name,
-        "sim_backend": sim.ccd.backend,
-        "model": args.model,
-        **{k: figures[k] for k in HEADLINE_KEYS},
-        "trials": args.trials,
-        "horizon": args.horizon,
+    figures = {
         "train_samples": int(x.shape[0]),
         "test_samples": int(xt.shape[0]),
         "rmse_train": rmse(function, x, y),
         "rmse_test": rmse(function, xt, yt) if xt.numel() else math.nan,
         "adaptive_model_rmse": model_error,
         "train_seconds": train_seconds,
-        "seconds": time.perf_counter() - begin,
+        **({"nodes": function.n_nodes} if isinstance(function, NNC) else {}),
+        **{f"thesis_{k}": v for k, v in THESIS.get(args.model, {}).items()},
     }
-    if isinstance(function, NNC):
-        summary["nodes"] = function.n_nodes
-    for key, value in THESIS.get(args.model, {}).items():
-        summary[f"thesis_{key}"] = value
-    finish_run(writer, logdir, summary, args.summary_json or None)
+    identity = {"model": args.model}
+    finish_evaluation(writer, logdir, sim, evaluation, args, identity, figures, begin)
 
 
 if __name__ == "__main__":

@@ -19,19 +19,20 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import torch
 
 from arm_env import ArmSim
-from arm_env.evaluate import HEADLINE_KEYS, evaluate, log_evaluation
+from arm_env.evaluate import evaluate
 from arm_env.explore import default_ga, explore_local, fracture, load_dataset, save_dataset
 from arm_env.local_frame import cell_center, fuzzy_joint_controller, local_inputs, point_cell
 from arm_env.planner import cached_plan
 from arm_env.plant import ArmPlant, split_state
+from arm_env.runs import ControlArgs, finish_evaluation, harness_generator
 from torchfuzzy import FIS, MLP, GaussianFFN
 from torchfuzzy.control import Mocca, Policy
-from torchfuzzy.experiment import finish_run, parse, start_run
+from torchfuzzy.experiment import option, parse, start_run
 from torchfuzzy.fis import JOINT_CONTROL_RULES
 
 MODELS = ("flc", "mlp", "ffn")
@@ -41,30 +42,16 @@ SAMPLES = (5, 50, 500)
 
 
 @dataclass
-class Args:
-    model: str = field(default="ffn", metadata={"help": "flc, mlp or ffn"})
-    map: str = field(default="open", metadata={"help": "an obstacle-free map"})
-    dataset: str = field(default="", metadata={"help": "a saved local exploration"})
-    quick: bool = field(default=False, metadata={"help": "a CI-sized run"})
-    device: str = field(default="cpu", metadata={"help": "torch device"})
-    sim_backend: str = field(
-        default="auto", metadata={"help": "continuous collision: auto, eager or compiled"}
-    )
-    seed: int = field(default=0, metadata={"help": "random seed"})
-    logdir: str = field(default="", metadata={"help": "TensorBoard folder"})
-    summary_json: str = field(default="", metadata={"help": "write the final figures here"})
-    save_trajectories: str = field(default="", metadata={"help": "save the trials' paths here"})
-    trials: int = field(default=100, metadata={"help": "evaluation trials"})
-    horizon: int = field(default=50, metadata={"help": "control steps per trial"})
-    starts: int = field(default=2000, metadata={"help": "local exploration starts"})
-    max_generations: int = field(default=100, metadata={"help": "GA generation cap"})
-    epochs: int = field(default=300, metadata={"help": "training epochs"})
-    lr: float = field(default=1e-2, metadata={"help": "Adam learning rate"})
-    test_fraction: float = field(default=0.2, metadata={"help": "share of paths held out"})
-    eval_map: str = field(
-        default="",
-        metadata={"help": "judge on this map's goal instead of local tasks (train/compare.py)"},
-    )
+class Args(ControlArgs):
+    model: str = option("ffn", "the local controller", choices=MODELS)
+    map: str = option("open", "an obstacle-free map")
+    dataset: str = option("", "a saved local exploration")
+    starts: int = option(2000, "local exploration starts", interval="[1, inf)")
+    max_generations: int = option(100, "GA generation cap", interval="[1, inf)")
+    epochs: int = option(300, "training epochs", interval="[1, inf)")
+    lr: float = option(1e-2, "Adam learning rate", interval="(0, inf)")
+    test_fraction: float = option(0.2, "share of paths held out", interval="[0, 1)")
+    eval_map: str = option("", "judge on this map's goal instead of local tasks (compare.py)")
 
 
 def random_targets(sim: ArmSim, count: int, g: torch.Generator) -> torch.Tensor:
@@ -151,8 +138,6 @@ def local_actor_on(sim: ArmSim, function):
 
 def main() -> None:
     args = parse(Args, __doc__.splitlines()[0])
-    if args.model not in MODELS:
-        raise SystemExit(f"--model must be one of {', '.join(MODELS)}, got {args.model!r}")
     if args.quick:
         args.starts, args.max_generations, args.trials = (
             min(args.starts, 64),
@@ -213,25 +198,25 @@ def main() -> None:
     actor = local_actor_on(task, function)
     controller = Mocca(plant=ArmPlant(task), policy=actor if isinstance(actor, Policy) else None)
     act = controller.actor("policy") if controller.policy is not None else actor
-    eg = torch.Generator().manual_seed(args.seed + 1)
+    harness = harness_generator(args.seed)
     curve = []
     if args.eval_map:
         # the same trials as every other controller of the map (train/compare.py): the
         # harness's random starts, the map's goal, the exact plan's figures
         with torch.no_grad():
-            evaluation = evaluate(task, act, args.trials, args.horizon, eg, plan=cached_plan(task))
-        log_evaluation(writer, "evaluation", task, evaluation, folder=logdir)
+            evaluation = evaluate(
+                task, act, args.trials, args.horizon, harness, plan=cached_plan(task)
+            )
         sim = task
     else:
-        starts = sim.sample_free(args.trials, eg)
-        goals = random_targets(sim, args.trials, eg)
+        starts = sim.sample_free(args.trials, harness)
+        goals = random_targets(sim, args.trials, harness)
         inside = sim.reached(starts, goals)
         while bool(inside.any()):  # a start already in its target cell is no task
-            goals[inside] = random_targets(sim, int(inside.sum()), eg)
+            goals[inside] = random_targets(sim, int(inside.sum()), harness)
             inside = sim.reached(starts, goals)
         with torch.no_grad():
             evaluation = evaluate(sim, act, args.trials, args.horizon, starts=starts, goals=goals)
-        log_evaluation(writer, "evaluation", sim, evaluation, folder=logdir)
         tip = sim.forward_kinematics(starts)[:, -1]
         start_tip = (tip - cell_center(sim, goals)).norm(dim=-1)
         curve = success_curve(evaluation, start_tip)
@@ -241,25 +226,15 @@ def main() -> None:
                 point["success_rate"],
                 int(point["start_distance"]),
             )
-    if args.save_trajectories:
-        evaluation.save_trajectories(args.save_trajectories, sim)
-    figures = evaluation.summary()
-    summary = {
-        "map": sim.map.name,
-        "sim_backend": sim.ccd.backend,
-        "model": args.model,
-        # the reachable figures are NaN: every trial has its own goal and the exact plan is per
-        # goal (a minute each); the targets are cells of tips of free states, reachable by
-        # construction
-        **{k: figures[k] for k in HEADLINE_KEYS},
-        "trials": args.trials,
-        "horizon": args.horizon,
+    # without --eval-map the reachable figures are NaN: every trial has its own goal and the
+    # exact plan is per goal (a minute each); the targets are cells of tips of free states,
+    # reachable by construction
+    figures = {
         **extra,
         **({"success_by_start_distance": curve} if curve else {}),
         "train_seconds": train_seconds,
-        "seconds": time.perf_counter() - begin,
     }
-    finish_run(writer, logdir, summary, args.summary_json or None)
+    finish_evaluation(writer, logdir, sim, evaluation, args, {"model": args.model}, figures, begin)
 
 
 if __name__ == "__main__":

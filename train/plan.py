@@ -6,29 +6,23 @@ optimal path from a random start (the physical-limit baseline of thesis ch. 3).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import torch
 
 from arm_env import ArmSim
+from arm_env.ccd import BACKENDS
 from arm_env.planner import plan
 from arm_env.render import log_image, render, save_png
-from torchfuzzy.experiment import finish_run, parse, start_run
+from torchfuzzy.experiment import RunArgs, finish_run, option, parse, start_run
 
 
 @dataclass
-class Args:
-    map: str = field(default="wall", metadata={"help": "shipped map name or map file path"})
-    quick: bool = field(default=False, metadata={"help": "kept for the common interface"})
-    device: str = field(default="cpu", metadata={"help": "torch device"})
-    sim_backend: str = field(
-        default="auto", metadata={"help": "continuous collision: auto, eager or compiled"}
-    )
-    seed: int = field(default=0, metadata={"help": "random seed (the pictured start)"})
-    logdir: str = field(default="", metadata={"help": "TensorBoard folder"})
-    summary_json: str = field(default="", metadata={"help": "write the final figures here"})
-    png: str = field(default="", metadata={"help": "PNG of an optimal path (default in logdir)"})
-    gamma: float = field(default=0.97, metadata={"help": "discount per control step"})
+class Args(RunArgs):
+    map: str = option("wall", "shipped map name or map file path")
+    sim_backend: str = option("auto", "continuous collision", choices=BACKENDS)
+    png: str = option("", "PNG of an optimal path (default in logdir)")
+    gamma: float = option(0.97, "discount per control step", interval="(0, 1]")
 
 
 def main() -> None:

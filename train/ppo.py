@@ -15,36 +15,25 @@ clipped to the bound by SB3).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 
 from arm_env import ArmSim
 from arm_env.episode import ArmEpisodes, ArmState
-from arm_env.evaluate import HEADLINE_KEYS, evaluate, log_evaluation
+from arm_env.evaluate import evaluate
 from arm_env.planner import cached_plan
 from arm_env.plant import split_state
-from torchfuzzy.experiment import finish_run, parse, start_run
+from arm_env.runs import ControlArgs, finish_evaluation, harness_generator
+from torchfuzzy.experiment import option, parse, start_run
 
 
 @dataclass
-class Args:
-    map: str = field(default="wall", metadata={"help": "shipped map name or map file path"})
-    quick: bool = field(default=False, metadata={"help": "a CI-sized run"})
-    device: str = field(default="cpu", metadata={"help": "torch device"})
-    sim_backend: str = field(
-        default="auto", metadata={"help": "continuous collision: auto, eager or compiled"}
-    )
-    seed: int = field(default=0, metadata={"help": "random seed"})
-    logdir: str = field(default="", metadata={"help": "TensorBoard folder"})
-    summary_json: str = field(default="", metadata={"help": "write the final figures here"})
-    save_trajectories: str = field(default="", metadata={"help": "save the trials' paths here"})
-    trials: int = field(default=100, metadata={"help": "evaluation trials"})
-    horizon: int = field(default=50, metadata={"help": "control steps per trial and episode"})
-    steps: int = field(default=1_000_000, metadata={"help": "training budget, simulator steps"})
-    arms: int = field(default=64, metadata={"help": "arms simulated together"})
-    n_steps: int = field(default=256, metadata={"help": "PPO rollout length per arm"})
+class Args(ControlArgs):
+    steps: int = option(1_000_000, "training budget, simulator steps", interval="[1, inf)")
+    arms: int = option(64, "arms simulated together", interval="[1, inf)")
+    n_steps: int = option(256, "PPO rollout length per arm", interval="[1, inf)")
 
 
 def main() -> None:
@@ -59,8 +48,6 @@ def main() -> None:
     if args.quick:
         args.steps, args.arms, args.n_steps = min(args.steps, 2048), min(args.arms, 8), 64
         args.trials, args.horizon = min(args.trials, 16), min(args.horizon, 30)
-    if min(args.steps, args.arms, args.n_steps) < 1:
-        raise SystemExit("--steps, --arms and --n-steps must be positive")
     begin = time.perf_counter()
     writer, logdir = start_run("ppo", args)
     sim = ArmSim(args.map, device=args.device, backend=args.sim_backend)
@@ -88,29 +75,16 @@ def main() -> None:
         return torch.as_tensor(action, device=state.device, dtype=state.dtype)
 
     evaluation = evaluate(
-        sim, actor, args.trials, args.horizon, torch.Generator().manual_seed(args.seed + 1),
-        plan=cached_plan(sim),
-    )  # fmt: skip
-    log_evaluation(writer, "evaluation", sim, evaluation, folder=logdir)
-    if args.save_trajectories:
-        evaluation.save_trajectories(args.save_trajectories, sim)
-    figures = evaluation.summary()
-    summary = {
-        "map": sim.map.name,
-        "sim_backend": sim.ccd.backend,
-        "controller": "ppo",
-        **{k: figures[k] for k in HEADLINE_KEYS},
-        "mean_steps": figures["mean_steps"],
-        "blocked_step_fraction": figures["blocked_step_fraction"],
-        "trials": args.trials,
-        "horizon": args.horizon,
+        sim, actor, args.trials, args.horizon, harness_generator(args.seed), plan=cached_plan(sim)
+    )
+    figures = {
         "train_steps": int(model.num_timesteps),
         "arms": args.arms,
         "n_steps": args.n_steps,
         "train_seconds": train_seconds,
-        "seconds": time.perf_counter() - begin,
     }
-    finish_run(writer, logdir, summary, args.summary_json or None)
+    identity = {"controller": "ppo"}
+    finish_evaluation(writer, logdir, sim, evaluation, args, identity, figures, begin)
 
 
 if __name__ == "__main__":

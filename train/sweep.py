@@ -17,16 +17,18 @@ saved under ``RUN_DIR/rows/``: ``--resume RUN_DIR`` (same settings) runs only th
 
 from __future__ import annotations
 
-import math
-import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 from arm_env import load_map
+from arm_env.critics import CRITICS
+from arm_env.runs import ArmRunArgs, script_argv
 from torchfuzzy.distributed import World
 from torchfuzzy.experiment import (
+    log_rows,
     markdown_table,
+    option,
     parse,
     resume_into,
     row_jobs,
@@ -50,27 +52,15 @@ COLUMNS = (
 
 
 @dataclass
-class Args:
-    maps: str = field(default="", metadata={"help": "comma-separated map names or files"})
-    maps_dir: str = field(default="", metadata={"help": "a folder: every *.txt map in it too"})
+class Args(ArmRunArgs):
+    maps: str = option("", "comma-separated map names or files")
+    maps_dir: str = option("", "a folder: every *.txt map in it too")
     # the main job's critic (scripts/demo.sh)
-    critic: str = field(
-        default="nnc-antq-walls", metadata={"help": "evaluator_control.py --critic"}
-    )
-    dream: int = field(default=2, metadata={"help": "evaluator_control.py --dream (NNC)"})
-    quick: bool = field(default=False, metadata={"help": "a CI-sized run"})
-    device: str = field(default="cpu", metadata={"help": "torch device"})
-    sim_backend: str = field(
-        default="auto", metadata={"help": "continuous collision: auto, eager or compiled"}
-    )
-    seed: int = field(default=0, metadata={"help": "random seed"})
-    logdir: str = field(default="", metadata={"help": "TensorBoard folder"})
-    summary_json: str = field(default="", metadata={"help": "write the rows here"})
-    trials: int = field(default=100, metadata={"help": "evaluation trials per map"})
-    horizon: int = field(default=50, metadata={"help": "control steps per trial"})
-    starts: int = field(default=400, metadata={"help": "starts explored per map"})
-    resume: str = field(default="", metadata={"help": "run folder of a killed run to finish"})
-    jobs: int = field(default=0, metadata={"help": "rows at a time (0: one per core/rank)"})
+    critic: str = option("nnc-antq-walls", "evaluator_control.py --critic", choices=CRITICS)
+    dream: int = option(2, "evaluator_control.py --dream (NNC)", interval="[0, inf)")
+    starts: int = option(400, "starts explored per map", interval="[1, inf)")
+    resume: str = option("", "run folder of a killed run to finish")
+    jobs: int = option(0, "rows at a time (0: one per core/rank)", interval="[0, inf)")
 
 
 def map_list(args) -> list[str]:
@@ -110,23 +100,12 @@ def main() -> None:
 
     def run_row(i: int) -> dict:
         out = logdir / f"{i:03d}-{Path(maps[i]).stem}"
-        argv = [
-            sys.executable, str(HERE / "evaluator_control.py"),
+        argv = script_argv(HERE / "evaluator_control.py", args, out) + [
             "--map", maps[i],
             "--critic", args.critic,
             "--dream", str(args.dream),
-            "--seed", str(args.seed),
-            "--device", args.device,
-            "--sim-backend", args.sim_backend,
-            "--trials", str(args.trials),
-            "--horizon", str(args.horizon),
             "--starts", str(args.starts),
-            "--logdir", str(out),
-            "--summary-json", str(out / "summary.json"),
-            "--save-trajectories", str(out / "trajectories.pt"),
         ]  # fmt: skip
-        if args.quick:
-            argv.append("--quick")
         start = time.perf_counter()
         row = {"map": maps[i], **run_script(argv, out / "summary.json", maps[i], threads)}
         row["map_name"], row["map"] = row.pop("map"), maps[i]
@@ -137,11 +116,7 @@ def main() -> None:
     if rows is None:
         world.close()
         return
-    for i, row in enumerate(rows):
-        for key in COLUMNS:
-            value = row.get(key)
-            if isinstance(value, (int, float)) and math.isfinite(value):
-                writer.add_scalar(f"sweep/{key}", value, i)
+    log_rows(writer, "sweep", rows, COLUMNS)
     success = [row["success_rate"] for row in rows]
     figures = {
         "maps": len(rows),

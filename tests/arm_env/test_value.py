@@ -134,8 +134,8 @@ def test_the_exact_value_evaluator_reaches_the_goal_from_reachable_starts(solved
         difference=lambda t, s: wrap_angle(t - s),
         generator=torch.Generator().manual_seed(4),
     )
-    controller = Mocca(plant=ArmPlant(sim), optimiser=search, evaluator=lambda s: p.value(s[:, :n]))
-    ev = evaluate(sim, controller.actor("optimiser"), trials=40, horizon=40, plan=p)
+    controller = Mocca(plant=ArmPlant(sim), search=search, evaluator=lambda s: p.value(s[:, :n]))
+    ev = evaluate(sim, controller.actor("search"), trials=40, horizon=40, plan=p)
     reachable = torch.isfinite(ev.optimal_steps)
     assert bool(reachable.all())
     assert bool(ev.reached.all())

@@ -57,8 +57,8 @@ def _reward(state, action, step):
 
 def _mocca(**kw):
     evaluator = Evaluator(Distance())
-    optimiser = BoxSearch(-0.2, 0.2, 2, candidates=32, generator=torch.Generator().manual_seed(0))
-    return Mocca(evaluator=evaluator, optimiser=optimiser, rewarder=Rewarder(_reward), **kw)
+    search = BoxSearch(-0.2, 0.2, 2, candidates=32, generator=torch.Generator().manual_seed(0))
+    return Mocca(evaluator=evaluator, search=search, rewarder=Rewarder(_reward), **kw)
 
 
 def test_every_mode_is_listed_and_an_unknown_one_is_refused():
@@ -94,7 +94,7 @@ def test_exploration_and_planning_search_with_the_evaluator_on_the_model():
     mocca = _mocca(plant=plant, model=model)
     start = torch.tensor([[1.0, 1.0]])
     explored = mocca.run("exploration", start, steps=3)
-    assert plant.calls == 3  # and the optimiser's predictions went to the model
+    assert plant.calls == 3  # and the search's predictions went to the model
     assert float(explored.next_state[-1].norm()) < float(start.norm()) - 0.5
     calls = plant.calls
     planned = mocca.run("planning", start, steps=3)

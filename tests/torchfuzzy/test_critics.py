@@ -7,13 +7,12 @@ import torch
 
 from torchfuzzy import MLP, NNC
 from torchfuzzy.control import (
+    Paths,
     StateSearch,
     TDCritic,
     Transitions,
     ant_q_values,
-    join_paths,
     lambda_returns,
-    path_major,
     path_values,
     rollout,
     value_samples,
@@ -150,7 +149,7 @@ def test_td_critic_learns_the_exact_values_of_a_chain():
     function = MLP(5, (16,), 1, output="sigmoid", dtype=torch.float64)
     critic = TDCritic(function, gamma=G, lam=0.5, lr=1e-2, batch_size=5)
     for _ in range(1500):
-        critic.fit(tr, torch.zeros(5, dtype=torch.long))
+        critic.fit(Paths(tr, torch.zeros(5, dtype=torch.long)))
     exact = torch.tensor([100 * G ** (5 - i) for i in range(5)], dtype=torch.float64)
     torch.testing.assert_close(critic(eye), exact, atol=0.5, rtol=0)
     assert critic.td_error(tr) < 0.5
@@ -167,14 +166,37 @@ class _Line(Plant):
         return PlantStep(next_state=nxt, terminated=nxt[:, 0] > 3)
 
 
-def test_path_major_and_join_paths_keep_episodes_apart():
+def test_paths_from_a_rollout_and_joined_keep_episodes_apart():
     done = rollout(lambda s: torch.ones_like(s), _Line(), torch.tensor([[0.0], [2.5]]), 5)
-    flat, path = path_major(done)
-    assert path.tolist() == [0, 0, 0, 0, 1]  # the second episode ends after one step
-    assert flat.state[:, 0].tolist() == [0.0, 1.0, 2.0, 3.0, 2.5]
-    joined, ids = join_paths([(flat, path), (flat, path)])
-    assert ids.tolist() == [0, 0, 0, 0, 1, 2, 2, 2, 2, 3]
-    assert joined.state.shape == (10, 1)
+    paths = Paths.from_rollout(done)
+    assert paths.path.tolist() == [0, 0, 0, 0, 1]  # the second episode ends after one step
+    assert paths.transitions.state[:, 0].tolist() == [0.0, 1.0, 2.0, 3.0, 2.5]
+    assert paths.reached.tolist() == [True, True]
+    assert paths.starts[:, 0].tolist() == [0.0, 2.5]
+    assert paths.final_states[:, 0].tolist() == [4.0, 3.5]
+    joined = Paths.cat([paths, paths])
+    assert joined.path.tolist() == [0, 0, 0, 0, 1, 2, 2, 2, 2, 3]
+    assert joined.transitions.state.shape == (10, 1)
+    kept = joined.select(torch.tensor([False, True, True, False]))
+    assert kept.path.tolist() == [0, 1, 1, 1, 1]  # renumbered
+    assert kept.transitions.state[:, 0].tolist() == [2.5, 0.0, 1.0, 2.0, 3.0]
+
+
+def test_paths_refuse_what_is_not_path_major():
+    t = _Line().transition(torch.zeros(3, 1), torch.ones(3, 1))
+    steps = Transitions(
+        state=torch.zeros(3, 1), action=torch.ones(3, 1), reward=torch.zeros(3),
+        next_state=t.next_state, terminated=t.terminated,
+        truncated=torch.zeros(3, dtype=torch.bool), alive=torch.ones(3, dtype=torch.bool),
+    )  # fmt: skip
+    with pytest.raises(ValueError, match="path-major"):
+        Paths(steps, torch.tensor([1, 0, 0]))
+    with pytest.raises(ValueError, match="shape"):
+        Paths(steps, torch.tensor([0, 0]))
+    with pytest.raises(ValueError, match="integers"):
+        Paths(steps, torch.tensor([0.0, 0.0, 1.0]))
+    with pytest.raises(TypeError, match="Paths"):
+        TDCritic(MLP(1, (4,), 1)).fit(steps)
 
 
 def test_state_search_finds_the_best_state_of_a_known_value_within_the_box():

@@ -10,7 +10,7 @@ import torch
 import torch.multiprocessing as mp
 
 from torchfuzzy import MLP
-from torchfuzzy.control import ADHDP, Transitions
+from torchfuzzy.control import ADHDP, Paths, Transitions
 from torchfuzzy.control.td import TDCritic
 from torchfuzzy.distributed import (
     Progress,
@@ -74,7 +74,7 @@ def _worker(rank, size, port, folder):
     torch.set_num_threads(1)
     world = World.from_env()
     critic = _td_critic(world)
-    critic.fit(*_chain(), epochs=3, generator=torch.Generator().manual_seed(0))
+    critic.fit(Paths(*_chain()), epochs=3, generator=torch.Generator().manual_seed(0))
     adhdp = _adhdp(world)
     for s, a, r, s2, t in _steps():  # each rank learns from its own half of the plants
         half = slice(4 * rank, 4 * rank + 4)
@@ -129,7 +129,7 @@ def test_ranks_keep_equal_copies(two_ranks):
 
 def test_data_parallel_td_critic_takes_the_single_process_steps(two_ranks):
     critic = _td_critic(World())
-    critic.fit(*_chain(), epochs=3, generator=torch.Generator().manual_seed(0))
+    critic.fit(Paths(*_chain()), epochs=3, generator=torch.Generator().manual_seed(0))
     # the same minibatches, each split between the ranks: the averaged gradient is the
     # whole minibatch's (equal halves), so the parameters match one process
     _close(two_ranks[0]["td"], critic.state_dict())

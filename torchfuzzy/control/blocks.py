@@ -206,13 +206,17 @@ class BoxSearch(nn.Module):
     """An optimiser: for every state, ``candidates`` actions drawn uniformly from the box
     ``[low, high]`` (plus its centre and its corners), each predicted one step ahead by a
     model and valued by an evaluator; the best-valued one is taken (action deduction,
-    §8.3.1).  A candidate whose predicted step terminates is valued ``goal_value``.
+    §8.3.1).  A candidate whose predicted step terminates is valued ``goal_value``.  With
+    a ``rewarder`` (a task whose reward is not a goal at the end) a candidate is valued
+    ``r(s, a) + γ · V(s')`` — the one-step lookahead of a critic of discounted returns.
 
     Args:
         low, high: the box (``(action_size,)`` or scalars).
         action_size: actions' size.
         candidates: random candidates per state.
         goal_value: the value of reaching a terminal state.
+        rewarder: optional ``(state, action, step) → reward`` of the predicted steps.
+        gamma: the discount of ``V(s')`` with a rewarder.
         generator: the random stream.
     """
 
@@ -223,12 +227,17 @@ class BoxSearch(nn.Module):
         action_size: int,
         candidates: int = 64,
         goal_value: float = 100.0,
+        rewarder: Callable[[Tensor, Tensor, PlantStep], Tensor] | None = None,
+        gamma: float = 1.0,
         generator: torch.Generator | None = None,
     ) -> None:
         super().__init__()
         self.action_size = check_size(action_size, "action_size")
         self.candidates = check_size(candidates, "candidates")
         self.goal_value, self.generator = float(goal_value), generator
+        if not 0 < gamma <= 1:
+            raise ValueError(f"gamma must lie in (0, 1], got {gamma}")
+        self.rewarder, self.gamma = rewarder, float(gamma)
         low = torch.as_tensor(low, dtype=torch.float64).expand(action_size)
         high = torch.as_tensor(high, dtype=torch.float64).expand(action_size)
         corners = torch.cartesian_prod(*[torch.tensor([0.0, 1.0])] * action_size)
@@ -251,7 +260,11 @@ class BoxSearch(nn.Module):
         with torch.no_grad():
             predicted = model.transition(states, actions.reshape(b * k, -1))
             value = evaluator(predicted.next_state)
-            value = torch.where(predicted.terminated, self.goal_value, value).reshape(b, k)
+            value = torch.where(predicted.terminated, self.goal_value, value)
+            if self.rewarder is not None:
+                flat = actions.reshape(b * k, -1)
+                value = self.rewarder(states, flat, predicted).to(value) + self.gamma * value
+            value = value.reshape(b, k)
         best = value.argmax(1)
         return actions[torch.arange(b, device=state.device), best]
 

@@ -5,13 +5,16 @@ assembly of blocks that runs every data-flow mode on a batch of plants.
 mode           data flow
 =============  ==============================================================
 exploitation   policy → plant (the actor's reflex, online)
-exploration    optimiser → plant (the actor experiments, online)
-planning       optimiser → model (actions tried on the model before acting)
+exploration    search → plant (the actor experiments, online)
+planning       search → model (actions tried on the model before acting)
 validation     policy → model, the evaluator judging the predicted result
 perception     model → rewarder → evaluator update
-dreaming       the model preset to random states (and goals), the controller acting
-               on it as if online
+dreaming       the model preset to random states (and goals), the controller (the
+               search, or the policy where there is none) acting on it as if online
 =============  ==============================================================
+
+The thesis calls the search block the *optimiser*; it is ``search`` here, so that it is
+not mistaken for a torch optimizer (which the perception mode takes).
 
 Online modes learn the adaptive model, when there is one, from every plant transition.
 Every controller of the project is a configuration of :class:`Mocca`; :func:`rollout` is the
@@ -42,11 +45,11 @@ from torchfuzzy.records import TensorRecord
 
 MODES: dict[str, str] = {
     "exploitation": "policy → plant",
-    "exploration": "optimiser → plant",
-    "planning": "optimiser → model",
+    "exploration": "search → plant",
+    "planning": "search → model",
     "validation": "policy → model, judged by the evaluator",
     "perception": "model → rewarder → evaluator update",
-    "dreaming": "model preset to random states and goals, controller acting on it",
+    "dreaming": "model preset to random states and goals, search or policy acting on it",
 }
 
 
@@ -143,7 +146,8 @@ class Mocca(nn.Module):
         adaptive_model: an :class:`AdaptiveModel`, learnt online; where both models are
             given, the offline modes use the adaptive one.
         policy: the actor's reflex, ``state → action``.
-        optimiser: an action search, ``(state, model, evaluator) → action``.
+        search: the action search (the thesis's optimiser), ``(state, model, evaluator) →
+            action``: a :class:`BoxSearch` or :class:`StateSearch`.
         evaluator: the critic, ``state → value``.
         rewarder: ``(state, action, step) → reward``.
         learner: an online learner with ``observe(index, state, action, step)`` (ADHDP, say),
@@ -158,7 +162,7 @@ class Mocca(nn.Module):
         model: Plant | None = None,
         adaptive_model: AdaptiveModel | None = None,
         policy: Policy | None = None,
-        optimiser: BoxSearch | StateSearch | None = None,
+        search: BoxSearch | StateSearch | None = None,
         evaluator: Evaluator | None = None,
         rewarder: Rewarder | None = None,
         learner: nn.Module | None = None,
@@ -170,7 +174,7 @@ class Mocca(nn.Module):
             raise ValueError("a learner needs an observe(index, state, action, step) method")
         self.learner = learner
         self.plant, self.fixed_model, self.adaptive_model = plant, model, adaptive_model
-        self.policy, self.optimiser, self.evaluator = policy, optimiser, evaluator
+        self.policy, self.search, self.evaluator = policy, search, evaluator
         self.rewarder = rewarder
         self.gamma, self.goal_value = float(gamma), float(goal_value)
 
@@ -193,18 +197,18 @@ class Mocca(nn.Module):
         return self.model
 
     def actor(self, source: str = "policy") -> Callable[[Tensor], Tensor]:
-        """``state → action`` from the policy or from the optimiser (on the model, valued
+        """``state → action`` from the policy or from the search (on the model, valued
         by the evaluator) — what the harness evaluates."""
         if source == "policy":
             return self._need("policy", "exploitation")
-        if source == "optimiser":
-            optimiser = self._need("optimiser", "exploration")
+        if source == "search":
+            search = self._need("search", "exploration")
             evaluator = self._need("evaluator", "exploration")
-            # an optimiser by action deduction (StateSearch) needs no model
-            needs = getattr(optimiser, "needs_model", True)
+            # a search by action deduction (StateSearch) needs no model
+            needs = getattr(search, "needs_model", True)
             model = self._model("exploration") if needs else self.model
-            return lambda state: optimiser(state, model, evaluator)
-        raise ValueError(f"unknown actor source {source!r}; valid: 'policy', 'optimiser'")
+            return lambda state: search(state, model, evaluator)
+        raise ValueError(f"unknown actor source {source!r}; valid: 'policy', 'search'")
 
     def observe(self, index: Tensor, state: Tensor, action: Tensor, step: PlantStep) -> None:
         """Learn from real plant transitions (an ``on_step`` hook of :func:`rollout`): the
@@ -226,6 +230,7 @@ class Mocca(nn.Module):
         batch: int | None = None,
         transitions: Transitions | None = None,
         optimizer: torch.optim.Optimizer | None = None,
+        actor: Callable[[Tensor], Tensor] | None = None,
     ):
         """Run one data-flow mode (see :data:`MODES`).
 
@@ -238,8 +243,9 @@ class Mocca(nn.Module):
           the evaluator one TD(0) step with ``optimizer``; returns the mean squared TD
           error.
         - ``dreaming``: ``batch`` states from ``sample_state`` (states the model is preset
-          to, goals included), the policy acting on the model for ``steps``; returns the
-          transitions.
+          to, goals included), the controller acting on the model for ``steps`` — the
+          search where there is one, else the policy, or ``actor`` (the controller with
+          exploration noise, say); returns the transitions.
         """
         choose(mode, MODES, "Mocca mode")
         if mode == "exploitation":
@@ -247,11 +253,9 @@ class Mocca(nn.Module):
             return rollout(policy, plant, state, steps, self.rewarder, self.observe)
         if mode == "exploration":
             plant = self._need("plant", mode)
-            return rollout(
-                self.actor("optimiser"), plant, state, steps, self.rewarder, self.observe
-            )
+            return rollout(self.actor("search"), plant, state, steps, self.rewarder, self.observe)
         if mode == "planning":
-            return rollout(self.actor("optimiser"), self._model(mode), state, steps, self.rewarder)
+            return rollout(self.actor("search"), self._model(mode), state, steps, self.rewarder)
         if mode == "validation":
             policy, evaluator = self._need("policy", mode), self._need("evaluator", mode)
             done = rollout(policy, self._model(mode), state, steps, self.rewarder)
@@ -265,9 +269,13 @@ class Mocca(nn.Module):
         # dreaming
         if sample_state is None or batch is None:
             raise ValueError("mode 'dreaming' needs sample_state and batch")
-        policy = self._need("policy", mode)
+        if actor is None:
+            if self.search is None and self.policy is None:
+                raise ValueError("mode 'dreaming' needs a search or a policy; this Mocca has none")
+            actor = self.actor("search" if self.search is not None else "policy")
+        model = self._model(mode)
         start = sample_state(batch)
-        return rollout(policy, self._model(mode), start, steps, self.rewarder)
+        return rollout(actor, model, start, steps, self.rewarder)
 
     def _perceive(self, transitions: Transitions | None, optimizer) -> float:
         evaluator = self._need("evaluator", "perception")

@@ -16,6 +16,11 @@ before each pass over the data) is, walking each path backwards,
 - ``G_t = γ · ((1 − λ) V(s'_t) + λ G_{t+1})`` otherwise.
 
 ``λ = 0`` is one-step TD; ``λ = 1`` the Monte-Carlo return where a path reaches the goal.
+
+With ``rewards=True`` the critic learns the discounted return of the transitions' own
+rewards instead, ``G_t = r_t + γ · …`` in every line above — the value of a task whose
+reward is not a goal at the end (a pendulum kept upright, say); where such a task has no
+terminal state, only the truncated and the mixed lines apply.
 """
 
 from __future__ import annotations
@@ -26,36 +31,10 @@ import torch
 from torch import Tensor, nn
 
 from torchfuzzy.control.mocca import Transitions
+from torchfuzzy.control.paths import Paths
 from torchfuzzy.control.values import path_columns
 from torchfuzzy.distributed import World, data_parallel, shard_rows
 from torchfuzzy.function import Function
-
-
-def path_major(transitions: Transitions) -> tuple[Transitions, Tensor]:
-    """Time-major rollout transitions ``(T, B, ...)`` → the live steps as path-major flat
-    transitions ``(N, ...)`` and their path ids ``(N,)`` (one path per episode)."""
-    episode, step = transitions.alive.T.nonzero(as_tuple=True)  # episode-major, in time
-    flat = Transitions(
-        **{
-            name: getattr(transitions, name)[step, episode]
-            for name in transitions.__dataclass_fields__
-        }
-    )
-    return flat, episode
-
-
-def join_paths(parts: list[tuple[Transitions, Tensor]]) -> tuple[Transitions, Tensor]:
-    """Several path-major sets as one, path ids renumbered so that they stay apart."""
-    flats, paths, offset = [], [], 0
-    for flat, path in parts:
-        if path.numel():
-            _, path = torch.unique_consecutive(path, return_inverse=True)
-            paths.append(path + offset)
-            offset += int(path.max()) + 1
-            flats.append(flat)
-    if not flats:
-        return parts[0] if parts else (None, None)
-    return Transitions.cat(flats), torch.cat(paths)
 
 
 def lambda_returns(
@@ -65,6 +44,7 @@ def lambda_returns(
     gamma: float,
     lam: float,
     goal_value: float = 100.0,
+    reward: Tensor | None = None,
 ) -> Tensor:
     """``(N,)`` λ-returns of path-major steps (see the module docstring).
 
@@ -74,6 +54,8 @@ def lambda_returns(
         path: ``(N,)`` path ids, non-decreasing.
         gamma, lam: discount and trace decay, both in ``[0, 1]``.
         goal_value: a terminal state's value.
+        reward: ``(N,)`` each step's reward, added to its return (``G_t = r_t + γ · …``);
+            ``None``: zero on every step (the goal-value form).
     """
     if not 0 <= gamma <= 1 or not 0 <= lam <= 1:
         raise ValueError(f"gamma and lam must lie in [0, 1], got {gamma} and {lam}")
@@ -84,6 +66,10 @@ def lambda_returns(
         )
     if path.numel() > 1 and bool((path[1:] < path[:-1]).any()):
         raise ValueError("steps must be path-major: path ids non-decreasing")
+    if reward is not None and reward.shape != next_value.shape:
+        raise ValueError(
+            f"reward must have shape {tuple(next_value.shape)}, got {tuple(reward.shape)}"
+        )
     terminated = terminated.to(torch.bool)
     target = torch.where(terminated, goal_value, next_value)
     returns = torch.empty_like(next_value)
@@ -94,13 +80,15 @@ def lambda_returns(
             later = returns[rows + 1]
             mixed = (1 - lam) * next_value[rows] + lam * later
             returns[rows] = gamma * torch.where(terminated[rows], goal_value, mixed)
+        if reward is not None:
+            returns[rows] += reward[rows].to(returns)
     return returns
 
 
 class TDCritic(nn.Module):
-    """``V(s) = goal_value · f(features(s))`` for any differentiable Function ``f`` with
-    one output, learnt by TD(λ) (see the module docstring): ``f`` learns the value in units
-    of ``goal_value``, so that its natural output range (about ``[0, 1]``) fits.
+    """``V(s) = scale · f(features(s))`` for any differentiable Function ``f`` with one
+    output, learnt by TD(λ) (see the module docstring): ``f`` learns the value in units of
+    ``scale`` (by default ``goal_value``), so that its natural output range fits.
 
     Call it like an evaluator: ``critic(state) → (B,)`` values.
 
@@ -112,6 +100,9 @@ class TDCritic(nn.Module):
         goal_value: a terminal state's value.
         lr: Adam learning rate.
         batch_size: steps per gradient step.
+        rewards: learn the return of the transitions' rewards (``False``: zero reward on
+            every step, the value ``goal_value · γ^k``).
+        scale: the unit ``f`` learns in (default ``goal_value``).
         world: a :class:`~torchfuzzy.distributed.World` of several ranks (under
             ``torchrun``) trains data-parallel: ``f`` is wrapped in DistributedDataParallel,
             every rank holds the same transitions and draws the same minibatches, computes
@@ -128,6 +119,8 @@ class TDCritic(nn.Module):
         goal_value: float = 100.0,
         lr: float = 3e-3,
         batch_size: int = 1024,
+        rewards: bool = False,
+        scale: float | None = None,
         world: World | None = None,
     ) -> None:
         super().__init__()
@@ -137,9 +130,12 @@ class TDCritic(nn.Module):
             raise ValueError(f"gamma must lie in (0, 1] and lam in [0, 1], got {gamma}, {lam}")
         if batch_size < 1:
             raise ValueError(f"batch_size must be positive, got {batch_size}")
+        scale = goal_value if scale is None else scale
+        if not scale > 0:
+            raise ValueError(f"scale must be positive, got {scale}")
         self.function, self.features = function, features
         self.gamma, self.lam, self.goal_value = float(gamma), float(lam), float(goal_value)
-        self.batch_size = int(batch_size)
+        self.batch_size, self.rewards, self.scale = int(batch_size), bool(rewards), float(scale)
         self.world = world or World()
         # the training path: rank 0's parameters on every rank, gradients averaged
         # (kept out of the module tree, so that the state dict holds f's parameters once)
@@ -152,24 +148,38 @@ class TDCritic(nn.Module):
         return f(x.to(self.function.dtype))[..., 0]
 
     def forward(self, state: Tensor) -> Tensor:
-        return (self.goal_value * self._raw(state)).to(state.dtype)
+        return (self.scale * self._raw(state)).to(state.dtype)
+
+    def _reward(self, transitions: Transitions) -> Tensor | None:
+        if not self.rewards:
+            return None
+        reward = transitions.reward
+        if not bool(torch.isfinite(reward).all()):
+            row = int((~torch.isfinite(reward)).nonzero()[0, 0])
+            raise ValueError(
+                f"a critic with rewards=True learns from finite rewards; transition {row} has "
+                f"{float(reward[row])} (a rollout without a rewarder?)"
+            )
+        return reward
 
     @torch.no_grad()
-    def returns(self, transitions: Transitions, path: Tensor) -> Tensor:
-        """The λ-returns of path-major ``transitions`` under the current critic."""
+    def returns(self, paths: Paths) -> Tensor:
+        """The λ-returns of ``paths`` under the current critic."""
+        t = paths.transitions
         next_value = (
-            torch.cat([self(part) for part in transitions.next_state.split(1 << 15)])
-            if transitions.next_state.shape[0]
-            else transitions.next_state.new_zeros(0)
+            torch.cat([self(part) for part in t.next_state.split(1 << 15)])
+            if t.next_state.shape[0]
+            else t.next_state.new_zeros(0)
         )
         return lambda_returns(
-            next_value, transitions.terminated, path, self.gamma, self.lam, self.goal_value
-        )
+            next_value, t.terminated, paths.path, self.gamma, self.lam, self.goal_value,
+            self._reward(t),
+        )  # fmt: skip
 
     @torch.no_grad()
     def td_error(self, transitions: Transitions) -> float:
-        """RMS one-step TD error ``γ · V(s') − V(s)`` (``γ · goal_value`` past a terminal
-        state) over the transitions."""
+        """RMS one-step TD error ``r + γ · V(s') − V(s)`` (``γ · goal_value`` past a
+        terminal state; ``r`` 0 without ``rewards``) over the transitions."""
         if not transitions.state.shape[0]:
             return float("nan")
         target = torch.where(
@@ -177,38 +187,36 @@ class TDCritic(nn.Module):
             self.gamma * self.goal_value,
             self.gamma * self(transitions.next_state),
         )
+        reward = self._reward(transitions)
+        if reward is not None:
+            target = target + reward.to(target)
         return float((target - self(transitions.state)).square().mean().sqrt())
 
-    def fit(
-        self,
-        transitions: Transitions,
-        path: Tensor,
-        epochs: int = 1,
-        generator: torch.Generator | None = None,
-    ) -> float:
-        """``epochs`` passes: λ-returns recomputed with the current critic, then shuffled
-        minibatches of ``(V(s) − G)²``.  Returns the last pass's RMS error to the returns
-        (value units; over this rank's rows in a world of several)."""
+    def fit(self, paths: Paths, epochs: int = 1, generator: torch.Generator | None = None) -> float:
+        """``epochs`` passes over ``paths``: λ-returns recomputed with the current critic,
+        then shuffled minibatches of ``(V(s) − G)²``.  Returns the last pass's RMS error to
+        the returns (value units; over this rank's rows in a world of several)."""
+        if not isinstance(paths, Paths):
+            raise TypeError(f"fit learns from a Paths record, got {type(paths).__name__}")
         if epochs < 1:
             raise ValueError(f"epochs must be positive, got {epochs}")
-        n = transitions.state.shape[0]
+        t, path = paths.transitions, paths.path
+        n = t.state.shape[0]
         if n == 0:
             raise ValueError("no transitions to learn from")
         last = float("nan")
         for _ in range(epochs):
-            target = self.returns(transitions, path) / self.goal_value
+            target = self.returns(paths) / self.scale
             order = torch.randperm(n, generator=generator).to(path.device)
             total, count = 0.0, 0
             for rows in order.split(self.batch_size):
                 mine = shard_rows(rows, self.world)
-                error = self._raw(transitions.state[mine], train=True) - target[mine].to(
-                    self.function.dtype
-                )
+                error = self._raw(t.state[mine], train=True) - target[mine].to(self.function.dtype)
                 loss = error.square().mean()
                 self.optimizer.zero_grad()
                 loss.backward()
                 self.optimizer.step()
                 total += float(loss.detach()) * mine.numel()
                 count += mine.numel()
-            last = (total / count) ** 0.5 * self.goal_value
+            last = (total / count) ** 0.5 * self.scale
         return last

@@ -1,0 +1,302 @@
+"""The arm's side of the headline pipeline (thesis §8.3): the critics of
+:mod:`torchfuzzy.control.critics` and evaluator-based control, set up for the arm.
+
+What is the arm's own stays here, behind small adapters: its features ``(sin q, cos q)``
+(:func:`arm_features`), the wall nodes at random collision states (:func:`wall_sampler`),
+free start states outside the goal (:func:`free_starts`), the search's collision check
+and angle wrap (:func:`arm_search`), the planner's exact value (:class:`ExactValue`), and
+the GA paths in the plant's state form (:func:`arm_paths`).
+
+:data:`CRITICS` names every critic; :func:`learn_critic` learns one from a fractured
+exploration under an :class:`ArmCriticConfig`, and :func:`arm_controller` puts it into an
+:class:`~torchfuzzy.control.EvaluatorControl` of the arm.  Lengths (the NNC radius and σ,
+the wall σ, the search box) are given in control steps (``max_step``), so that they mean
+the same on any map and arm; nothing is tuned to a map.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+
+from arm_env.explore import Fractured
+from arm_env.planner import Plan
+from arm_env.plant import ArmPlant, split_state, with_map_goal
+from arm_env.sim import ArmSim, wrap_angle
+from arm_env.value import (
+    END_RULES,
+    angle_features,
+    collision_states,
+    end_values,
+    straight_move_clear,
+    value_error,
+)
+from torchfuzzy import ANFIS, MLP, RBF, GaussianFFN
+from torchfuzzy._validation import choose
+from torchfuzzy.control import (
+    EvaluatorControl,
+    Paths,
+    SinglePassConfig,
+    SinglePassCritic,
+    StateSearch,
+    TDConfig,
+    TDCritic,
+    learn_by_dreaming,
+    train_td,
+)
+from torchfuzzy.distributed import World, block_generator
+from torchfuzzy.function import Function
+
+#: every critic of evaluator-based control, all learning ``V = 100 · γ^k`` (``k`` control
+#: steps to the goal) on ``(sin q, cos q)``
+CRITICS: dict[str, str] = {
+    "nnc": "single-pass value assignment learnt by an NNC (§8.3.3, Table 8.9)",
+    "nnc-biased": "the same with biased activation: the value falls to 0 off the data",
+    "nnc-antq": "biased, Ant-Q maximum values (§8.3.4)",
+    "nnc-antq-walls": "Ant-Q and zero-value wall nodes at random collision states (§8.3.5)",
+    "td-mlp": "TD(λ) over an MLP, offline on the GA paths, then online on its dreams",
+    "td-rbf": "TD(λ) over an RBF network",
+    "td-ffn": "TD(λ) over a GaussianFFN",
+    "td-anfis": "TD(λ) over an ANFIS",
+    "exact": "the planner's exact value: the upper bound, telling the critic's failures "
+    "from the search's",
+}
+SINGLE_PASS = {"nnc": "plain", "nnc-biased": "biased", "nnc-antq": "antq", "nnc-antq-walls": "antq"}
+#: dreaming: an episode whose last this-many steps moved less than one control step is stuck
+STUCK_STEPS = 5
+
+
+@dataclass(frozen=True)
+class ArmCriticConfig:
+    """A critic of :data:`CRITICS` and the search that controls with it; lengths in control
+    steps.  The defaults are the main job's.
+
+    Attributes:
+        critic: a name of :data:`CRITICS`.
+        gamma: discount per control step.
+        end_rule: the value where a GA path ends short (:data:`arm_env.value.END_RULES`).
+        radius, sigma, bias: the NNC's radius, σ and biased activation.
+        walls, wall_sigma: wall nodes (``nnc-antq-walls``) and their σ (trap nodes too).
+        dream, dream_arms: rounds of dreaming (NNC critics) and arms per round.
+        steps: control steps per dream and online rollout.
+        box, candidates, rounds, check: the search box's half-width, candidates per
+            round, rounds (>1: cross-entropy), candidates whose move collides rejected.
+        lam, td_epochs, td_online, td_arms, td_online_epochs, epsilon, lr: TD(λ)'s trace
+            decay, offline passes, online rounds, arms per round, passes per round,
+            random-action share, Adam learning rate.
+        hidden, units: ``td-mlp``'s hidden sizes; ``td-rbf``/``td-ffn``'s units.
+        seed: the TD function's initial placement.
+    """
+
+    critic: str = "nnc-antq-walls"
+    gamma: float = 0.97
+    end_rule: str = "zero"
+    radius: float = 0.5
+    sigma: float = 0.5
+    bias: float = 0.01
+    walls: int = 100
+    wall_sigma: float = 0.5
+    dream: int = 0
+    dream_arms: int = 500
+    steps: int = 50
+    box: float = 2.0
+    candidates: int = 64
+    rounds: int = 3
+    check: bool = True
+    lam: float = 0.8
+    td_epochs: int = 40
+    td_online: int = 6
+    td_arms: int = 256
+    td_online_epochs: int = 5
+    epsilon: float = 0.2
+    lr: float = 3e-3
+    hidden: tuple[int, ...] = (64, 64)
+    units: int = 200
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        choose(self.critic, CRITICS, "critic")
+        choose(self.end_rule, dict.fromkeys(END_RULES), "end rule")
+        if not 0 < self.gamma <= 1:
+            raise ValueError(f"gamma must lie in (0, 1], got {self.gamma}")
+        if self.dream < 0:
+            raise ValueError(f"dream must be non-negative, got {self.dream}")
+        if self.box <= 0:
+            raise ValueError(f"box must be positive, got {self.box}")
+
+
+class ExactValue(nn.Module):
+    """The planner's exact value of the grid state nearest each state (``state → (B,)``)."""
+
+    def __init__(self, plan: Plan, gamma: float) -> None:
+        super().__init__()
+        self.plan, self.gamma = plan, gamma
+
+    def forward(self, state: Tensor) -> Tensor:
+        q = state[:, : self.plan.sim.n_joints]
+        return self.plan.value(q, self.gamma).to(state.dtype)
+
+
+def arm_features(sim: ArmSim) -> Callable[[Tensor], Tensor]:
+    """A plant state ``(B, n + 2)`` (or joint angles ``(B, n)``) → ``(sin q, cos q)``."""
+    n = sim.n_joints
+    return lambda state: angle_features(state[:, :n])
+
+
+def arm_paths(sim: ArmSim, fractured: Fractured) -> Paths:
+    """The fractured GA paths in the plant's state form (joint angles and the map's goal),
+    the form every critic learns and judges."""
+    goal = lambda q: with_map_goal(sim, q.to(device=sim.device, dtype=sim.dtype))  # noqa: E731
+    return Paths(fractured.transitions, fractured.path).map_states(goal)
+
+
+def free_starts(sim: ArmSim, generator: torch.Generator | None) -> Callable[[int], Tensor]:
+    """``count → (count, n + 2)`` plant states at random free configurations, the tip
+    outside the goal (the states dreams start from)."""
+    return lambda count: with_map_goal(sim, sim.sample_free(count, generator, outside_goal=True))
+
+
+def wall_sampler(sim: ArmSim) -> Callable[[int, torch.Generator | None], Tensor]:
+    """``(count, generator) → (count, n + 2)`` random colliding states (the wall nodes)."""
+    return lambda count, generator: with_map_goal(sim, collision_states(sim, count, generator))
+
+
+def arm_search(sim: ArmSim, config: ArmCriticConfig, generator) -> StateSearch:
+    """Action evolution with action deduction on the arm: a box of ``config.box`` control
+    steps, steps of at most ``max_step``, angles wrapped, the straight move to a candidate
+    checked for contact (``config.check``), a candidate with the tip in the goal a goal."""
+    n = sim.n_joints
+
+    def terminal(state: Tensor) -> Tensor:
+        q, goal = split_state(state, n)
+        return sim.reached(q, goal)
+
+    return StateSearch(
+        width=config.box * sim.max_step,
+        bound=sim.max_step,
+        action_size=n,
+        candidates=config.candidates,
+        rounds=config.rounds,
+        feasible=straight_move_clear(sim) if config.check else None,
+        terminal=terminal,
+        difference=lambda target, state: wrap_angle(target - state),
+        generator=generator,
+    )
+
+
+def arm_controller(
+    sim: ArmSim, critic: Callable[[Tensor], Tensor], config: ArmCriticConfig, generator
+) -> EvaluatorControl:
+    """Evaluator-based control of the arm: ``critic`` judging, :func:`arm_search` acting,
+    the simulator the plant and (stateless) its own fixed model."""
+    return EvaluatorControl(critic, arm_search(sim, config, generator), plant=ArmPlant(sim))
+
+
+def single_pass_config(sim: ArmSim, config: ArmCriticConfig) -> SinglePassConfig:
+    """The library's settings of an NNC critic, lengths in radians."""
+    step = sim.max_step
+    return SinglePassConfig(
+        variant=SINGLE_PASS[config.critic],
+        radius=config.radius * step,
+        sigma=config.sigma * step,
+        bias=config.bias,
+        gamma=config.gamma,
+        walls=config.walls if config.critic == "nnc-antq-walls" else 0,
+        wall_sigma=config.wall_sigma * step,
+    )
+
+
+def td_function(sim: ArmSim, config: ArmCriticConfig, x: Tensor) -> Function:
+    """The Function a TD critic learns with, placed on the features ``x`` where it has a
+    placement."""
+    d = x.shape[1]
+    g = torch.Generator().manual_seed(config.seed)
+    kw = {"dtype": sim.dtype, "device": sim.device}
+    name = config.critic.removeprefix("td-")
+    if name == "mlp":
+        return MLP(d, config.hidden, 1, output="sigmoid", **kw)
+    if name == "rbf":
+        units = min(config.units, x.shape[0])
+        return RBF(d, units, 1, **kw).fit(x, x.new_zeros(x.shape[0], 1), generator=g)
+    if name == "ffn":
+        return GaussianFFN(d, min(config.units, x.shape[0]), 1, **kw).initialize(x, generator=g)
+    return ANFIS(d, 2, 1, membership="gaussian", **kw).initialize(x, generator=g)
+
+
+def learn_critic(
+    config: ArmCriticConfig,
+    sim: ArmSim,
+    fractured: Fractured,
+    generator: torch.Generator,
+    plan: Plan | None = None,
+    world: World | None = None,
+    writer=None,
+    value_reference=None,
+) -> tuple[nn.Module, dict[str, Any]]:
+    """Learn ``config.critic`` from a fractured exploration; returns the critic (``state
+    → (B,)`` values of plant states) and its figures.
+
+    - NNC critics: single-pass value assignment of the GA paths, then ``config.dream``
+      rounds of dreaming (:func:`~torchfuzzy.control.learn_by_dreaming`).
+    - TD critics: :func:`~torchfuzzy.control.train_td` offline on the GA paths, then
+      online on its own exploring dreams (shared among the ranks of ``world``).
+    - ``exact``: the planner's value (``plan`` needed, or solved here).
+
+    ``generator`` draws wall nodes, dreams and minibatches; under ``torchrun`` each rank
+    dreams its TD share with its own stream (``block_generator(seed, rank + 1)``).
+    ``writer`` takes the learning curves; ``value_reference``
+    (:func:`arm_env.value.value_reference`) adds ``td/value_rmse`` to them."""
+    world = world or World()
+    if config.critic == "exact":
+        if plan is None:
+            from arm_env.planner import cached_plan
+
+            plan = cached_plan(sim)
+        return ExactValue(plan, config.gamma), {}
+    paths = arm_paths(sim, fractured)
+    features = arm_features(sim)
+    if config.critic in SINGLE_PASS:
+        critic = SinglePassCritic(
+            2 * sim.n_joints, single_pass_config(sim, config), features, wall_sampler(sim)
+        )
+        end = end_values(sim, fractured, config.gamma, rule=config.end_rule)
+        info = critic.fit(paths, end, generator=generator)
+        if config.dream:
+            controller = arm_controller(sim, critic, config, generator)
+            info = learn_by_dreaming(
+                critic, controller, free_starts(sim, generator), config.dream,
+                config.dream_arms, config.steps, generator, writer,
+            )  # fmt: skip
+        return critic, info
+    x = features(paths.transitions.state)
+    critic = TDCritic(
+        td_function(sim, config, x), features, config.gamma, config.lam, lr=config.lr,
+        world=world,
+    )  # fmt: skip
+    stream = block_generator(config.seed, world.rank + 1) if world.distributed else generator
+    td = TDConfig(
+        epochs=config.td_epochs,
+        online_rounds=config.td_online,
+        online_batch=config.td_arms,
+        online_steps=config.steps,
+        online_epochs=config.td_online_epochs,
+        epsilon=config.epsilon,
+        bound=sim.max_step,
+    )
+
+    def exact_error() -> float:
+        judged = value_error(
+            plan, lambda q: critic(with_map_goal(sim, q)), reference=value_reference
+        )
+        return judged["value_rmse"]
+
+    info = train_td(
+        critic, paths, td, arm_controller(sim, critic, config, stream),
+        free_starts(sim, stream), generator, stream, world, writer,
+        exact_error if plan is not None and value_reference is not None else None,
+    )  # fmt: skip
+    return critic, info

@@ -1,0 +1,145 @@
+"""What every arm control script shares: its common options, the one rule for the
+harness's random starts, and the end of a run (evaluate → log → save trajectories →
+summary).
+
+- :class:`ArmRunArgs`: the options of every arm script (map, simulator backend, trials,
+  horizon, on top of :class:`~torchfuzzy.experiment.RunArgs`); :class:`ControlArgs` adds
+  the saved trajectories of a script that judges one controller.
+- :class:`ExplorationArgs`: the options of a script that learns from GA solutions.
+- :func:`harness_generator`: the evaluation's random stream, ``seed + 1`` — the same seed
+  gives every script the same start states, so their rows compare trial for trial.
+- :func:`exploration_data`: the GA paths a script learns from, saved or explored afresh.
+- :func:`script_argv`: the command line of a script run as a row of a table.
+- :func:`finish_evaluation`: the harness's figures logged, drawn and saved, the summary
+  written.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from arm_env.ccd import BACKENDS
+from arm_env.evaluate import HEADLINE_KEYS, Evaluation, log_evaluation
+from arm_env.explore import Fractured, explore_and_save, load_dataset
+from arm_env.sim import ArmSim
+from torchfuzzy.distributed import World
+from torchfuzzy.experiment import RunArgs, finish_run, option
+
+#: the harness's stream is the run's seed plus this (the run's own stream is the seed)
+HARNESS_SEED_OFFSET = 1
+
+
+def harness_generator(seed: int) -> torch.Generator:
+    """The evaluation's random stream for a run of ``seed`` (its trials' start states)."""
+    return torch.Generator().manual_seed(seed + HARNESS_SEED_OFFSET)
+
+
+@dataclass
+class ArmRunArgs(RunArgs):
+    """The options of every arm script that judges controllers."""
+
+    map: str = option("wall", "shipped map name or map file path")
+    sim_backend: str = option("auto", "continuous collision", choices=BACKENDS)
+    trials: int = option(100, "evaluation trials", interval="[1, inf)")
+    horizon: int = option(50, "control steps per trial", interval="[1, inf)")
+
+
+@dataclass
+class ControlArgs(ArmRunArgs):
+    """The options of every script that learns and judges one controller."""
+
+    save_trajectories: str = option("", "save the trials' paths here")
+
+
+@dataclass
+class ExplorationArgs:
+    """The options of a script that learns from a GA exploration (its own or a saved one)."""
+
+    dataset: str = option("", "a saved exploration to learn from")
+    starts: int = option(400, "starts explored without --dataset", interval="[1, inf)")
+    ga_trials: int = option(1, "GA trials when exploring", interval="[1, inf)")
+    max_generations: int = option(300, "GA generation cap", interval="[1, inf)")
+
+
+def exploration_data(
+    args: ExplorationArgs, sim: ArmSim, logdir: Path, world: World | None = None
+) -> tuple[Fractured, float]:
+    """A learning script's GA paths: the saved exploration ``args.dataset`` (refused if it
+    was made on another map or arm), or a fresh exploration of ``args.starts`` starts
+    saved as ``logdir/exploration.pt`` (the blocks shared among the ranks of ``world``;
+    rank 0's dataset on every rank).  Returns the fractured paths on the simulator's device
+    and the seconds the exploration took (0 for a saved one)."""
+    world = world or World()
+    if args.dataset:
+        data, seconds = load_dataset(args.dataset, sim), 0.0
+    else:
+        begin = time.perf_counter()
+        path = explore_and_save(
+            sim, args.starts, logdir / "exploration.pt", args.seed, args.ga_trials,
+            args.max_generations, world,
+        )  # fmt: skip
+        data = world.broadcast(load_dataset(path, sim) if world.is_main else None)
+        seconds = time.perf_counter() - begin
+    return Fractured.from_dict(data["fractured"]).to(sim.device), seconds
+
+
+def script_argv(script: str | Path, args: ArmRunArgs, out: Path) -> list[str]:
+    """The command line that runs an arm control script as a row of a table (a comparison,
+    a map sweep): this run's seed, device, backend, trials, horizon and ``--quick``, its
+    logs, summary and trajectories under ``out``; the caller adds the row's own options."""
+    argv = [
+        sys.executable, str(script),
+        "--seed", str(args.seed),
+        "--device", args.device,
+        "--sim-backend", args.sim_backend,
+        "--trials", str(args.trials),
+        "--horizon", str(args.horizon),
+        "--logdir", str(out),
+        "--summary-json", str(out / "summary.json"),
+        "--save-trajectories", str(out / "trajectories.pt"),
+    ]  # fmt: skip
+    return argv + (["--quick"] if args.quick else [])
+
+
+def finish_evaluation(
+    writer,
+    logdir: Path,
+    sim: ArmSim,
+    evaluation: Evaluation,
+    args: ControlArgs,
+    identity: dict[str, Any],
+    figures: dict[str, Any],
+    begin: float,
+    world: World | None = None,
+) -> dict[str, Any]:
+    """The end of an arm control run: the evaluation logged to TensorBoard and drawn into
+    ``logdir``, the trials' paths saved (``--save-trajectories``), and the summary —
+    ``map``, ``sim_backend``, ``identity`` (which controller), the harness's headline
+    figures, ``trials``, ``horizon``, ``world_size``, the script's own ``figures`` and
+    ``seconds`` since ``begin`` — printed and written (:func:`finish_run`).  Returns the
+    summary."""
+    log_evaluation(writer, "evaluation", sim, evaluation, folder=logdir)
+    if args.save_trajectories:
+        evaluation.save_trajectories(args.save_trajectories, sim)
+    harness = evaluation.summary()
+    summary = {
+        "map": sim.map.name,
+        "sim_backend": sim.ccd.backend,
+        **identity,
+        **{k: harness[k] for k in HEADLINE_KEYS},
+        "mean_steps": harness["mean_steps"],
+        "blocked_step_fraction": harness["blocked_step_fraction"],
+        "trials": args.trials,
+        "horizon": args.horizon,
+        "world_size": (world or World()).size,
+        **figures,
+        "seconds": time.perf_counter() - begin,
+    }
+    finish_run(writer, logdir, summary, args.summary_json or None)
+    return summary
