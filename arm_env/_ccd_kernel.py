@@ -14,9 +14,9 @@ cannot lower it, and it is capped where its value no longer matters.  The kernel
 in float64 whatever the simulator's dtype; a float32 simulator's states are rounded and
 wrapped as torch wraps float32 tensors (:func:`_wrap_as`), after every control step.
 
-Importing this module imports numba; the kernels compile on their first call (about 9 s)
-and are cached on disk beside this file (``cache=True``), so a later process loads them in
-well under a second.
+Importing this module imports numba; the kernels compile on their first call (seconds; the
+README gives the measured time) and are cached on disk beside this file (``cache=True``),
+so a later process loads them in well under a second.
 """
 
 from __future__ import annotations

@@ -1,6 +1,8 @@
 """Exploration by action evolution (thesis chapter 7, §8.1.2): the GA finds action
-sequences that bring the tip to the goal, for many start states at once; fracturing cuts
-them into control steps; datasets keep the result with its provenance.
+sequences that bring the tip to the goal, for many start states at once, in blocks that
+the ranks of a world share; fracturing (:mod:`arm_env.fracture`) cuts them into control
+steps; datasets (:mod:`arm_env.dataset`) keep the result with its provenance — both
+re-exported here.
 
 - :func:`effort`: eq 7.1, ``Σ_{i,j} (n + 1 - i) · j · |g_ij|`` (joint ``i`` from the base,
   action ``j`` in the sequence; ``n + 1 - i`` is the thesis's ``4 - i`` for three joints).
@@ -11,34 +13,39 @@ them into control steps; datasets keep the result with its provenance.
   sequence.
 - :func:`explore_local`: one action on an obstacle-free map towards a target point,
   Euclidean distance, the same effort weighting (more on joints nearer the base).
-- :func:`fracture`: each action cut into equal control steps of at most ``max_step`` per
-  joint (all joints starting and stopping together), executed with :meth:`ArmSim.step`.
+- :func:`explore_sharded`, :func:`explore_and_save`: many starts in blocks, each from its
+  own random stream, checkpointed; the dataset a learning script explores for itself.
 """
 
 from __future__ import annotations
 
-import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
 from torch import Tensor
 
+from arm_env.dataset import DATASET_FORMAT, Provenance, load_dataset, save_dataset
+from arm_env.fracture import Fractured, fracture
 from arm_env.motion import execute, move
 from arm_env.sim import ArmSim, wrap_angle
-from torchfuzzy.control import Transitions
-from torchfuzzy.control.values import path_ends
 from torchfuzzy.distributed import (
     BlockCheckpoints,
     CheckpointError,
     Progress,
     World,
-    atomic_save,
     block_generator,
     blocks,
 )
 from torchfuzzy.ga import GAResult, GeneticAlgorithm
 from torchfuzzy.records import TensorRecord
+
+__all__ = [  # the exploration's names, and those of its fracturing and datasets
+    "BLOCK_SIZE", "DATASET_FORMAT", "DISTANCE_WEIGHT", "Fractured", "Provenance",
+    "Solutions", "consistency", "default_ga", "effort", "explore_and_save", "explore_block",
+    "explore_global", "explore_local", "explore_sharded", "exploration_manifest",
+    "fitness_value", "fracture", "load_dataset", "save_dataset",
+]  # fmt: skip
 
 DISTANCE_WEIGHT = 8.0  # eq 7.2
 
@@ -294,193 +301,6 @@ def explore_sharded(
     return Solutions.cat([every[b] for b in range(len(parts))]).to(sim.device)
 
 
-@dataclass
-class Fractured(TensorRecord):
-    """Every solution's actions as control steps (§7.2.3), flattened over paths: the
-    :class:`~torchfuzzy.control.Transitions` that critics and replay learn from, with
-    where each came from.
-
-    Attributes:
-        transitions: ``(T, ...)`` ``state``, ``action`` (the commanded step), ``reward``
-            (the simulator's), ``next_state``, ``terminated`` (the tip is in the goal cell
-            after the step), ``truncated`` (the path's last step ends short of the goal),
-            ``alive`` (all True).
-        path: ``(T,)`` which solution each step belongs to.
-        index: ``(T,)`` the step's position in its path (0 first).
-        distance, next_distance: ``(T,)`` distance to the goal before and after the step.
-        blocked: ``(T,)`` the step stopped short.
-    """
-
-    transitions: Transitions
-    path: Tensor
-    index: Tensor
-    distance: Tensor
-    next_distance: Tensor
-    blocked: Tensor
-
-    @property
-    def state(self) -> Tensor:
-        return self.transitions.state
-
-    @property
-    def action(self) -> Tensor:
-        return self.transitions.action
-
-    @property
-    def next_state(self) -> Tensor:
-        return self.transitions.next_state
-
-    @property
-    def reached(self) -> Tensor:
-        return self.transitions.terminated
-
-    @property
-    def lengths(self) -> Tensor:
-        """``(P,)`` steps per path (every path has at least one step per action)."""
-        return torch.bincount(self.path)
-
-    def paths(self) -> list[Tensor]:
-        """Each path's state sequence ``(steps + 1, n)``."""
-        out = []
-        for p in range(self.lengths.shape[0]):
-            mine = self.path == p
-            out.append(torch.cat([self.state[mine][:1], self.next_state[mine]]))
-        return out
-
-
-def fracture(sim: ArmSim, starts: Tensor, actions: Tensor, goal: Tensor | None = None) -> Fractured:
-    """Cut every action ``(P, A, n)`` into its :meth:`ArmSim.control_steps` (``k =
-    ⌈max_j |g_j| / max_step⌉`` equal steps) and execute them with :meth:`ArmSim.step` from
-    ``starts`` ``(P, n)``.  :func:`arm_env.motion.execute` runs an action as exactly these steps,
-    so the fractured paths end where :func:`execute` ends, bit for bit.
-
-    All paths advance together, one control step per round; a path whose current action has
-    fewer steps idles (its rows are dropped), so the result holds only real steps.
-    """
-    starts = sim.check_state(starts)
-    p, a, n = actions.shape
-    steps, deltas = sim.control_steps(actions)
-    steps = steps.long()
-    rows = []
-    q = starts
-    distance = sim.distance(q, goal)
-    position = torch.zeros(p, dtype=torch.long, device=q.device)
-    if p == 0 or a == 0:
-        raise ValueError(
-            f"fracture needs at least one solution and one action, got actions of shape "
-            f"{tuple(actions.shape)}"
-        )
-    for j in range(a):
-        count = steps[:, j]
-        delta = deltas[:, j]
-        for k in range(int(count.max())):  # rounds; paths with fewer steps idle
-            live = k < count
-            result = sim.step(q, torch.where(live[:, None], delta, 0.0), goal)
-            rows.append(
-                (
-                    live,
-                    position.clone(),
-                    q,
-                    delta,
-                    result.q,
-                    distance,
-                    result.distance,
-                    result.blocked,
-                    result.reached,
-                    result.reward,
-                )
-            )
-            q = torch.where(live[:, None], result.q, q)
-            distance = torch.where(live, result.distance, distance)
-            position += live.long()
-    live, index, state, action, nxt, dist, next_dist, blocked, reached, reward = (
-        torch.stack(t, 0) for t in zip(*rows)
-    )  # each (rounds, P, …)
-    path = torch.arange(p, device=q.device).expand(live.shape)
-    order = live.T.nonzero()  # path-major: (path, round)
-    pick = (order[:, 1], order[:, 0])
-    path, index = path[pick], index[pick]
-    last = path_ends(path)
-    terminated = reached[pick]
-    transitions = Transitions(
-        state=state[pick],
-        action=action[pick],
-        reward=reward[pick],
-        next_state=nxt[pick],
-        terminated=terminated,
-        truncated=last & ~terminated,
-        alive=torch.ones_like(terminated),
-    )
-    return Fractured(
-        transitions=transitions,
-        path=path,
-        index=index,
-        distance=dist[pick],
-        next_distance=next_dist[pick],
-        blocked=blocked[pick],
-    )
-
-
-# ---------------------------------------------------------------------- datasets
-#: version 2: solutions and fractured transitions saved as tensor records
-DATASET_FORMAT = "arm_env.exploration/2"
-
-
-@dataclass
-class Provenance:
-    """Where an exploration dataset came from."""
-
-    map_text: str
-    map_name: str
-    lengths: tuple[float, ...]
-    max_step: float
-    ga: dict
-    seed: int
-    kind: str  # "global" or "local"
-    versions: dict[str, str]
-    world_size: int = 1  # processes that explored it
-    block_size: int | None = None  # starts per random stream (None: one stream, an old run)
-
-
-def _versions() -> dict[str, str]:
-    import torchfuzzy
-
-    return {"torchfuzzy": str(torchfuzzy.__version__), "torch": str(torch.__version__)}
-
-
-def save_dataset(
-    path: str | Path,
-    sim: ArmSim,
-    solutions: Solutions,
-    ga: GeneticAlgorithm,
-    seed: int,
-    kind: str,
-    world_size: int = 1,
-    block_size: int | None = None,
-) -> Path:
-    """Save solutions and their fractured steps with provenance, one file per run
-    (written atomically: a reader never sees half a dataset)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    provenance = Provenance(
-        sim.map.to_text(),
-        sim.map.name,
-        tuple(sim.params.lengths),
-        sim.max_step,
-        ga.settings(),
-        int(seed),
-        kind,
-        _versions(),
-        int(world_size),
-        block_size,
-    )
-    fractured = fracture(sim, solutions.starts, solutions.actions)
-    tensors = {k: v for k, v in solutions.to("cpu").as_dict().items() if v is not None}
-    tensors["fractured"] = fractured.to("cpu").as_dict()
-    atomic_save({"format": DATASET_FORMAT, "provenance": asdict(provenance), **tensors}, path)
-    return path
-
-
 def explore_and_save(
     sim: ArmSim,
     starts: int,
@@ -491,17 +311,19 @@ def explore_and_save(
     world: World | None = None,
     checkpoints: str | Path | None = None,
     block_size: int | None = None,
-) -> Path | None:
+) -> Fractured:
     """The global exploration a learning script runs when it is given no dataset:
     ``starts`` random free starts (tip outside the goal) in blocks (:func:`explore_sharded`,
     shared among the ranks of ``world``), the GA of Table 7.1 with ``trials`` trials, the
-    dataset saved at ``path`` by rank 0 (:func:`save_dataset`; ``None`` on other ranks).
+    solutions fractured and saved at ``path`` by rank 0 (:func:`save_dataset`).  Returns the
+    fractured paths, rank 0's on every rank (no shared filesystem needed, no round trip
+    through the file).
 
     ``block_size`` ``None``: one block of all the starts in a world of one — a learning
     script's few hundred starts are then one GA batch, whose bigger tensors use a second
-    thread (400 starts on 2 cores: 123 s in one block, 218 s in blocks of 100) — and blocks
-    of :data:`BLOCK_SIZE` in a world of several, so that the ranks have blocks to share
-    (the dataset then differs from the one-process one: other blocks, other streams)."""
+    thread — and blocks of :data:`BLOCK_SIZE` in a world of several, so that the ranks have
+    blocks to share (the dataset then differs from the one-process one: other blocks, other
+    streams)."""
     world = world or World()
     if block_size is None:
         block_size = BLOCK_SIZE if world.distributed else starts
@@ -509,42 +331,12 @@ def explore_and_save(
     solutions = explore_sharded(
         sim, starts, seed, ga, block_size=block_size, world=world, checkpoints=checkpoints
     )
-    if solutions is None:
-        return None
-    return save_dataset(path, sim, solutions, ga, seed, "global", world.size, block_size)
-
-
-def load_dataset(path: str | Path, sim: ArmSim | None = None) -> dict:
-    """Reload a dataset; with ``sim``, refuse one made on another map or arm.  Its
-    ``"fractured"`` entry rebuilds with ``Fractured.from_dict`` and the solutions with
-    ``Solutions.from_dict`` (without the ``format`` and ``provenance`` keys)."""
-    path = Path(path)
-    data = torch.load(path, weights_only=True)
-    if not isinstance(data, dict) or not str(data.get("format", "")).startswith(
-        "arm_env.exploration/"
-    ):
-        raise ValueError(f"{path} is not an arm_env exploration dataset")
-    if data["format"] != DATASET_FORMAT:
-        raise ValueError(
-            f"{path} is an exploration dataset in format {data['format']!r}; this version "
-            f"reads {DATASET_FORMAT!r} (explore again to rebuild it)"
-        )
-    if sim is not None:
-        prov = data["provenance"]
-        if prov["map_text"] != sim.map.to_text():
-            raise ValueError(
-                f"{path} was explored on map {prov['map_name']!r}, not on {sim.map.name!r} "
-                "(the maps differ)"
-            )
-        if tuple(prov["lengths"]) != tuple(sim.params.lengths) or not math.isclose(
-            prov["max_step"], sim.max_step
-        ):
-            raise ValueError(
-                f"{path} was explored with lengths {tuple(prov['lengths'])}, "
-                f"max_step {prov['max_step']}; "
-                f"this arm has {tuple(sim.params.lengths)}, {sim.max_step}"
-            )
-    return data
+    fractured = None
+    if solutions is not None:
+        fractured = fracture(sim, solutions.starts, solutions.actions)
+        save_dataset(path, sim, solutions, fractured, ga, seed, "global", world.size, block_size)
+        fractured = fractured.to("cpu")
+    return world.broadcast(fractured).to(sim.device)
 
 
 def consistency(solutions_runs: list[Tensor]) -> float:

@@ -8,12 +8,17 @@ preset random goals and local controllers can read theirs.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 from torch import Tensor
 
 from arm_env.episode import BLOCKED_PENALTY, GOAL_BONUS, ArmState, progress_reward
 from arm_env.sim import ArmSim
 from torchfuzzy.control import Plant, PlantStep
+
+#: a controller of the arm: plant states ``(B, n + 2)`` → actions ``(B, n)``
+Controller = Callable[[Tensor], Tensor]
 
 
 def plant_state(state: ArmState) -> Tensor:

@@ -75,18 +75,15 @@ def exploration_data(
     saved as ``logdir/exploration.pt`` (the blocks shared among the ranks of ``world``;
     rank 0's dataset on every rank).  Returns the fractured paths on the simulator's device
     and the seconds the exploration took (0 for a saved one)."""
-    world = world or World()
     if args.dataset:
-        data, seconds = load_dataset(args.dataset, sim), 0.0
-    else:
-        begin = time.perf_counter()
-        path = explore_and_save(
-            sim, args.starts, logdir / "exploration.pt", args.seed, args.ga_trials,
-            args.max_generations, world,
-        )  # fmt: skip
-        data = world.broadcast(load_dataset(path, sim) if world.is_main else None)
-        seconds = time.perf_counter() - begin
-    return Fractured.from_dict(data["fractured"]).to(sim.device), seconds
+        data = load_dataset(args.dataset, sim)
+        return Fractured.from_dict(data["fractured"]).to(sim.device), 0.0
+    begin = time.perf_counter()
+    fractured = explore_and_save(
+        sim, args.starts, logdir / "exploration.pt", args.seed, args.ga_trials,
+        args.max_generations, world,
+    )  # fmt: skip
+    return fractured, time.perf_counter() - begin
 
 
 def script_argv(script: str | Path, args: ArmRunArgs, out: Path) -> list[str]:

@@ -83,9 +83,8 @@ def end_values(
       solution).  Walking such a path back from its end makes its *end* the best state on
       it: where the GA was stuck (pushing against an obstacle a cell or two from the goal,
       the goal many steps away around it) the critic gets a local maximum worth about one
-      step to the goal, and evaluator-based control stops there.  On ``wall`` (seed 0, 100
-      trials, NNC Ant-Q) this rule reached 88 % and ``"zero"`` 100 %; every failure of the
-      distance rule ended at such a state.
+      step to the goal, and evaluator-based control stops there (the README gives the
+      figures: every failure of the distance rule on ``wall`` ended at such a state).
     """
     if rule not in END_RULES:
         raise ValueError(f"rule must be one of {', '.join(END_RULES)}, got {rule!r}")

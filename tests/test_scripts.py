@@ -297,6 +297,7 @@ BAD_OPTIONS = [
     ("plan.py", "--sim-backend", "fast", "invalid choice"),
     ("demo.py", "--rules", "0", "[1, inf)"),
     ("anfis_benchmarks.py", "--example", "xor", "invalid choice"),
+    ("pendulum.py", "--episodes", "0", "[1, inf)"),
 ]
 
 
@@ -386,3 +387,19 @@ def test_ppo_quick_run_reports_the_harness(tmp_path):
     summary = json.loads((tmp_path / "s.json").read_text())
     assert summary["trials"] == 16 and summary["train_steps"] >= 2048
     assert 0 <= summary["success_rate"] <= 1 and summary["n_steps"] == 64
+
+
+def test_pendulum_quick_run_writes_one_row_per_controller(tmp_path):
+    _run(
+        "train/pendulum.py", "--quick", "--logdir", str(tmp_path / "run"),
+        "--summary-json", str(tmp_path / "s.json"),
+    )  # fmt: skip
+    rows = json.loads((tmp_path / "s.json").read_text())["rows"]
+    assert [row["controller"] for row in rows] == ["adhdp", "td-evaluator", "ppo", "sac"]
+    for row in rows:
+        assert {"mean_return", "std_return", "train_seconds"} <= set(row)
+        # Gymnasium's returns over 200 steps: between about −16.3 · 200 and 0
+        assert -3300 < row["mean_return"] <= 0 and row["std_return"] >= 0
+    events = EventAccumulator(str(tmp_path / "run")).Reload()
+    assert {"adhdp/train_return", "td/return_rmse"} <= set(events.Tags()["scalars"])
+    assert "| td-evaluator |" in (tmp_path / "run" / "pendulum.md").read_text()

@@ -5,7 +5,8 @@ Every kernel comes in a serial and a parallel build (two functions: numba's disk
 would not tell two builds of one function apart).  A serial call starts no thread pool:
 processes that each run one thread — torchrun's ranks, the table scripts' rows — would
 otherwise fight over the cores with their pools' idle threads, which spin for a while after
-every parallel region (measured: two such processes each ran 13× slower).
+every parallel region (two such processes each ran an order of magnitude slower; the
+README has the figure).
 
 Importing this module imports numba."""
 

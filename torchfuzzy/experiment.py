@@ -77,6 +77,14 @@ class RunArgs:
     logdir: str = option("", "TensorBoard folder")
     summary_json: str = option("", "write the final figures here")
 
+    def cap(self, **limits: int | float) -> None:
+        """What ``--quick`` does: each named option at most its limit (a smaller value the
+        user gave stays)."""
+        for name, limit in limits.items():
+            if not hasattr(self, name):
+                raise AttributeError(f"{type(self).__name__} has no option {name!r}")
+            setattr(self, name, min(getattr(self, name), limit))
+
 
 def parse(args_type: type, description: str, argv: list[str] | None = None):
     """Build an ``argparse`` parser from a dataclass whose fields carry ``metadata["help"]``
@@ -183,6 +191,30 @@ def finish_run(
     print(f"TensorBoard logs in {logdir}  (view with: tensorboard --logdir runs)")
 
 
+@dataclasses.dataclass
+class TableRun:
+    """What a table script works with (:func:`start_table`)."""
+
+    world: World
+    writer: Any
+    logdir: Path
+    jobs: int  # rows at a time on this rank
+    threads: int | None  # each row's process's threads (None: its default)
+    begin: float  # time.perf_counter() at the start
+
+
+def start_table(kind: str, args, what: str) -> TableRun:
+    """The start of a table script (a comparison, a sweep): ``--resume`` turned into the run
+    folder (:func:`resume_into`, rows under ``RUN_DIR/rows/``), the world of ``torchrun``,
+    the run folder and its writer (:func:`start_run`), the rows at a time (:func:`row_jobs`)."""
+    resume_into(args, "rows", what)
+    begin = time.perf_counter()
+    world = World.from_env(args.device)
+    writer, logdir = start_run(kind, args, world)
+    jobs, threads = row_jobs(args.jobs, world)
+    return TableRun(world, writer, logdir, jobs, threads, begin)
+
+
 def run_rows(
     world: World,
     folder: Path,
@@ -283,6 +315,26 @@ def log_rows(
             if isinstance(value, (int, float)) and math.isfinite(value):
                 tag = f"{kind}/{key}" if names is None else f"{kind}/{key}/{names[i]}"
                 writer.add_scalar(tag, value, i)
+
+
+def finish_table(
+    writer,
+    logdir: Path,
+    kind: str,
+    rows: list[dict[str, Any]],
+    name: str,
+    columns: tuple[str, ...],
+    figures: dict,
+    summary_json: str,
+    tag_rows: bool = True,
+) -> str:
+    """The end of a table script: the rows' numbers to TensorBoard (:func:`log_rows`, each
+    tagged by its ``name`` key with ``tag_rows``), the markdown table (:func:`markdown_table`)
+    and every output of :func:`write_table`.  Returns the table."""
+    log_rows(writer, kind, rows, columns, [row[name] for row in rows] if tag_rows else None)
+    table = markdown_table(rows, name, columns)
+    write_table(writer, logdir, kind, table, figures, rows, summary_json)
+    return table
 
 
 def markdown_table(rows: list[dict[str, Any]], name: str, columns: tuple[str, ...]) -> str:

@@ -11,10 +11,11 @@ Actors (``--actor``): ``mlp``, ``ffn`` (GaussianFFN, 32 rules) or ``anfis``; cri
 (``--critic``): ``mlp`` or ``ffn``; both on ``(sin q, cos q)`` (the critic also on the action,
 in units of the bound).  The MLPs have ReLU hidden units (256, 256) by default
 (``--activation sigmoid`` gives eq 2.5's): with the thesis's sigmoid units the critic did not
-learn an action's effect on Q at all within the budget (measured: its Q varied 6× less across
-a state's candidate actions than their rewards did), and the actor, steered by it, pushed
-into the walls.  ``--form paper`` is Si & Wang's online form (no replay, no target networks),
-``--form stable`` the form practice uses (replay, target networks, policy delay).
+learn an action's effect on Q at all within the budget (its Q varied several times less
+across a state's candidate actions than their rewards did; figures in the README), and the
+actor, steered by it, pushed into the walls.  ``--form paper`` is Si & Wang's online form
+(no replay, no target networks), ``--form stable`` the form practice uses (replay, target
+networks, policy delay).
 
 The reward (``arm_env.plant.arm_reward``, the same for every run): progress in the smoothed
 obstacle-aware distance (cells) minus the simulator's effort weight times the step's
@@ -117,10 +118,8 @@ def joint_names(n: int) -> tuple[list[str], list[str]]:
 def main() -> None:
     args = parse(Args, __doc__.splitlines()[0])
     if args.quick:
-        args.steps, args.arms = min(args.steps, 2_000), min(args.arms, 32)
-        args.trials, args.test_trials = min(args.trials, 16), min(args.test_trials, 16)
-        args.horizon, args.rules = min(args.horizon, 30), min(args.rules, 8)
-        args.warmup, args.hidden = min(args.warmup, 10), "32,32"
+        args.cap(steps=2_000, arms=32, trials=16, test_trials=16, horizon=30, rules=8, warmup=10)
+        args.hidden = "32,32"
     resume_into(args, "checkpoints", "ADHDP")
     begin = time.perf_counter()
     world = World.from_env(args.device)
@@ -128,9 +127,10 @@ def main() -> None:
     writer, logdir = start_run("adhdp", args, world)
     sim = ArmSim(args.map, device=args.device, backend=args.sim_backend)
     n = sim.n_joints
-    g = torch.Generator().manual_seed(args.seed)  # the networks' initialisation
-    # the arms' starts, exploration and replay: one stream per rank (g alone in one process)
-    own = block_generator(args.seed, world.rank + 1) if world.distributed else g
+    init_stream = torch.Generator().manual_seed(args.seed)  # the networks' initialisation
+    # the arms' starts, exploration and replay: one stream per rank (the same one in one
+    # process)
+    rank_stream = block_generator(args.seed, world.rank + 1) if world.distributed else init_stream
     arms = len(world.share(range(args.arms)))
     if arms == 0:
         raise SystemExit(f"--arms {args.arms} is fewer than the {world.size} ranks")
@@ -138,14 +138,16 @@ def main() -> None:
     def features(state: torch.Tensor) -> torch.Tensor:
         return angle_features(state[:, :n])
 
-    placement = angle_features(sim.sample_free(2048, g)).to(sim.dtype)
+    placement = angle_features(sim.sample_free(2048, init_stream)).to(sim.dtype)
     actor = make_function(args.actor, 2 * n, n, args, sim, placement)
-    critic_x = torch.cat([placement, torch.rand(2048, n, generator=g).to(placement) * 2 - 1], 1)
+    critic_x = torch.cat(
+        [placement, torch.rand(2048, n, generator=init_stream).to(placement) * 2 - 1], 1
+    )
     critic = make_function(args.critic, 3 * n, 1, args, sim, critic_x)
     adhdp = ADHDP(
         actor, critic, sim.max_step, features, form=args.form, gamma=args.gamma,
         actor_lr=args.actor_lr, critic_lr=args.critic_lr, exploration=args.exploration,
-        batch_size=args.batch_size, updates=args.updates, warmup=args.warmup, generator=own,
+        batch_size=args.batch_size, updates=args.updates, warmup=args.warmup, generator=rank_stream,
         world=world,
     )  # fmt: skip
     # the controller: policy → plant, the rewarder's reward to the ADHDP learner
@@ -190,7 +192,7 @@ def main() -> None:
         disable=None if world.is_main else True,
     )
     while steps < args.steps:
-        starts = sim.sample_free(arms, own, outside_goal=True)
+        starts = sim.sample_free(arms, rank_stream, outside_goal=True)
         learnt = adhdp.control_steps
         done = controller.run("exploitation", with_map_goal(sim, starts), args.horizon)
         if world.distributed:  # every rank learns `horizon` times per rollout

@@ -35,19 +35,15 @@ from arm_env import ArmSim, load_map
 from arm_env.critics import CRITICS
 from arm_env.explore import explore_and_save, load_dataset
 from arm_env.runs import ArmRunArgs, ExplorationArgs, script_argv
-from torchfuzzy.distributed import World, atomic_save
+from torchfuzzy.distributed import atomic_save
 from torchfuzzy.experiment import (
-    log_rows,
-    markdown_table,
+    finish_table,
     option,
     parse,
-    resume_into,
-    row_jobs,
     run_main,
     run_rows,
     run_script,
-    start_run,
-    write_table,
+    start_table,
 )
 
 HERE = Path(__file__).resolve().parent
@@ -103,12 +99,9 @@ def main() -> None:
     if unknown:
         raise SystemExit(f"unknown controllers {unknown}; valid: {', '.join(CONTROLLERS)}")
     if args.quick:
-        args.starts, args.trials = min(args.starts, 12), min(args.trials, 16)
-    resume_into(args, "rows", "comparison")
-    begin = time.perf_counter()
-    world = World.from_env(args.device)
-    writer, logdir = start_run("compare", args, world)
-    jobs, threads = row_jobs(args.jobs, world)
+        args.cap(starts=12, trials=16)
+    table = start_table("compare", args, "comparison")
+    world, writer, logdir, threads = table.world, table.writer, table.logdir, table.threads
     # what the rows depend on: a resumed comparison must have been started with the same
     settings = {k: getattr(args, k) for k in ("map", "dataset", "quick", "device", "seed",
                 "trials", "horizon", "starts", "ga_trials", "max_generations")}  # fmt: skip
@@ -165,12 +158,11 @@ def main() -> None:
     rows = run_rows(
         world, logdir / "rows", {**settings, "controllers": names}, len(names), run_row,
         order=lambda i: LONGEST_FIRST.get(CONTROLLERS[names[i]][0], len(LONGEST_FIRST)),
-        jobs=jobs,
+        jobs=table.jobs,
     )  # fmt: skip
     if rows is None:
         world.close()
         return
-    log_rows(writer, "compare", rows, COLUMNS, names)
     figures = {
         "map": args.map,
         "trials": args.trials,
@@ -180,11 +172,10 @@ def main() -> None:
         "world_size": world.size,
         "explore_seconds": explore_seconds,
         "dataset": dataset,
-        "seconds": time.perf_counter() - begin,
+        "seconds": time.perf_counter() - table.begin,
     }
     # the JSON file: one row per controller, named, with its script's summary keys
-    table = markdown_table(rows, "controller", COLUMNS)
-    write_table(writer, logdir, "compare", table, figures, rows, args.summary_json)
+    finish_table(writer, logdir, "compare", rows, "controller", COLUMNS, figures, args.summary_json)
     world.close()
 
 

@@ -35,7 +35,7 @@ def target(x: torch.Tensor) -> torch.Tensor:
 def main() -> None:
     args = parse(Args, __doc__.splitlines()[0])
     if args.quick:
-        args.epochs, args.samples = 40, 400
+        args.cap(epochs=40, samples=400)
     writer, logdir = start_run("demo", args)
     g = torch.Generator().manual_seed(args.seed)
     x_train = ((torch.rand(args.samples, 2, generator=g) * 2 - 1) * math.pi).to(args.device)

@@ -96,27 +96,25 @@ class Args(ControlArgs, ExplorationArgs):
 def main() -> None:
     args = parse(Args, __doc__.splitlines()[0])
     if args.quick:
-        args.starts, args.max_generations = min(args.starts, 12), 30
-        args.trials, args.horizon = min(args.trials, 16), min(args.horizon, 30)
-        args.td_epochs, args.td_online = min(args.td_epochs, 3), min(args.td_online, 1)
-        args.td_arms, args.units = 16, min(args.units, 20)
-        args.dream_arms = min(args.dream_arms, 16)
+        args.cap(starts=12, max_generations=30, trials=16, horizon=30, td_epochs=3, td_online=1)
+        args.cap(td_arms=16, units=20, dream_arms=16)
     begin = time.perf_counter()
     world = World.from_env(args.device)
     args.device = world.device(args.device)
     writer, logdir = start_run("evaluator_control", args, world)
     sim = ArmSim(args.map, device=args.device, backend=args.sim_backend)
-    g = torch.Generator().manual_seed(args.seed)
+    stream = torch.Generator().manual_seed(args.seed)  # the run's random stream
     fractured, explore_seconds = exploration_data(args, sim, logdir, world)
     plan = world.main_first(lambda: cached_plan(sim))  # solved once, then loaded
     reference = value_reference(plan, args.gamma)  # the exact values the critic is judged by
 
     config = args.critic_config()
     critic_begin = time.perf_counter()
-    critic, info = learn_critic(config, sim, fractured, g, plan, world, writer, reference)
+    critic, info = learn_critic(config, sim, fractured, stream, plan, world, writer, reference)
     critic_seconds = time.perf_counter() - critic_begin
-    own = block_generator(args.seed, world.rank + 1) if world.distributed else g
-    controller = arm_controller(sim, critic, config, own)
+    # the controller's search draws from this rank's stream (the run's in one process)
+    rank_stream = block_generator(args.seed, world.rank + 1) if world.distributed else stream
+    controller = arm_controller(sim, critic, config, rank_stream)
     control_begin = time.perf_counter()
     evaluation = evaluate(
         sim, controller.act, args.trials, args.horizon, harness_generator(args.seed),

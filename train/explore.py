@@ -77,8 +77,8 @@ class Args(RunArgs):
 def main() -> None:
     args = parse(Args, __doc__.splitlines()[0])
     if args.quick:
-        args.starts, args.trials, args.max_generations = min(args.starts, 24), 1, 40
-        args.consistency_starts, args.consistency_repeats = 2, 2
+        args.cap(starts=24, trials=1, max_generations=40)
+        args.cap(consistency_starts=2, consistency_repeats=2)
     resume_into(args, "checkpoints", "exploration")
     world = World.from_env(args.device)
     args.device = world.device(args.device)
@@ -165,10 +165,12 @@ def main() -> None:
         strip = np.concatenate(pictures, 1)
         log_image(writer, "explore/solutions", strip)
         picture = save_png(strip, logdir / "solutions.png")
+    steps = fracture(sim, solutions.starts, solutions.actions)
     dataset = save_dataset(
         logdir / "exploration.pt",
         sim,
         solutions,
+        steps,
         ga,
         args.seed,
         "local" if args.local else "global",

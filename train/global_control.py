@@ -92,12 +92,7 @@ def fit_nnc(args, x, y, xt, yt, writer, sigma: float, tag: str | None) -> NNC:
 def main() -> None:
     args = parse(Args, __doc__.splitlines()[0])
     if args.quick:
-        args.starts, args.max_generations, args.trials = (
-            min(args.starts, 12),
-            30,
-            min(args.trials, 16),
-        )
-        args.epochs, args.centers = min(args.epochs, 20), min(args.centers, 20)
+        args.cap(starts=12, max_generations=30, trials=16, epochs=20, centers=20)
     begin = time.perf_counter()
     writer, logdir = start_run("global_control", args)
     sim = ArmSim(args.map, device=args.device, backend=args.sim_backend)

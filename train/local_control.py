@@ -72,10 +72,11 @@ def local_data(sim, args, g, logdir):
         targets = cell_center(sim, cells)
         ga = default_ga(sim, 1, trials=1, max_generations=args.max_generations)
         solutions = explore_local(sim, starts, targets, ga, g)
-        save_dataset(logdir / "exploration.pt", sim, solutions, ga, args.seed, "local")
         actions = solutions.actions
     targets = targets.to(sim.device, sim.dtype)
     steps = fracture(sim, starts.to(sim.device), actions.to(sim.device))
+    if not args.dataset:
+        save_dataset(logdir / "exploration.pt", sim, solutions, steps, ga, args.seed, "local")
     x = local_inputs(sim, steps.state, targets[steps.path])
     return x, steps.action, steps.path, int(steps.lengths.shape[0])
 
@@ -139,12 +140,7 @@ def local_actor_on(sim: ArmSim, function):
 def main() -> None:
     args = parse(Args, __doc__.splitlines()[0])
     if args.quick:
-        args.starts, args.max_generations, args.trials = (
-            min(args.starts, 64),
-            20,
-            min(args.trials, 16),
-        )
-        args.epochs = min(args.epochs, 30)
+        args.cap(starts=64, max_generations=20, trials=16, epochs=30)
     begin = time.perf_counter()
     writer, logdir = start_run("local_control", args)
     sim = ArmSim(args.map, device=args.device, backend=args.sim_backend)

@@ -24,19 +24,14 @@ from pathlib import Path
 from arm_env import load_map
 from arm_env.critics import CRITICS
 from arm_env.runs import ArmRunArgs, script_argv
-from torchfuzzy.distributed import World
 from torchfuzzy.experiment import (
-    log_rows,
-    markdown_table,
+    finish_table,
     option,
     parse,
-    resume_into,
-    row_jobs,
     run_main,
     run_rows,
     run_script,
-    start_run,
-    write_table,
+    start_table,
 )
 
 HERE = Path(__file__).resolve().parent
@@ -87,12 +82,9 @@ def main() -> None:
     args = parse(Args, __doc__.splitlines()[0])
     maps = map_list(args)
     if args.quick:  # what evaluator_control.py --quick runs
-        args.trials, args.horizon = min(args.trials, 16), min(args.horizon, 30)
-    resume_into(args, "rows", "sweep")
-    begin = time.perf_counter()
-    world = World.from_env(args.device)
-    writer, logdir = start_run("sweep", args, world)
-    jobs, threads = row_jobs(args.jobs, world)
+        args.cap(trials=16, horizon=30)
+    table = start_table("sweep", args, "sweep")
+    world, writer, logdir, threads = table.world, table.writer, table.logdir, table.threads
     settings = {k: getattr(args, k) for k in ("critic", "dream", "quick", "device", "seed",
                 "trials", "horizon", "starts")}  # fmt: skip
     # the maps by content, so that a resumed sweep refuses a map file that changed
@@ -112,11 +104,10 @@ def main() -> None:
         print(f"{maps[i]}: success {row['success_rate']:.3f} ({time.perf_counter() - start:.0f} s)")
         return row
 
-    rows = run_rows(world, logdir / "rows", settings, len(maps), run_row, jobs=jobs)
+    rows = run_rows(world, logdir / "rows", settings, len(maps), run_row, jobs=table.jobs)
     if rows is None:
         world.close()
         return
-    log_rows(writer, "sweep", rows, COLUMNS)
     success = [row["success_rate"] for row in rows]
     figures = {
         "maps": len(rows),
@@ -126,10 +117,11 @@ def main() -> None:
         "world_size": world.size,
         "mean_success_rate": sum(success) / len(success),
         "min_success_rate": min(success),
-        "seconds": time.perf_counter() - begin,
+        "seconds": time.perf_counter() - table.begin,
     }
-    table = markdown_table(rows, "map", COLUMNS)
-    write_table(writer, logdir, "sweep", table, figures, rows, args.summary_json)
+    finish_table(
+        writer, logdir, "sweep", rows, "map", COLUMNS, figures, args.summary_json, tag_rows=False
+    )
     world.close()
 
 

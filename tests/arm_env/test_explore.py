@@ -111,7 +111,8 @@ def test_dataset_round_trip_and_provenance_checks(tmp_path):
     starts = sim.sample_free(4, g, outside_goal=True)
     ga = default_ga(sim, trials=1, max_generations=10)
     solutions = explore_global(sim, starts, ga, g)
-    path = save_dataset(tmp_path / "run.pt", sim, solutions, ga, seed=5, kind="global")
+    steps = fracture(sim, solutions.starts, solutions.actions)
+    path = save_dataset(tmp_path / "run.pt", sim, solutions, steps, ga, seed=5, kind="global")
     data = load_dataset(path, sim)
     torch.testing.assert_close(data["actions"], solutions.actions)
     prov = data["provenance"]

@@ -1,0 +1,117 @@
+"""Exploration datasets: GA solutions and their fractured control steps saved with their
+provenance (map, arm, GA settings, seed, versions), one file per run, and reloaded with a
+check that they were made on the same map and arm."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import torch
+
+from arm_env.fracture import Fractured
+from arm_env.sim import ArmSim
+from torchfuzzy.distributed import atomic_save
+from torchfuzzy.ga import GeneticAlgorithm
+
+if TYPE_CHECKING:  # the exploration's record (arm_env.explore imports this module)
+    from arm_env.explore import Solutions
+
+#: version 2: solutions and fractured transitions saved as tensor records
+DATASET_FORMAT = "arm_env.exploration/2"
+
+
+@dataclass
+class Provenance:
+    """Where an exploration dataset came from."""
+
+    map_text: str
+    map_name: str
+    lengths: tuple[float, ...]
+    max_step: float
+    ga: dict
+    seed: int
+    kind: str  # "global" or "local"
+    versions: dict[str, str]
+    world_size: int = 1  # processes that explored it
+    block_size: int | None = None  # starts per random stream (None: one stream, an old run)
+
+
+def _versions() -> dict[str, str]:
+    import torchfuzzy
+
+    return {"torchfuzzy": str(torchfuzzy.__version__), "torch": str(torch.__version__)}
+
+
+def save_dataset(
+    path: str | Path,
+    sim: ArmSim,
+    solutions: Solutions,
+    fractured: Fractured,
+    ga: GeneticAlgorithm,
+    seed: int,
+    kind: str,
+    world_size: int = 1,
+    block_size: int | None = None,
+) -> Path:
+    """Save solutions and their fractured steps (:func:`arm_env.fracture.fracture` of
+    them) with provenance, one file per run (written atomically: a reader never sees half a
+    dataset)."""
+    if fractured.lengths.shape[0] != solutions.starts.shape[0]:
+        raise ValueError(
+            f"{fractured.lengths.shape[0]} fractured paths for {solutions.starts.shape[0]} "
+            "solutions: fracture the solutions being saved"
+        )
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    provenance = Provenance(
+        sim.map.to_text(),
+        sim.map.name,
+        tuple(sim.params.lengths),
+        sim.max_step,
+        ga.settings(),
+        int(seed),
+        kind,
+        _versions(),
+        int(world_size),
+        block_size,
+    )
+    tensors = {k: v for k, v in solutions.to("cpu").as_dict().items() if v is not None}
+    tensors["fractured"] = fractured.to("cpu").as_dict()
+    atomic_save({"format": DATASET_FORMAT, "provenance": asdict(provenance), **tensors}, path)
+    return path
+
+
+def load_dataset(path: str | Path, sim: ArmSim | None = None) -> dict:
+    """Reload a dataset; with ``sim``, refuse one made on another map or arm.  Its
+    ``"fractured"`` entry rebuilds with ``Fractured.from_dict`` and the solutions with
+    ``Solutions.from_dict`` (without the ``format`` and ``provenance`` keys)."""
+    path = Path(path)
+    data = torch.load(path, weights_only=True)
+    if not isinstance(data, dict) or not str(data.get("format", "")).startswith(
+        "arm_env.exploration/"
+    ):
+        raise ValueError(f"{path} is not an arm_env exploration dataset")
+    if data["format"] != DATASET_FORMAT:
+        raise ValueError(
+            f"{path} is an exploration dataset in format {data['format']!r}; this version "
+            f"reads {DATASET_FORMAT!r} (explore again to rebuild it)"
+        )
+    if sim is not None:
+        prov = data["provenance"]
+        if prov["map_text"] != sim.map.to_text():
+            raise ValueError(
+                f"{path} was explored on map {prov['map_name']!r}, not on {sim.map.name!r} "
+                "(the maps differ)"
+            )
+        if tuple(prov["lengths"]) != tuple(sim.params.lengths) or not math.isclose(
+            prov["max_step"], sim.max_step
+        ):
+            raise ValueError(
+                f"{path} was explored with lengths {tuple(prov['lengths'])}, "
+                f"max_step {prov['max_step']}; "
+                f"this arm has {tuple(sim.params.lengths)}, {sim.max_step}"
+            )
+    return data
