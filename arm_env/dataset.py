@@ -13,6 +13,7 @@ import torch
 
 from arm_env.fracture import Fractured
 from arm_env.sim import ArmSim
+from torchfuzzy._validation import InputError
 from torchfuzzy.distributed import atomic_save
 from torchfuzzy.ga import GeneticAlgorithm
 
@@ -43,6 +44,27 @@ def _versions() -> dict[str, str]:
     import torchfuzzy
 
     return {"torchfuzzy": str(torchfuzzy.__version__), "torch": str(torch.__version__)}
+
+
+class DatasetError(InputError):
+    """An exploration dataset that cannot be learnt from: unreadable, of another format,
+    map or arm, or holding a non-finite value; the message names the file."""
+
+
+def _check_finite(path: Path, data: dict, prefix: str = "") -> None:
+    """Every floating tensor of ``data`` (nested dicts too) finite, or a
+    :class:`DatasetError` naming the field and the first bad row."""
+    for name, value in data.items():
+        if isinstance(value, dict):
+            _check_finite(path, value, f"{prefix}{name}.")
+        elif isinstance(value, torch.Tensor) and value.is_floating_point():
+            bad = ~torch.isfinite(value)
+            if bool(bad.any()):
+                row = int(bad.reshape(bad.shape[0], -1).any(1).nonzero()[0]) if bad.dim() else 0
+                raise DatasetError(
+                    f"{path}: {prefix}{name} row {row} is not finite ({int(bad.sum())} "
+                    "values in all); a critic would learn NaN from it"
+                )
 
 
 def save_dataset(
@@ -89,29 +111,33 @@ def load_dataset(path: str | Path, sim: ArmSim | None = None) -> dict:
     ``"fractured"`` entry rebuilds with ``Fractured.from_dict`` and the solutions with
     ``Solutions.from_dict`` (without the ``format`` and ``provenance`` keys)."""
     path = Path(path)
-    data = torch.load(path, weights_only=True)
+    try:
+        data = torch.load(path, weights_only=True)
+    except Exception as error:  # torch raises several types for a truncated or foreign file
+        raise DatasetError(f"{path} is not a readable exploration dataset ({error})") from None
     if not isinstance(data, dict) or not str(data.get("format", "")).startswith(
         "arm_env.exploration/"
     ):
-        raise ValueError(f"{path} is not an arm_env exploration dataset")
+        raise DatasetError(f"{path} is not an arm_env exploration dataset")
     if data["format"] != DATASET_FORMAT:
-        raise ValueError(
+        raise DatasetError(
             f"{path} is an exploration dataset in format {data['format']!r}; this version "
             f"reads {DATASET_FORMAT!r} (explore again to rebuild it)"
         )
     if sim is not None:
         prov = data["provenance"]
         if prov["map_text"] != sim.map.to_text():
-            raise ValueError(
+            raise DatasetError(
                 f"{path} was explored on map {prov['map_name']!r}, not on {sim.map.name!r} "
                 "(the maps differ)"
             )
         if tuple(prov["lengths"]) != tuple(sim.params.lengths) or not math.isclose(
             prov["max_step"], sim.max_step
         ):
-            raise ValueError(
+            raise DatasetError(
                 f"{path} was explored with lengths {tuple(prov['lengths'])}, "
                 f"max_step {prov['max_step']}; "
                 f"this arm has {tuple(sim.params.lengths)}, {sim.max_step}"
             )
+    _check_finite(path, {k: v for k, v in data.items() if k not in ("format", "provenance")})
     return data

@@ -129,6 +129,7 @@ class ArmEpisodes:
             q = self._sample_outside(goal, generator)
         else:
             q = self.sim.check_state(q).expand(batch, self.sim.n_joints).clone()
+            self.sim.check_starts(q, goal, "q")
         elapsed = torch.zeros(batch, dtype=torch.long, device=self.sim.device)
         return ArmState(q=q, goal=goal, elapsed=elapsed)
 

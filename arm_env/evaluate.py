@@ -28,11 +28,11 @@ from arm_env.episode import ArmEpisodes
 from arm_env.optimal import optimal_steps, planner_controller
 from arm_env.planner import Plan
 from arm_env.plant import ArmPlant, Controller, plant_state
-from arm_env.replay import replay_trajectories
+from arm_env.replay import TRAJECTORY_FORMAT, replay_trajectories, trajectory_settings
 from arm_env.report import distance_histogram, histogram_image, log_evaluation, trajectory_images
 from arm_env.sim import ArmSim, wrap_angle
 from torchfuzzy.control import rollout
-from torchfuzzy.distributed import World
+from torchfuzzy.distributed import World, atomic_save
 from torchfuzzy.records import TensorRecord
 
 __all__ = [  # the harness, and the names of its reference, pictures and replay
@@ -80,6 +80,7 @@ class Evaluation(TensorRecord):
     path_length: Tensor
     blocked_steps: Tensor
     optimal_steps: Tensor
+    per_trial_goals: bool = False  # each trial had its own goal (``evaluate(goals=...)``)
 
     @property
     def trials(self) -> int:
@@ -119,24 +120,26 @@ class Evaluation(TensorRecord):
             out["reachable_fraction"] = out["reachable_success_rate"] = out["path_ratio"] = nan
         return out
 
+    def trajectory_data(self, sim: ArmSim) -> dict:
+        """What :meth:`save_trajectories` writes: the format, the settings the trials ran
+        under (:func:`arm_env.replay.trajectory_settings`), whether the goals are the map's
+        or each trial's own, and the trials' ``q``, ``steps``, ``reached`` and ``goal``."""
+        return {
+            "format": TRAJECTORY_FORMAT,
+            "settings": trajectory_settings(sim),
+            "goals": "per-trial" if self.per_trial_goals else "map",
+            "q": self.q.cpu(),
+            "steps": self.steps.cpu(),
+            "reached": self.reached.cpu(),
+            "goal": self.goal.cpu(),
+        }
+
     def save_trajectories(self, path: str | Path, sim: ArmSim) -> Path:
-        """One ``torch.save`` of ``map_text``, ``lengths``, ``max_step``, ``q``, ``steps``
-        and ``reached``, so that the figures can be replayed under the simulator's
-        rules."""
+        """One ``torch.save`` of :meth:`trajectory_data`, so that the figures can be replayed
+        under the simulator's rules (:func:`arm_env.replay.replay_trajectories`)."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        torch.save(
-            {
-                "map_text": sim.map.to_text(),
-                "lengths": list(sim.params.lengths),
-                "max_step": float(sim.max_step),
-                "q": self.q.cpu(),
-                "steps": self.steps.cpu(),
-                "reached": self.reached.cpu(),
-                "goal": self.goal.cpu(),
-            },
-            path,
-        )
+        atomic_save(self.trajectory_data(sim), path)
         return path
 
 
@@ -176,11 +179,9 @@ def evaluate(
             raise ValueError(
                 f"starts must have shape ({trials}, {sim.n_joints}), got {tuple(starts.shape)}"
             )
-    state = episodes.reset(trials, generator, goal=goals, q=starts)
     if starts is not None:
-        inside = sim.reached(state.q, state.goal)
-        if bool(inside.any()):
-            raise ValueError(f"starts {inside.nonzero().squeeze(-1).tolist()} are in the goal cell")
+        sim.check_starts(starts, goals)  # finite, free, outside the goal
+    state = episodes.reset(trials, generator, goal=goals, q=starts)
     if world is not None and world.distributed:
         mine = torch.arange(trials, device=sim.device)[world.rank :: world.size]
         part = evaluate(
@@ -220,6 +221,7 @@ def evaluate(
         path_length=moved.sum(0),
         blocked_steps=blocked_steps,
         optimal_steps=optimal.double(),
+        per_trial_goals=goals is not None,
     )
 
 

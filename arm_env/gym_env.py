@@ -80,6 +80,7 @@ class ArmEnv(gymnasium.Env):
         self.render_mode = render_mode
         self.observation_space, self.action_space = arm_spaces(self.sim)
         self._state = None
+        self._ended: str | None = None  # "terminated" or "truncated" once the episode ends
         self._generator = torch.Generator()
 
     def reset(
@@ -95,12 +96,15 @@ class ArmEnv(gymnasium.Env):
             if q.shape != (self.sim.n_joints,):
                 raise ValueError(f"options['q'] must have shape ({self.sim.n_joints},)")
         self._state = self.episodes.reset(1, self._generator, q=q)
+        self._ended = None
         observation = self.episodes.observe(self._state)[0]
         return observation.cpu().numpy().astype(np.float32), {}
 
     def step(self, action):
         if self._state is None:
             raise RuntimeError("call reset() before step()")
+        if self._ended is not None:  # Gymnasium leaves this undefined; paying again is wrong
+            raise RuntimeError(f"the episode is {self._ended}: call reset() before step()")
         action = np.asarray(action, dtype=np.float32)
         if action.shape != self.action_space.shape:
             raise ValueError(
@@ -111,13 +115,11 @@ class ArmEnv(gymnasium.Env):
         dq = torch.from_numpy(action).to(self.sim.device, self.sim.dtype)[None]
         self._state, out = self.episodes.step(self._state, dq)
         info = {"blocked": bool(out.blocked[0]), "distance": float(out.distance[0])}
-        return (
-            out.observation[0].cpu().numpy().astype(np.float32),
-            float(out.reward[0]),
-            bool(out.terminated[0]),
-            bool(out.truncated[0]),
-            info,
-        )
+        terminated, truncated = bool(out.terminated[0]), bool(out.truncated[0])
+        if terminated or truncated:
+            self._ended = "terminated" if terminated else "truncated"
+        observation = out.observation[0].cpu().numpy().astype(np.float32)
+        return observation, float(out.reward[0]), terminated, truncated, info
 
     def render(self):
         if self.render_mode is None:

@@ -147,7 +147,14 @@ def load_map(name_or_path: str | Path, require_goal: bool = True) -> GridMap:
         raise FileNotFoundError(
             f"no map file {str(path)!r} and no shipped map of that name ({names})"
         )
-    return from_text(path.read_text(), str(path), require_goal)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as error:
+        line = path.read_bytes()[: error.start].count(b"\n") + 1
+        raise MapFormatError(
+            str(path), line, 1, f"not a text map file ({error.reason} at byte {error.start})"
+        ) from None
+    return from_text(text, str(path), require_goal)
 
 
 def shipped_maps() -> list[str]:

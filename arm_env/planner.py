@@ -177,6 +177,8 @@ def plan(
 def _rule_fingerprint(sim: ArmSim, resolution: float, goal) -> str:
     """What a plan depends on: the map, the arm, the collision rule's settings and the
     source of the code that decides collisions — any change gives another fingerprint."""
+    import arm_env._ccd_kernel
+    import arm_env.ccd
     import arm_env.collision
     import arm_env.planner
     import arm_env.sim
@@ -191,9 +193,30 @@ def _rule_fingerprint(sim: ArmSim, resolution: float, goal) -> str:
         repr(resolution),
         repr(None if goal is None else tuple(int(v) for v in goal)),
     ]
-    for module in (arm_env.sim, arm_env.collision, arm_env.planner):
+    for module in (
+        arm_env.sim,
+        arm_env.collision,
+        arm_env.ccd,
+        arm_env._ccd_kernel,
+        arm_env.planner,
+    ):
         parts.append(Path(module.__file__).read_text())
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:32]
+
+
+_PLAN_FIELDS = ("steps", "free", "moves", "allowed")
+
+
+def _plan_digest(data: dict) -> str:
+    """A hash of a cached plan's tensors: a file whose content is not what was saved (edited,
+    or another plan under this name) does not match and is solved again."""
+    h = hashlib.sha256(repr(data["resolution"]).encode())
+    for name in (*_PLAN_FIELDS, "goal"):
+        t = data[name]
+        h.update(name.encode())
+        if t is not None:
+            h.update(t.contiguous().numpy().tobytes())
+    return h.hexdigest()
 
 
 def cached_plan(
@@ -205,8 +228,9 @@ def cached_plan(
     """:func:`plan`, kept on disk: the solved grid is saved under ``directory`` (default
     ``$TORCHFUZZY_CACHE`` or ``~/.cache/torchfuzzy``, folder ``plans``) by a fingerprint of
     everything it depends on (map, arm, collision settings and the source of the collision
-    code), and loaded instead of solved when the fingerprint matches.  A plan that does not
-    load is solved again."""
+    code), and loaded instead of solved when the fingerprint matches and its content is what
+    was saved (a digest of its tensors, kept in the file).  A plan that does not load, or
+    does not match its digest, is solved again."""
     resolution = float(sim.max_step if resolution is None else resolution)
     root = Path(
         directory or os.environ.get("TORCHFUZZY_CACHE", Path.home() / ".cache" / "torchfuzzy")
@@ -215,6 +239,8 @@ def cached_plan(
     if path.exists():
         try:
             data = torch.load(path, weights_only=True)
+            if data.get("digest") != _plan_digest(data):
+                raise ValueError("the cached plan's content is not what was saved")
             start = time.perf_counter()
             return Plan(
                 sim,
@@ -226,16 +252,16 @@ def cached_plan(
                 None if data["goal"] is None else data["goal"].to(sim.device),
                 time.perf_counter() - start,
             )
-        except Exception:  # unreadable or from another layout (torch raises several types)
+        except Exception:  # unreadable, another layout or a wrong content (several types)
             pass  # solve again and overwrite it
     solved = plan(sim, goal, resolution)
     path.parent.mkdir(parents=True, exist_ok=True)
     partial = path.with_suffix(f".{os.getpid()}.tmp")
-    fields = ("steps", "free", "moves", "allowed")
-    data = {name: getattr(solved, name).cpu() for name in fields}
+    data = {name: getattr(solved, name).cpu() for name in _PLAN_FIELDS}
     data.update(
         resolution=solved.resolution, goal=None if solved.goal is None else solved.goal.cpu()
     )
+    data["digest"] = _plan_digest(data)
     torch.save(data, partial)
     os.replace(partial, path)  # atomic: a reader never sees half a file
     return solved

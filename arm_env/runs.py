@@ -27,6 +27,7 @@ import torch
 from arm_env.ccd import BACKENDS
 from arm_env.evaluate import HEADLINE_KEYS, Evaluation, log_evaluation
 from arm_env.explore import Fractured, explore_and_save, load_dataset
+from arm_env.replay import trajectory_digest, trajectory_fingerprint, trajectory_settings
 from arm_env.sim import ArmSim
 from torchfuzzy.distributed import World
 from torchfuzzy.experiment import RunArgs, finish_run, option
@@ -118,12 +119,16 @@ def finish_evaluation(
     """The end of an arm control run: the evaluation logged to TensorBoard and drawn into
     ``logdir``, the trials' paths saved (``--save-trajectories``), and the summary —
     ``map``, ``sim_backend``, ``identity`` (which controller), the harness's headline
-    figures, ``trials``, ``horizon``, ``world_size``, the script's own ``figures`` and
-    ``seconds`` since ``begin`` — printed and written (:func:`finish_run`).  Returns the
-    summary."""
+    figures, ``trials``, ``horizon``, ``world_size``, the script's own ``figures``, the
+    ``trajectory_fingerprint`` of the run's settings (and with saved trajectories their
+    ``trajectory_digest``: ``replay_trajectories(path, summary=summary)`` checks that the file
+    is the one this run wrote) and ``seconds`` since ``begin`` — printed and written
+    (:func:`finish_run`).  Returns the summary."""
     log_evaluation(writer, "evaluation", sim, evaluation, folder=logdir)
+    pinned = {"trajectory_fingerprint": trajectory_fingerprint(trajectory_settings(sim))}
     if args.save_trajectories:
         evaluation.save_trajectories(args.save_trajectories, sim)
+        pinned["trajectory_digest"] = trajectory_digest(evaluation.trajectory_data(sim))
     harness = evaluation.summary()
     summary = {
         "map": sim.map.name,
@@ -136,6 +141,7 @@ def finish_evaluation(
         "horizon": args.horizon,
         "world_size": (world or World()).size,
         **figures,
+        **pinned,
         "seconds": time.perf_counter() - begin,
     }
     finish_run(writer, logdir, summary, args.summary_json or None)

@@ -122,10 +122,24 @@ class ArmSim:
         # clearances are measured less this margin, far above the rounding error of a point
         # (a few ulps of the map's size) and far below the contact tolerance
         self.margin = 16 * torch.finfo(dtype).eps * max(self.map.height, self.map.width)
+        if 4 * self.margin > 0.1:  # no contact tolerance fits: the map is too large for it
+            h, w = self.map.height, self.map.width
+            raise ValueError(
+                f"a {h}×{w} map is too large for {dtype}: its rounding error ({self.margin:.2g} "
+                "cells) leaves no room for a contact tolerance below 0.1 cells; use "
+                "dtype=torch.float64"
+            )
         if not (4 * self.margin <= contact_tolerance <= 0.1):
+            h, w = self.map.height, self.map.width
             raise ValueError(
                 f"contact_tolerance must lie in [{4 * self.margin:.2g}, 0.1] cells for {dtype} on "
-                f"this map (well above rounding, well below a cell), got {contact_tolerance}"
+                f"this {h}×{w} map (well above rounding, well below a cell), got "
+                f"{contact_tolerance}"
+                + (
+                    "; on a map this large use dtype=torch.float64 (or a larger tolerance)"
+                    if contact_tolerance < 4 * self.margin
+                    else ""
+                )
             )
         self.params = ArmParams(
             lengths, float(max_step), float(effort_weight), float(contact_tolerance)
@@ -206,6 +220,10 @@ class ArmSim:
         if not isinstance(goal, Tensor) or goal.is_floating_point() or goal.shape[-1:] != (2,):
             raise ValueError("goal must be an integer tensor of (row, col) cells, shape (..., 2)")
         goal = goal.to(self.device).long()
+        off = (goal < 0).any(-1) | (goal[..., 0] >= self.height) | (goal[..., 1] >= self.width)
+        if bool(off.any()):  # a flat index would wrap onto another cell
+            cell = goal[off][0].tolist()
+            raise ValueError(f"goal {cell} is off the {self.height}×{self.width} map")
         goal = goal.expand(*batch_shape, 2)
         return goal[..., 0] * self.width + goal[..., 1]
 
@@ -223,8 +241,31 @@ class ArmSim:
 
     def collides(self, q: Tensor) -> Tensor:
         """``(..., n)`` → ``(...)``: does any segment touch an obstacle cell (closed squares)
-        or touch or leave the map edge?  Self-collision is ignored."""
-        return self._collides(self._points(self.check_state(q)))
+        or touch or leave the map edge?  Self-collision is ignored.  A state with a
+        non-finite angle collides: it is no configuration, so it is never free."""
+        q = self.check_state(q)
+        return self._collides(self._points(q)) | ~torch.isfinite(q).all(-1)
+
+    def check_starts(self, q: Tensor, goal: Tensor | None = None, name: str = "starts") -> Tensor:
+        """``q`` ``(B, n)`` as start states: finite, collision-free and with the tip outside
+        the goal cell (the map's, or ``goal`` ``(B, 2)``); otherwise a ``ValueError`` naming
+        the first offending rows."""
+        q = self.check_state(q, name)
+        for problem, bad in (
+            ("are not finite", ~torch.isfinite(q).all(-1)),
+            ("collide", self.collides(q)),
+        ):
+            if bool(bad.any()):
+                rows = bad.reshape(-1).nonzero().squeeze(-1).tolist()
+                shown = ", ".join(map(str, rows[:10])) + (" …" if len(rows) > 10 else "")
+                raise ValueError(f"{name} {shown} {problem}")
+        if goal is not None or self.goal is not None:
+            inside = self.reached(q, goal)
+            if bool(inside.any()):
+                rows = inside.reshape(-1).nonzero().squeeze(-1).tolist()
+                shown = ", ".join(map(str, rows[:10])) + (" …" if len(rows) > 10 else "")
+                raise ValueError(f"{name} {shown} are in the goal cell")
+        return q
 
     def _collides(self, points: Tensor) -> Tensor:
         h, w = self.height, self.width

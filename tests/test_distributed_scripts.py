@@ -70,7 +70,22 @@ def test_compare_resumes_only_the_missing_rows_and_refuses_other_settings(tmp_pa
     assert (rows / "block-000000.pt").read_bytes() == kept  # not run again
     assert document["rows"][1]["success_rate"] > 0.5  # the exact evaluator reaches the goal
     done = _run(*argv, "--resume", str(run), "--seed", "1", check=False)
-    assert done.returncode != 0 and "seed: checkpoint 0, this run 1" in done.stderr
+    assert done.returncode != 0 and "--seed 1 (the run used 0)" in done.stderr
+
+
+def test_explore_resumes_from_its_run_folder_alone_with_the_runs_settings(tmp_path):
+    run = tmp_path / "run"
+    argv = ["train/explore.py", "--starts", "8", "--block-size", "4", "--trials", "1",
+            "--max-generations", "10", "--consistency-starts", "0", "--pictures", "0"]  # fmt: skip
+    _run(*argv, "--logdir", str(run), "--summary-json", str(tmp_path / "a.json"))
+    (run / "checkpoints" / "block-000001.pt").unlink()  # as if killed in the second block
+    # what a user types after a crash: the folder alone, its settings from the run
+    _run("train/explore.py", "--resume", str(run), "--summary-json", str(tmp_path / "b.json"))
+    a, b = _summary(tmp_path / "a.json"), _summary(tmp_path / "b.json")
+    assert b["starts"] == 8 and b["explored_starts"] == 4  # the missing block only
+    assert b["reached_fraction"] == a["reached_fraction"]  # the same dataset
+    done = _run("train/explore.py", "--resume", str(run), "--starts", "12", check=False)
+    assert done.returncode != 0 and "--starts 12 (the run used 8)" in done.stderr
 
 
 def test_map_sweep_gives_one_row_per_map(tmp_path):
@@ -115,7 +130,7 @@ def test_adhdp_killed_after_a_checkpoint_resumes_to_the_uninterrupted_result(tmp
     proc.wait()
     assert not (killed / "summary.json").exists()
     done = _run(*argv, "--resume", str(killed), "--form", "paper", check=False)
-    assert done.returncode != 0 and "form: checkpoint 'stable', this run 'paper'" in done.stderr
+    assert done.returncode != 0 and "--form paper (the run used stable)" in done.stderr
     _run(*argv, "--resume", str(killed))
     a = torch.load(tmp_path / "whole" / "adhdp.pt", weights_only=False)
     b = torch.load(killed / "adhdp.pt", weights_only=False)

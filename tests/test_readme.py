@@ -6,6 +6,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -20,6 +22,7 @@ def test_the_readme_library_example_is_short():
     assert len(_example().strip().splitlines()) <= 20
 
 
+@pytest.mark.timeout(900)  # the main job and the example: about 2 min here
 def test_the_readme_library_example_reproduces_the_main_job(tmp_path):
     main = subprocess.run(
         [sys.executable, str(ROOT / "train/evaluator_control.py"), "--map", "wall",

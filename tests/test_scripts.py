@@ -251,7 +251,7 @@ def test_evaluator_control_quick_run_reports_the_critic_and_its_trajectories_rep
     )  # fmt: skip
     assert set(keys) <= set(summary) and summary["trials"] == 16
     assert 0 < summary["value_rmse"] < 100
-    replayed = replay_trajectories(tmp_path / "t.pt")
+    replayed = replay_trajectories(tmp_path / "t.pt", summary=summary)  # the run's own file
     assert replayed["trials"] == 16 and replayed["success_rate"] == summary["success_rate"]
     assert (tmp_path / "run" / "value_slice.png").read_bytes()[:4] == b"\x89PNG"
     import torch

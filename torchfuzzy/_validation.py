@@ -77,6 +77,17 @@ def check_input(
     return x
 
 
+class InputError(ValueError):
+    """Bad input a user gave (a file, a dataset, settings): a script reports its message
+    and exits non-zero, without a traceback (:func:`torchfuzzy.experiment.run_main`)."""
+
+
+def is_traced(x: Tensor) -> bool:
+    """``x`` is inside ``torch.func`` (vmap, grad) or ``torch.compile`` tracing, where a
+    check cannot branch on its values (the eager call makes the check)."""
+    return torch.compiler.is_compiling() or torch._C._functorch.is_functorch_wrapped_tensor(x)
+
+
 def check_finite(x: Tensor, name: str) -> Tensor:
     """Reject NaN/Inf (used by ``fit``-style methods, where they would poison training)."""
     bad = ~torch.isfinite(x)

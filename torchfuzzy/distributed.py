@@ -24,6 +24,7 @@ small and uses what PyTorch ships rather than a scheduler of our own:
 from __future__ import annotations
 
 import datetime
+import math
 import os
 import threading
 from collections.abc import Iterable
@@ -266,13 +267,10 @@ class BlockCheckpoints:
     def _check(self, saved: Any, where: str) -> None:
         if not isinstance(saved, dict):
             raise CheckpointError(f"{where} is not a checkpoint manifest of this run")
-        keys = sorted(set(saved) | set(self.manifest))
-        differ = [k for k in keys if saved.get(k) != self.manifest.get(k)]
+        differ = _differences(saved, self.manifest)
         if differ:
-            shown = ", ".join(
-                f"{k}: checkpoint {_short(saved.get(k))}, this run {_short(self.manifest.get(k))}"
-                for k in differ
-            )
+            more = f"; … {len(differ) - 8} more" if len(differ) > 8 else ""
+            shown = "; ".join(differ[:8]) + more
             raise CheckpointError(
                 f"{where} was made with other settings ({shown}); resume with the settings it "
                 "was made with, or start a new run folder"
@@ -297,6 +295,35 @@ class BlockCheckpoints:
             raise CheckpointError(f"checkpoint {path} is not block {block} of this run")
         self._check(saved.get("manifest"), f"checkpoint {path}")
         return saved["payload"]
+
+
+_MISSING = object()
+
+
+def _same(a: Any, b: Any) -> bool:
+    """Equal settings, NaN equal to NaN (a setting that is NaN is the same setting)."""
+    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
+        return True
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    return bool(a == b)
+
+
+def _differences(saved: dict, current: dict, prefix: str = "") -> list[str]:
+    """Each setting that differs, as ``key: checkpoint X, this run Y`` — nested dicts down to
+    the keys that differ, a key on one side only as ``(none)`` on the other."""
+    out = []
+    for key in sorted(set(saved) | set(current), key=str):
+        a, b = saved.get(key, _MISSING), current.get(key, _MISSING)
+        name = f"{prefix}{key}"
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += _differences(a, b, f"{name}.")
+        elif a is _MISSING or b is _MISSING or not _same(a, b):
+            shown = [("(none)" if v is _MISSING else _short(v)) for v in (a, b)]
+            out.append(f"{name}: checkpoint {shown[0]}, this run {shown[1]}")
+    return out
 
 
 def _short(value: Any) -> str:

@@ -118,16 +118,43 @@ def parse(args_type: type, description: str, argv: list[str] | None = None):
     return args
 
 
+#: options a resumed run takes from the command line, never from the run folder
+_NOT_RESUMED = ("resume", "logdir", "summary_json")
+
+
 def resume_into(args, checkpoints: str, what: str) -> None:
-    """``--resume RUN_DIR``: check that ``RUN_DIR/<checkpoints>/`` holds a run's manifest
-    and make ``RUN_DIR`` the run folder (``args.logdir``); nothing without ``--resume``."""
+    """``--resume RUN_DIR``: check that ``RUN_DIR/<checkpoints>/`` holds a run's manifest,
+    make ``RUN_DIR`` the run folder (``args.logdir``) and continue with the run's own
+    settings (``RUN_DIR/args.json``, written by :func:`start_run`): an option left at its
+    default takes the run's value, an option given with another value than the run's is
+    refused (naming both).  Nothing without ``--resume``."""
     if not args.resume:
         return
-    if not (Path(args.resume) / checkpoints / "manifest.pt").exists():
+    folder = Path(args.resume)
+    if not (folder / checkpoints / "manifest.pt").exists():
         raise SystemExit(f"--resume {args.resume}: no {what} checkpoints there")
-    if args.logdir and Path(args.logdir) != Path(args.resume):
+    if args.logdir and Path(args.logdir) != folder:
         raise SystemExit("--resume continues in its own run folder; leave out --logdir")
     args.logdir = args.resume
+    saved_path = folder / "args.json"
+    if not saved_path.exists():  # a run folder from before args.json: the manifest decides
+        return
+    saved = json.loads(saved_path.read_text())
+    conflicts = []
+    for f in dataclasses.fields(args):
+        if f.name in _NOT_RESUMED or f.name not in saved:
+            continue
+        value, theirs = getattr(args, f.name), saved[f.name]
+        if value == f.default:
+            setattr(args, f.name, theirs)
+        elif value != theirs:
+            conflicts.append(f"--{f.name.replace('_', '-')} {value} (the run used {theirs})")
+    if conflicts:
+        raise SystemExit(
+            f"--resume {args.resume}: these options differ from the run's: "
+            + "; ".join(conflicts)
+            + ". Leave them out to continue the run, or start a new run folder."
+        )
 
 
 def write_table(
@@ -165,6 +192,8 @@ def start_run(experiment: str, args, world: World | None = None) -> tuple[Summar
     logdir = Path(args.logdir or f"runs/{experiment}/{run_name}")
     logdir.mkdir(parents=True, exist_ok=True)
     world.broadcast(str(logdir))
+    # the settings, so that --resume RUN_DIR alone continues with them
+    (logdir / "args.json").write_text(json.dumps(dataclasses.asdict(args), indent=2))
     writer = SummaryWriter(str(logdir))
     table = "\n".join(f"|{k}|{v}|" for k, v in dataclasses.asdict(args).items())
     writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + table)
@@ -291,12 +320,15 @@ def run_script(
 
 def run_main(main: Callable[[], None]) -> None:
     """Run a script's ``main``; a refused checkpoint (another run's settings, a corrupt
-    file) ends it with its message instead of a traceback."""
+    file) or refused input (:class:`~torchfuzzy._validation.InputError`: a dataset with a
+    NaN row, a tampered file) ends it with its message and status 1 instead of a
+    traceback."""
+    from torchfuzzy._validation import InputError
     from torchfuzzy.distributed import CheckpointError
 
     try:
         main()
-    except CheckpointError as error:
+    except (CheckpointError, InputError) as error:
         raise SystemExit(f"error: {error}") from None
 
 

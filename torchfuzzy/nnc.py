@@ -16,6 +16,7 @@ from torchfuzzy._validation import (
     check_samples,
     check_size,
     choose,
+    is_traced,
 )
 from torchfuzzy.function import Function
 from torchfuzzy.rules import (
@@ -441,6 +442,13 @@ class NNC(RuleText, Function):
     def _combine(self, logits: Tensor) -> Tensor:
         weights, values = self._weights(logits)
         return (weights[:, :, None] * values).sum(1)  # (N, O)
+
+    def forward(self, x: Tensor) -> Tensor:
+        """The NNC's output for ``(*, in_features)`` inputs; a non-finite input is a
+        ``ValueError`` (it has no nearest node, and the two inference paths would answer it
+        differently)."""
+        x = self.check_input(x)
+        return super().forward(x if is_traced(x) else check_finite(x, "x"))
 
     def forward_flat(self, x: Tensor) -> Tensor:
         if self.n_nodes == 0:

@@ -15,6 +15,7 @@ round-trip the module's dtype exactly; ``precision=k`` prints ``k`` decimals for
 
 from __future__ import annotations
 
+import math
 import re
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -146,9 +147,12 @@ _ATTR = re.compile(rf"\s*\((?P<key>[A-Za-z_]\w*)(?:\s+(?P<value>{_NUM}))?\)\s*$"
 
 def _number(text: str, line_no: int, column: int, line: str) -> float:
     try:
-        return float(text)
+        value = float(text)
     except ValueError:
         raise RuleSyntaxError("expected a number", line_no, column, line) from None
+    if not math.isfinite(value):
+        raise RuleSyntaxError("expected a finite number", line_no, column, line)
+    return value
 
 
 def _parse_linear(
@@ -220,7 +224,10 @@ def parse_rules_text(text: str) -> ParsedRules:
             term = match["term"].strip()
             term_col = col + match.start("term")
             if about := _ABOUT.match(term):
-                params = {"c": float(about["c"]), "w": float(about["w"])}
+                params = {
+                    name: _number(about[name], line_no, term_col + about.start(name), line)
+                    for name in ("c", "w")
+                }
                 mf = "about"
             elif call := _MF.match(term):
                 mf, params = call["mf"], {}

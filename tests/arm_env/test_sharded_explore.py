@@ -145,6 +145,9 @@ def test_script_refuses_a_mismatched_resume(single_run, tmp_path):
     folder = tmp_path / "run"
     shutil.copytree(single_run, folder)
     done = _explore(folder, "--resume", str(folder), "--seed", "1", check=False)
+    assert done.returncode != 0 and "--seed 1 (the run used 0)" in done.stderr
+    (folder / "args.json").unlink()  # a run folder without its settings: the manifest decides
+    done = _explore(folder, "--resume", str(folder), "--seed", "1", check=False)
     assert done.returncode != 0 and "seed: checkpoint 0, this run 1" in done.stderr
     done = _explore(tmp_path, "--resume", str(tmp_path / "nothing"), check=False)
     assert done.returncode != 0 and "no exploration checkpoints" in done.stderr

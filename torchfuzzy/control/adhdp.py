@@ -38,7 +38,7 @@ from collections.abc import Callable
 import torch
 from torch import Tensor, nn
 
-from torchfuzzy._validation import check_size, choose
+from torchfuzzy._validation import check_finite, check_size, choose
 from torchfuzzy.control.blocks import PlantStep
 from torchfuzzy.control.replay import ReplayBuffer
 from torchfuzzy.control.targets import polyak_update, td_target
@@ -262,7 +262,21 @@ class ADHDP(nn.Module):
         self, state: Tensor, action: Tensor, reward: Tensor, next_state: Tensor, terminated: Tensor
     ) -> dict[str, float]:
         """Learn from one control step's transitions of a batch of plants; returns the last
-        critic step's RMS TD error and the actor's objective (``Q`` of its own actions)."""
+        critic step's RMS TD error and the actor's objective (``Q`` of its own actions).
+        States ``(B, S)``, actions ``(B, n)``, rewards and ``terminated`` ``(B,)``; a shape
+        that would broadcast, or a non-finite entry, is a ``ValueError``."""
+        b = state.shape[0] if state.dim() == 2 else -1
+        for name, value, shape in (
+            ("state", state, (b, state.shape[-1])), ("action", action, (b, self.action_size)),
+            ("reward", reward, (b,)), ("next_state", next_state, (b, state.shape[-1])),
+            ("terminated", terminated, (b,)),
+        ):  # fmt: skip
+            if b < 0 or tuple(value.shape) != shape:
+                raise ValueError(
+                    f"{name} must have shape {shape} (B = {b} plants), got {tuple(value.shape)}"
+                )
+            if value.is_floating_point():
+                check_finite(value, name)
         batch = {
             "state": state.detach(), "action": action.detach(), "reward": reward.detach(),
             "next_state": next_state.detach(), "terminated": terminated.detach(),

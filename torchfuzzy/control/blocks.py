@@ -390,6 +390,11 @@ class StateSearch(nn.Module):
     def forward(self, state: Tensor, model=None, evaluator=None) -> Tensor:
         if evaluator is None:
             raise ValueError("StateSearch needs an evaluator")
+        if state.dim() != 2 or state.shape[1] < self.action_size:
+            raise ValueError(
+                f"state must have shape (B, S) with S >= action_size = {self.action_size}, "
+                f"got {tuple(state.shape)}"
+            )
         b, n = state.shape[0], self.action_size
         here = state[:, :n]
         width = self.width.to(state)

@@ -29,7 +29,7 @@ import torch
 from torch import Tensor, nn
 from tqdm import tqdm
 
-from torchfuzzy._validation import choose
+from torchfuzzy._validation import check_finite, choose
 from torchfuzzy.control.blocks import BoxSearch, Plant, Rewarder, StateSearch
 from torchfuzzy.control.mocca import Mocca, Transitions
 from torchfuzzy.control.paths import Paths
@@ -175,6 +175,8 @@ class SinglePassCritic(nn.Module):
 
     def _add_paths(self, paths: Paths, end_value: Tensor | None) -> None:
         cfg, t = self.config, paths.transitions
+        check_finite(t.state, "the paths' states")
+        check_finite(t.next_state, "the paths' next states")
         if end_value is None:
             end_value = t.state.new_zeros(paths.n_paths)
         if end_value.shape != (paths.n_paths,):

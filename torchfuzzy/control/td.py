@@ -30,6 +30,7 @@ from collections.abc import Callable
 import torch
 from torch import Tensor, nn
 
+from torchfuzzy._validation import check_finite
 from torchfuzzy.control.mocca import Transitions
 from torchfuzzy.control.paths import Paths
 from torchfuzzy.control.values import path_columns
@@ -70,6 +71,9 @@ def lambda_returns(
         raise ValueError(
             f"reward must have shape {tuple(next_value.shape)}, got {tuple(reward.shape)}"
         )
+    check_finite(next_value, "next_value")
+    if reward is not None:
+        check_finite(reward, "reward")
     terminated = terminated.to(torch.bool)
     target = torch.where(terminated, goal_value, next_value)
     returns = torch.empty_like(next_value)
@@ -204,6 +208,8 @@ class TDCritic(nn.Module):
         n = t.state.shape[0]
         if n == 0:
             raise ValueError("no transitions to learn from")
+        check_finite(t.state, "the paths' states")  # one NaN would poison every parameter
+        check_finite(t.next_state, "the paths' next states")
         last = float("nan")
         for _ in range(epochs):
             target = self.returns(paths) / self.scale

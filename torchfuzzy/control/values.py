@@ -21,6 +21,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from torchfuzzy._validation import check_finite
 from torchfuzzy.control.mocca import Transitions
 
 
@@ -63,6 +64,8 @@ def _anchors(transitions: Transitions, path: Tensor) -> tuple[Tensor, Tensor]:
         raise ValueError(f"path has {t} entries for {transitions.state.shape[0]} transitions")
     if t and bool((path[1:] < path[:-1]).any()):
         raise ValueError("transitions must be path-major: path ids non-decreasing")
+    if t and (int(path[0]) != 0 or bool(((path[1:] - path[:-1]) > 1).any())):
+        raise ValueError("path ids must run 0, 1, 2, … without gaps (Paths.renumbered)")
     last = path_ends(path)
     anchor = transitions.terminated.to(torch.bool) | last
     position = torch.arange(t, device=path.device)
@@ -95,6 +98,12 @@ def path_values(
     """
     gamma = _check_gamma(gamma)
     _, anchor_at = _anchors(transitions, path)
+    paths = int(path.max()) + 1 if path.numel() else 0
+    if end_value.dim() != 1 or end_value.shape[0] < paths:
+        raise ValueError(
+            f"end_value must have one value per path, ({paths},), got {tuple(end_value.shape)}"
+        )
+    check_finite(end_value, "end_value")
     terminal = transitions.terminated.to(torch.bool)[anchor_at]
     end_value = end_value.to(transitions.state.dtype)
     anchor_value = torch.where(terminal, goal_value, end_value[path[anchor_at]])

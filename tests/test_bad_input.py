@@ -1,0 +1,202 @@
+"""Bad input is refused with a message naming what is wrong: NaN never reaches learning,
+wrong shapes never broadcast, starts are real starts, files say which file is broken."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from arm_env import ArmEpisodes, ArmSim, evaluate
+from arm_env.dataset import DatasetError, load_dataset
+from torchfuzzy import MLP, NNC, from_rules_text
+from torchfuzzy.control import ADHDP, Paths, StateSearch, TDCritic, Transitions, lambda_returns
+from torchfuzzy.control.values import path_values
+from torchfuzzy.rules import RuleSyntaxError
+
+
+def _chain(n=6, nan_at=None):
+    state = torch.linspace(0, 1, n + 1, dtype=torch.float64)[:, None]
+    s, nxt = state[:-1].clone(), state[1:].clone()
+    if nan_at is not None:
+        s[nan_at, 0] = math.nan
+    terminated = torch.zeros(n, dtype=torch.bool)
+    terminated[-1] = True
+    steps = Transitions(
+        state=s, action=nxt - state[:-1], reward=torch.zeros(n, dtype=torch.float64),
+        next_state=nxt, terminated=terminated, truncated=torch.zeros(n, dtype=torch.bool),
+        alive=torch.ones(n, dtype=torch.bool),
+    )  # fmt: skip
+    return Paths(steps, torch.zeros(n, dtype=torch.long))
+
+
+def test_a_nan_state_never_reaches_a_td_critics_parameters():
+    critic = TDCritic(MLP(1, (4,), 1, dtype=torch.float64))
+    before = [p.clone() for p in critic.parameters()]
+    with pytest.raises(ValueError, match=r"states contains NaN or Inf .* first at index \(3, 0\)"):
+        critic.fit(_chain(nan_at=3))
+    assert all(torch.equal(a, b) for a, b in zip(before, critic.parameters()))
+
+
+def _adhdp():
+    return ADHDP(MLP(2, (8,), 1, dtype=torch.float64), MLP(3, (8,), 1, dtype=torch.float64),
+                 bound=1.0, form="paper")  # fmt: skip
+
+
+def test_adhdp_refuses_a_nan_reward_and_a_reward_that_would_broadcast():
+    adhdp = _adhdp()
+    s, a = torch.zeros(5, 2, dtype=torch.float64), torch.zeros(5, 1, dtype=torch.float64)
+    done = torch.zeros(5, dtype=torch.bool)
+    reward = torch.zeros(5, dtype=torch.float64)
+    reward[2] = math.nan
+    with pytest.raises(ValueError, match=r"reward contains NaN or Inf .* index \(2,\)"):
+        adhdp.learn(s, a, reward, s, done)
+    with pytest.raises(ValueError, match=r"reward must have shape \(5,\) .* got \(5, 1\)"):
+        adhdp.learn(s, a, torch.zeros(5, 1, dtype=torch.float64), s, done)
+    assert all(bool(torch.isfinite(p).all()) for p in adhdp.parameters())
+
+
+def test_value_assignment_refuses_nan_short_end_values_and_gaps_in_path_ids():
+    paths = _chain()
+    t = paths.transitions
+    with pytest.raises(ValueError, match="end_value contains NaN"):
+        path_values(t, paths.path, torch.tensor([math.nan], dtype=torch.float64))
+    two = Paths.cat([paths, paths])
+    with pytest.raises(ValueError, match=r"one value per path, \(2,\)"):
+        path_values(two.transitions, two.path, torch.zeros(1, dtype=torch.float64))
+    gap = two.path.clone()
+    gap[6:] = 2  # ids 0 and 2: a path missing
+    with pytest.raises(ValueError, match="without gaps"):
+        path_values(two.transitions, gap, torch.zeros(3, dtype=torch.float64))
+    with pytest.raises(ValueError, match="next_value contains NaN"):
+        nan = torch.full((6,), math.nan, dtype=torch.float64)
+        lambda_returns(nan, t.terminated, paths.path, 0.9, 0.5)
+
+
+def test_a_nan_state_collides_and_no_start_may_be_nan_colliding_or_in_the_goal():
+    sim = ArmSim("wall")
+    assert bool(sim.collides(torch.tensor([[math.nan, 0.0, 0.0]])).all())
+    free = sim.sample_free(3, torch.Generator().manual_seed(0), outside_goal=True)
+    nan = free.clone()
+    nan[1, 0] = math.nan
+    with pytest.raises(ValueError, match="starts 1 are not finite"):
+        evaluate(sim, lambda s: torch.zeros(s.shape[0], 3), trials=3, starts=nan)
+    from arm_env.value import collision_states
+
+    hit = free.clone()
+    hit[2] = collision_states(sim, 1, torch.Generator().manual_seed(0))[0]
+    with pytest.raises(ValueError, match="q 2 collide"):
+        ArmEpisodes(sim, 10).reset(3, q=hit)
+    goal_cell = sim.goal
+    # a start with the tip in the goal: search one
+    g = torch.Generator().manual_seed(1)
+    for _ in range(100):
+        q = sim.sample_free(512, g)
+        inside = sim.reached(q)
+        if bool(inside.any()):
+            break
+    start = q[inside][:1]
+    with pytest.raises(ValueError, match="in the goal cell"):
+        evaluate(sim, lambda s: torch.zeros(s.shape[0], 3), trials=1, starts=start)
+    assert goal_cell is not None
+
+
+def test_the_gymnasium_env_refuses_nan_starts_and_steps_after_the_end():
+    from arm_env.gym_env import ArmEnv
+
+    env = ArmEnv("wall", max_episode_steps=2)
+    with pytest.raises(ValueError, match="not finite"):
+        env.reset(options={"q": np.array([math.nan, 0.0, 0.0])})
+    env.reset(seed=0)
+    for _ in range(2):
+        _, _, terminated, truncated, _ = env.step(np.zeros(3, dtype=np.float32))
+    assert truncated or terminated
+    with pytest.raises(RuntimeError, match="call reset"):
+        env.step(np.zeros(3, dtype=np.float32))
+    env.reset(seed=1)
+    env.step(np.zeros(3, dtype=np.float32))  # a new episode steps again
+
+
+def test_a_goal_off_the_map_and_a_state_of_the_wrong_width_are_refused():
+    sim = ArmSim("wall")
+    q = sim.sample_free(2, torch.Generator().manual_seed(0))
+    with pytest.raises(ValueError, match="off the"):
+        sim.distance(q, torch.tensor([[0, sim.width], [0, 0]]))
+    search = StateSearch(width=0.1, bound=0.1, action_size=3)
+    with pytest.raises(ValueError, match="action_size = 3"):
+        search(torch.zeros(4, 2), None, lambda s: s[:, 0])
+
+
+def test_nnc_and_rules_text_refuse_non_finite_numbers():
+    nnc = NNC(2, 1, 0.5, 0.5).fit(torch.rand(20, 2), torch.rand(20, 1))
+    x = torch.rand(4, 2)
+    x[1, 1] = math.nan
+    with pytest.raises(ValueError, match="x contains NaN"):
+        nnc(x)
+    text = nnc.rules_text()
+    centre = text.split("about ")[1].split(" ")[0]
+    with pytest.raises(RuleSyntaxError, match="finite number"):
+        from_rules_text(text.replace(f"about {centre} ", "about inf ", 1))
+
+
+def test_a_dataset_with_a_nan_row_or_cut_short_names_the_file(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    run = tmp_path / "explore"
+    done = subprocess.run(
+        [sys.executable, "train/explore.py", "--quick", "--starts", "6", "--pictures", "0",
+         "--consistency-starts", "0", "--logdir", str(run)],
+        cwd=root, capture_output=True, text=True,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr[-2000:]
+    data = torch.load(run / "exploration.pt", weights_only=True)
+    data["fractured"]["transitions"]["state"][4, 1] = math.nan
+    torch.save(data, tmp_path / "nan.pt")
+    with pytest.raises(DatasetError, match=r"nan.pt: fractured.transitions.state row 4"):
+        load_dataset(tmp_path / "nan.pt")
+    (tmp_path / "cut.pt").write_bytes((run / "exploration.pt").read_bytes()[:300])
+    with pytest.raises(DatasetError, match="cut.pt is not a readable"):
+        load_dataset(tmp_path / "cut.pt")
+    # the headline script refuses it before any training, naming the row
+    logdir = tmp_path / "control"
+    done = subprocess.run(
+        [sys.executable, "train/evaluator_control.py", "--quick", "--dataset",
+         str(tmp_path / "nan.pt"), "--logdir", str(logdir), "--summary-json",
+         str(tmp_path / "s.json")],
+        cwd=root, capture_output=True, text=True,
+    )  # fmt: skip
+    assert done.returncode == 1
+    assert "fractured.transitions.state row 4 is not finite" in done.stderr
+    assert "Traceback" not in done.stderr
+    assert not (tmp_path / "s.json").exists() and not (logdir / "critic.pt").exists()
+
+
+def test_a_binary_map_file_and_a_map_too_large_for_float32_say_so(tmp_path):
+    from arm_env import MapFormatError, load_map, random_map
+
+    (tmp_path / "binary.txt").write_bytes(b"..G\n\x00\xff\xfe")
+    with pytest.raises(MapFormatError, match=r"binary.txt, line 2.*not a text map file"):
+        load_map(tmp_path / "binary.txt")
+    wide = random_map(20, 140)
+    with pytest.raises(ValueError, match="20×140 map .* use dtype=torch.float64"):
+        ArmSim(wide)
+    assert ArmSim(wide, dtype=torch.float64).width == 140
+
+
+def test_a_cached_plan_whose_content_was_changed_is_solved_again(tmp_path):
+    from arm_env.maps import from_text
+    from arm_env.planner import cached_plan
+
+    sim = ArmSim(from_text("#.....\n......\n......\n......\n.....G\n......\n"),
+                 lengths=(1.0, 1.0, 0.8), max_step=math.pi / 8)  # fmt: skip
+    first = cached_plan(sim, directory=tmp_path)
+    (path,) = (tmp_path / "plans").glob("*.pt")
+    data = torch.load(path, weights_only=True)
+    data["steps"][data["steps"] > 0] += 1  # well-formed, loads, and wrong
+    torch.save(data, path)
+    again = cached_plan(sim, directory=tmp_path)
+    assert torch.equal(again.steps, first.steps)  # solved again, not trusted
+    assert torch.equal(torch.load(path, weights_only=True)["steps"], first.steps.cpu())
