@@ -56,6 +56,17 @@ def test_adhdp_refuses_a_nan_reward_and_a_reward_that_would_broadcast():
     assert all(bool(torch.isfinite(p).all()) for p in adhdp.parameters())
 
 
+def test_the_adaptive_model_refuses_a_nan_transition():
+    from torchfuzzy.control import AdaptiveModel
+
+    model = AdaptiveModel(MLP(3, (4,), 2, dtype=torch.float64), 2, 1)
+    s = torch.zeros(4, 2, dtype=torch.float64)
+    nxt = s.clone()
+    nxt[3, 1] = math.inf
+    with pytest.raises(ValueError, match=r"next_state contains NaN or Inf .* \(3, 1\)"):
+        model.learn(s, torch.zeros(4, 1, dtype=torch.float64), nxt)
+
+
 def test_value_assignment_refuses_nan_short_end_values_and_gaps_in_path_ids():
     paths = _chain()
     t = paths.transitions

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import torch
 from torch import Tensor, nn
 
-from torchfuzzy._validation import check_size
+from torchfuzzy._validation import check_finite, check_size
 from torchfuzzy.function import Function
 from torchfuzzy.records import TensorRecord
 
@@ -133,6 +133,8 @@ class AdaptiveModel(Plant):
         """One gradient step on the squared one-step error; returns the RMS error before it
         (the error on data the model had not seen: its online prediction error)."""
         self.check_pair(state, action)
+        for name, value in (("state", state), ("action", action), ("next_state", next_state)):
+            check_finite(value, name)  # one NaN would poison every parameter
         state, action, next_state = state.detach(), action.detach(), next_state.detach()
         predicted = self.function(torch.cat([state, action], -1))  # learns f alone
         loss = (predicted - self._delta(state, next_state)).square().mean()
