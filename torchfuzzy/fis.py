@@ -26,7 +26,12 @@ A rule base is text::
 - Header settings: ``type`` (``mamdani``/``sugeno``), ``and`` (``min``/``product``), ``or``
   (``max``/``probor``), ``implication`` (``min``/``product``), ``aggregation``
   (``max``/``sum``/``probor``), ``defuzzification`` (Mamdani: ``centroid``, ``bisector``,
-  ``mom``, ``som``, ``lom``; Sugeno: ``wtaver``, ``wtsum``), ``resolution``.
+  ``mom``, ``som``, ``lom``; Sugeno: ``wtaver``, ``wtsum``), ``resolution``, and ``default``
+  (a number or ``nan``): the output where no rule fires (default ``nan``, pyfuzzylite's
+  convention; a forward in which it happens warns once per system).
+- The Mamdani centroid integrates by the trapezoid rule on the ``resolution`` points (the
+  end points weigh half), so that a piecewise-linear output set's centroid is exact to
+  ``O(h²)``.
 
 Errors in the text raise :class:`~torchfuzzy.rules.RuleSyntaxError` with the line, the column
 and the offending token.
@@ -34,7 +39,9 @@ and the offending token.
 
 from __future__ import annotations
 
+import math
 import re
+import warnings
 from dataclasses import dataclass, field
 
 import torch
@@ -359,6 +366,13 @@ class FIS(Function):
         self.implication = choose(settings.get("implication", "min"), IMPLICATIONS, "implication")
         self.aggregation = choose(settings.get("aggregation", "max"), AGGREGATIONS, "aggregation")
         self.resolution = int(settings.get("resolution", 1001))
+        try:
+            self.default = float(settings.get("default", "nan"))
+        except ValueError:
+            raise ValueError(
+                f"default= must be a number or nan, got {settings['default']!r}"
+            ) from None
+        self._warned = False
         self.settings, self.terms, self.ranges, self.rule_list = settings, terms, ranges, rules
         kw = {"device": device, "dtype": dtype or torch.get_default_dtype()}
 
@@ -470,8 +484,22 @@ class FIS(Function):
     def forward_flat(self, x: Tensor) -> Tensor:
         w = self._firing(x)  # (N, R)
         if self.type == "sugeno":
-            return self._sugeno(x, w)
-        return torch.stack([self._mamdani(w, o) for o in range(self.out_features)], -1)
+            out = self._sugeno(x, w)
+        else:
+            out = torch.stack([self._mamdani(w, o) for o in range(self.out_features)], -1)
+        fired = torch.stack([(torch.where(self.consequent[:, o] >= 0, w, 0.0) > 0).any(-1)
+                             for o in range(self.out_features)], -1)  # fmt: skip
+        if not bool(fired.all()):
+            if not self._warned and math.isnan(self.default):
+                self._warned = True
+                warnings.warn(
+                    f"no rule fired for {int((~fired).any(-1).sum())} of {x.shape[0]} inputs: "
+                    "their output is default=nan (give the header default=<number> to choose)",
+                    RuntimeWarning,
+                    stacklevel=3,
+                )
+            out = torch.where(fired, out, self.default)
+        return out
 
     def _sugeno(self, x: Tensor, w: Tensor) -> Tensor:
         augmented = torch.cat([x, torch.ones_like(x[:, :1])], 1)  # (N, D+1)
@@ -507,17 +535,21 @@ class FIS(Function):
 def defuzzify(mu: Tensor, universe: Tensor, method: str = "centroid") -> Tensor:
     """Crisp value of fuzzy sets ``mu`` ``(N, U)`` sampled on ``universe`` ``(U,)``.
 
-    ``centroid`` (centre of area), ``bisector`` (the point splitting the area in half),
+    ``centroid`` (centre of area, the trapezoid rule on the uniform ``universe``: the end
+    points weigh half), ``bisector`` (the point splitting the area in half),
     ``mom``/``som``/``lom`` (mean, smallest, largest of the maxima).  An empty set (all 0)
-    gives the middle of the universe.
+    gives the middle of the universe (:class:`FIS` replaces it by its ``default``).
     """
     choose(method, dict.fromkeys(MAMDANI_DEFUZZ), "defuzzification")
     middle = (universe[0] + universe[-1]) / 2
     area = mu.sum(-1)
     empty = area <= 0
-    safe_area = torch.where(empty, 1.0, area)
     if method == "centroid":
-        value = (mu * universe).sum(-1) / safe_area
+        weight = torch.ones_like(universe)
+        weight[0] = weight[-1] = 0.5  # the trapezoid rule
+        trapezoid = mu * weight
+        total = trapezoid.sum(-1)
+        value = (trapezoid * universe).sum(-1) / torch.where(total > 0, total, 1.0)
     elif method == "bisector":
         cumulative = mu.cumsum(-1)
         index = torch.searchsorted(cumulative, (area / 2)[:, None]).clamp_max(len(universe) - 1)

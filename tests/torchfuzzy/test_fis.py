@@ -1,4 +1,6 @@
 import functools
+import math
+import warnings
 
 import pytest
 import torch
@@ -64,7 +66,8 @@ def _reference(text_kind, x):
                     agg = torch.maximum(
                         agg, torch.minimum(t(weight), mf["gaussian"](grid, t(cc), t(s)))
                     )
-                return float((agg * grid).sum() / agg.sum())
+                trapezoid = agg * torch.where((grid == low) | (grid == high), 0.5, 1.0)
+                return float((trapezoid * grid).sum() / trapezoid.sum())
 
             u = centroid(-2, 2, [(w[0], (-1, 0.5)), (w[1], (1, 0.5))])
             v = centroid(-1, 1, [(w[0], (0.5, 0.3)), (w[2], (-0.5, 0.3))])
@@ -191,11 +194,11 @@ def test_sugeno_wtaver_and_wtsum_by_hand(and_, or_):
     x = torch.tensor([P1, P0], dtype=torch.float64)
     wtaver = _two_rules("sugeno", and_, or_, "defuzzification=wtaver")(x)[:, 0]
     wtsum = _two_rules("sugeno", and_, or_, "defuzzification=wtsum")(x)[:, 0]
-    # no rule fires at P0: the documented fallback is 0 for both
-    expected = [(w1 * f1 + w2 * f2) / (w1 + w2), 0.0]
-    torch.testing.assert_close(wtaver, torch.tensor(expected, dtype=torch.float64))
-    expected = [w1 * f1 + w2 * f2, 0.0]
-    torch.testing.assert_close(wtsum, torch.tensor(expected, dtype=torch.float64))
+    # no rule fires at P0: the default, NaN (pyfuzzylite's convention)
+    expected = [(w1 * f1 + w2 * f2) / (w1 + w2), math.nan]
+    torch.testing.assert_close(wtaver, torch.tensor(expected, dtype=torch.float64), equal_nan=True)
+    expected = [w1 * f1 + w2 * f2, math.nan]
+    torch.testing.assert_close(wtsum, torch.tensor(expected, dtype=torch.float64), equal_nan=True)
 
 
 def _mamdani_by_hand(w, implication, aggregation, points=1001):
@@ -214,7 +217,8 @@ def _mamdani_by_hand(w, implication, aggregation, points=1001):
             mu = min(1.0, cut[0] + cut[1])
         else:  # probor
             mu = 1 - (1 - cut[0]) * (1 - cut[1])
-        total, moment = total + mu, moment + mu * u
+        weight = 0.5 if k in (0, points - 1) else 1.0  # the trapezoid rule
+        total, moment = total + weight * mu, moment + weight * mu * u
     return moment / total
 
 
@@ -228,7 +232,7 @@ def test_mamdani_implication_and_aggregation_by_hand(implication, aggregation, a
     expected = _mamdani_by_hand(FIRING_P1[and_, or_], implication, aggregation)
     assert float(out[0]) == pytest.approx(expected, abs=1e-12)
     assert float(out[1]) == pytest.approx(_mamdani_by_hand((1.0, 1.0), implication, aggregation))
-    assert float(out[2]) == 2.0  # no rule fires: the middle of the RANGE
+    assert math.isnan(float(out[2]))  # no rule fires: the default, NaN
 
 
 def test_the_choices_change_the_output():
@@ -258,4 +262,35 @@ def test_state_dict_round_trip_reproduces_outputs():
     x = torch.tensor([P1, P2, P0, (2.2, 1.7)], dtype=torch.float64)
     assert not torch.allclose(other(x), saved(x))
     other.load_state_dict(saved.state_dict())
-    torch.testing.assert_close(other(x), saved(x), rtol=0, atol=0)
+    torch.testing.assert_close(other(x), saved(x), rtol=0, atol=0, equal_nan=True)
+
+
+def test_the_centroid_integrates_by_the_trapezoid_rule():
+    """μ(u) = 1 − u/10 on [0, 10]: the exact centroid is 10/3.  The trapezoid rule on 1001
+    points is within 1e-5 of it (3.3e-6); weighing the end points fully (the plain sum) is 3.3e-3
+    off, towards the end where μ = 1."""
+    universe = torch.linspace(0, 10, 1001, dtype=torch.float64)
+    mu = (1 - universe / 10)[None]
+    value = float(defuzzify(mu, universe, "centroid"))
+    assert value == pytest.approx(10 / 3, abs=1e-5)
+    plain = float((mu * universe).sum() / mu.sum())
+    assert abs(plain - 10 / 3) > 1e-3  # the case tells the two rules apart
+
+
+def test_no_rule_firing_gives_the_default_and_warns_once():
+    x = torch.tensor([P1, P0, P0], dtype=torch.float64)
+    fis = _two_rules("mamdani")
+    with pytest.warns(RuntimeWarning, match="no rule fired for 2 of 3 inputs"):
+        out = fis(x)[:, 0]
+    assert math.isfinite(float(out[0])) and math.isnan(float(out[1]))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # once per system: not again
+        fis(x)
+    chosen = _two_rules("mamdani", extra="default=0.25")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a chosen default is no surprise: no warning
+        assert chosen(x)[1:, 0].tolist() == [0.25, 0.25]
+    sugeno = _two_rules("sugeno", extra="default=-1")
+    assert sugeno(x)[1:, 0].tolist() == [-1.0, -1.0]
+    with pytest.raises(ValueError, match="default= must be a number or nan"):
+        _two_rules("mamdani", extra="default=middle")
