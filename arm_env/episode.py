@@ -120,8 +120,8 @@ class ArmEpisodes:
         q: Tensor | None = None,
     ) -> ArmState:
         """``batch`` episodes from uniformly random collision-free states with the tip
-        outside the goal cell (or from ``q``), goals ``goal`` ``(batch, 2)`` (default the
-        map's)."""
+        outside the goal cell (or from ``q``: finite, free, outside the goal), goals ``goal``
+        ``(batch, 2)`` (default the map's)."""
         if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
             raise ValueError(f"batch must be a positive int, got {batch!r}")
         goal = self.default_goal(batch) if goal is None else self._check_goal(goal, batch)
@@ -129,7 +129,7 @@ class ArmEpisodes:
             q = self._sample_outside(goal, generator)
         else:
             q = self.sim.check_state(q).expand(batch, self.sim.n_joints).clone()
-            self.sim.check_starts(q, goal, "q")
+            self.sim.check_starts(q, goal)  # finite, free, outside the goal
         elapsed = torch.zeros(batch, dtype=torch.long, device=self.sim.device)
         return ArmState(q=q, goal=goal, elapsed=elapsed)
 

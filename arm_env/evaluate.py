@@ -179,9 +179,7 @@ def evaluate(
             raise ValueError(
                 f"starts must have shape ({trials}, {sim.n_joints}), got {tuple(starts.shape)}"
             )
-    if starts is not None:
-        sim.check_starts(starts, goals)  # finite, free, outside the goal
-    state = episodes.reset(trials, generator, goal=goals, q=starts)
+    state = episodes.reset(trials, generator, goal=goals, q=starts)  # checks the starts
     if world is not None and world.distributed:
         mine = torch.arange(trials, device=sim.device)[world.rank :: world.size]
         part = evaluate(

@@ -122,15 +122,14 @@ class ArmSim:
         # clearances are measured less this margin, far above the rounding error of a point
         # (a few ulps of the map's size) and far below the contact tolerance
         self.margin = 16 * torch.finfo(dtype).eps * max(self.map.height, self.map.width)
+        h, w = self.map.height, self.map.width
         if 4 * self.margin > 0.1:  # no contact tolerance fits: the map is too large for it
-            h, w = self.map.height, self.map.width
             raise ValueError(
                 f"a {h}×{w} map is too large for {dtype}: its rounding error ({self.margin:.2g} "
                 "cells) leaves no room for a contact tolerance below 0.1 cells; use "
                 "dtype=torch.float64"
             )
         if not (4 * self.margin <= contact_tolerance <= 0.1):
-            h, w = self.map.height, self.map.width
             raise ValueError(
                 f"contact_tolerance must lie in [{4 * self.margin:.2g}, 0.1] cells for {dtype} on "
                 f"this {h}×{w} map (well above rounding, well below a cell), got "
@@ -251,20 +250,14 @@ class ArmSim:
         the goal cell (the map's, or ``goal`` ``(B, 2)``); otherwise a ``ValueError`` naming
         the first offending rows."""
         q = self.check_state(q, name)
-        for problem, bad in (
-            ("are not finite", ~torch.isfinite(q).all(-1)),
-            ("collide", self.collides(q)),
-        ):
+        problems = [("are not finite", ~torch.isfinite(q).all(-1)), ("collide", self.collides(q))]
+        if goal is not None or self.goal is not None:
+            problems.append(("are in the goal cell", self.reached(q, goal)))
+        for problem, bad in problems:
             if bool(bad.any()):
                 rows = bad.reshape(-1).nonzero().squeeze(-1).tolist()
                 shown = ", ".join(map(str, rows[:10])) + (" …" if len(rows) > 10 else "")
                 raise ValueError(f"{name} {shown} {problem}")
-        if goal is not None or self.goal is not None:
-            inside = self.reached(q, goal)
-            if bool(inside.any()):
-                rows = inside.reshape(-1).nonzero().squeeze(-1).tolist()
-                shown = ", ".join(map(str, rows[:10])) + (" …" if len(rows) > 10 else "")
-                raise ValueError(f"{name} {shown} are in the goal cell")
         return q
 
     def _collides(self, points: Tensor) -> Tensor:

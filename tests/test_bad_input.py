@@ -96,7 +96,7 @@ def test_a_nan_state_collides_and_no_start_may_be_nan_colliding_or_in_the_goal()
 
     hit = free.clone()
     hit[2] = collision_states(sim, 1, torch.Generator().manual_seed(0))[0]
-    with pytest.raises(ValueError, match="q 2 collide"):
+    with pytest.raises(ValueError, match="starts 2 collide"):
         ArmEpisodes(sim, 10).reset(3, q=hit)
     goal_cell = sim.goal
     # a start with the tip in the goal: search one
