@@ -36,7 +36,7 @@ from arm_env.value import (
     value_error,
 )
 from torchfuzzy import ANFIS, MLP, RBF, GaussianFFN
-from torchfuzzy._validation import choose
+from torchfuzzy._validation import check_interval, check_positive, check_size, choose
 from torchfuzzy.control import (
     EvaluatorControl,
     Paths,
@@ -121,12 +121,9 @@ class ArmCriticConfig:
     def __post_init__(self) -> None:
         choose(self.critic, CRITICS, "critic")
         choose(self.end_rule, dict.fromkeys(END_RULES), "end rule")
-        if not 0 < self.gamma <= 1:
-            raise ValueError(f"gamma must lie in (0, 1], got {self.gamma}")
-        if self.dream < 0:
-            raise ValueError(f"dream must be non-negative, got {self.dream}")
-        if self.box <= 0:
-            raise ValueError(f"box must be positive, got {self.box}")
+        check_interval(self.gamma, "(0, 1]", "gamma")
+        check_size(self.dream, "dream", minimum=0)
+        check_positive(self.box, "box")
 
 
 class ExactValue(nn.Module):

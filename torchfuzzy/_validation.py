@@ -4,6 +4,7 @@ bad input gets one consistent, actionable error (argument, expected, actual)."""
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Mapping
 from typing import Any
 
@@ -33,6 +34,27 @@ def check_positive(value: Any, name: str, allow_zero: bool = False) -> float:
     if not ok or not math.isfinite(value):
         bound = ">= 0" if allow_zero else "> 0"
         raise ValueError(f"{name} must be finite and {bound}, got {value}")
+    return value
+
+
+def parse_interval(text: str) -> tuple[float, float, bool, bool]:
+    """``"(0, 1]"``, ``"[1, inf)"`` → ``(low, high, low closed, high closed)``: brackets
+    closed, parentheses open."""
+    match = re.fullmatch(r"\s*([\[(])\s*([^,\s]+)\s*,\s*([^\])\s]+)\s*([\])])\s*", text)
+    if match is None:
+        raise ValueError(f"an interval looks like '(0, 1]' or '[1, inf)', got {text!r}")
+    low_bracket, low, high, high_bracket = match.groups()
+    return float(low), float(high), low_bracket == "[", high_bracket == "]"
+
+
+def check_interval(value: Any, interval: str, name: str) -> Any:
+    """``value`` if it lies in ``interval`` (:func:`parse_interval`; NaN lies in none),
+    else a ``ValueError`` naming it and the interval."""
+    low, high, low_closed, high_closed = parse_interval(interval)
+    above = value >= low if low_closed else value > low
+    below = value <= high if high_closed else value < high
+    if not (above and below) or value != value:
+        raise ValueError(f"{name} must lie in {interval.strip()}, got {value}")
     return value
 
 

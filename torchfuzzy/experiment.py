@@ -14,7 +14,6 @@ import dataclasses
 import json
 import math
 import os
-import re
 import subprocess
 import time
 from collections.abc import Callable
@@ -25,6 +24,7 @@ from typing import Any
 import torch
 from torch.utils.tensorboard import SummaryWriter
 
+from torchfuzzy._validation import check_interval, parse_interval
 from torchfuzzy.distributed import BlockCheckpoints, WorkQueue, World, single_process_env
 
 
@@ -37,31 +37,23 @@ def option(default, help: str, choices=None, interval: str | None = None):
     if choices is not None:
         metadata["choices"] = tuple(choices)
     if interval is not None:
-        _interval(interval)  # a malformed interval is the script's bug: fail at import
+        parse_interval(interval)  # a malformed interval is the script's bug: fail at import
         metadata["interval"] = interval
     return dataclasses.field(default=default, metadata=metadata)
-
-
-def _interval(text: str) -> tuple[float, float, bool, bool]:
-    match = re.fullmatch(r"\s*([\[(])\s*([^,\s]+)\s*,\s*([^\])\s]+)\s*([\])])\s*", text)
-    if match is None:
-        raise ValueError(f"an interval looks like '(0, 1]' or '[1, inf)', got {text!r}")
-    low_bracket, low, high, high_bracket = match.groups()
-    return float(low), float(high), low_bracket == "[", high_bracket == "]"
 
 
 def _bounded(kind: type, interval: str):
     """An argparse ``type`` that converts with ``kind`` and refuses values outside
     ``interval`` (argparse then names the option and exits with status 2)."""
-    low, high, low_closed, high_closed = _interval(interval)
 
     def convert(text: str):
         value = kind(text)
-        above = value >= low if low_closed else value > low
-        below = value <= high if high_closed else value < high
-        if not (above and below) or value != value:  # NaN lies in no interval
-            raise argparse.ArgumentTypeError(f"must lie in {interval.strip()}, got {text}")
-        return value
+        try:
+            return check_interval(value, interval, "value")
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"must lie in {interval.strip()}, got {text}"
+            ) from None
 
     convert.__name__ = kind.__name__  # argparse names the type in its messages
     return convert

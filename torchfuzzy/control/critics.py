@@ -29,7 +29,13 @@ import torch
 from torch import Tensor, nn
 from tqdm import tqdm
 
-from torchfuzzy._validation import check_finite, choose
+from torchfuzzy._validation import (
+    check_finite,
+    check_interval,
+    check_positive,
+    check_size,
+    choose,
+)
 from torchfuzzy.control.blocks import BoxSearch, Plant, Rewarder, StateSearch
 from torchfuzzy.control.mocca import Mocca, Transitions
 from torchfuzzy.control.paths import Paths
@@ -46,13 +52,6 @@ VARIANTS = {
 }
 
 Sampler = Callable[[int, "torch.Generator | None"], Tensor]  # (count, generator) → states
-
-
-def _check_interval(name: str, value: float, low: float, high: float, open_low: bool) -> None:
-    ok = (value > low if open_low else value >= low) and value <= high
-    if not ok:
-        bracket = "(" if open_low else "["
-        raise ValueError(f"{name} must lie in {bracket}{low}, {high}], got {value}")
 
 
 @dataclass(frozen=True)
@@ -82,12 +81,10 @@ class SinglePassConfig:
     def __post_init__(self) -> None:
         choose(self.variant, VARIANTS, "single-pass variant")
         for name in ("radius", "sigma", "wall_sigma"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
-        _check_interval("gamma", self.gamma, 0.0, 1.0, open_low=True)
-        _check_interval("bias", self.bias, 0.0, 1.0, open_low=False)
-        if isinstance(self.walls, bool) or not isinstance(self.walls, int) or self.walls < 0:
-            raise ValueError(f"walls must be a non-negative int, got {self.walls!r}")
+            check_positive(getattr(self, name), name)
+        check_interval(self.gamma, "(0, 1]", "gamma")
+        check_interval(self.bias, "[0, 1]", "bias")
+        check_size(self.walls, "walls", minimum=0)
 
 
 class SinglePassCritic(nn.Module):
@@ -287,7 +284,7 @@ def exploring(
     generator: torch.Generator | None = None,
 ) -> Callable[[Tensor], Tensor]:
     """``actor`` with an ``epsilon`` share of uniformly random actions in ``±bound``."""
-    _check_interval("epsilon", epsilon, 0.0, 1.0, open_low=False)
+    check_interval(epsilon, "[0, 1]", "epsilon")
 
     def act(state: Tensor) -> Tensor:
         action = actor(state)
@@ -394,12 +391,10 @@ class TDConfig:
 
     def __post_init__(self) -> None:
         for name in ("epochs", "online_rounds"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name} must be non-negative, got {getattr(self, name)}")
+            check_size(getattr(self, name), name, minimum=0)
         for name in ("online_batch", "online_steps", "online_epochs"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
-        _check_interval("epsilon", self.epsilon, 0.0, 1.0, open_low=False)
+            check_size(getattr(self, name), name)
+        check_interval(self.epsilon, "[0, 1]", "epsilon")
 
 
 def train_td(
