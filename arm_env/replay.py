@@ -144,9 +144,9 @@ def replay_trajectories(
         )  # fmt: skip
     except (KeyError, TypeError, ValueError) as error:
         raise TrajectoryError(f"{path}: its settings do not make a simulator ({error})") from None
-    if summary is not None:
-        _check_summary(path, data, summary)
     q, steps, reached, goal = _check_shapes(path, data, sim.n_joints)
+    if summary is not None:  # the digest reads the tensors: after their shapes are checked
+        _check_summary(path, data, summary)
     trials, horizon = q.shape[0], q.shape[1] - 1
     bad = ~torch.isfinite(q).all(-1)
     if bool(bad.any()):

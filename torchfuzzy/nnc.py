@@ -443,16 +443,11 @@ class NNC(RuleText, Function):
         weights, values = self._weights(logits)
         return (weights[:, :, None] * values).sum(1)  # (N, O)
 
-    def forward(self, x: Tensor) -> Tensor:
-        """The NNC's output for ``(*, in_features)`` inputs; a non-finite input is a
-        ``ValueError`` (it has no nearest node, and the two inference paths would answer it
-        differently)."""
-        x = self.check_input(x)
-        return super().forward(x if is_traced(x) else check_finite(x, "x"))
-
     def forward_flat(self, x: Tensor) -> Tensor:
         if self.n_nodes == 0:
             raise NotFittedError("NNC has no nodes yet; call fit(x, y) or partial_fit(x, y) first")
+        if not is_traced(x):  # a non-finite input has no nearest node, and the two
+            check_finite(x, "x")  # inference paths below would answer it differently
         small = self.n_nodes < 512 or x.shape[0] < 64
         if self.cutoff is None or small or x.device.type != "cpu":
             return self.forward_dense(x)
