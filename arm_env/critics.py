@@ -48,6 +48,7 @@ from torchfuzzy.control import (
     learn_by_dreaming,
     train_td,
 )
+from torchfuzzy.control.blocks import SEARCH_SCORES, SEARCH_STEPS
 from torchfuzzy.distributed import World, block_generator
 from torchfuzzy.function import Function
 
@@ -85,6 +86,12 @@ class ArmCriticConfig:
         steps: control steps per dream and online rollout.
         box, candidates, rounds, check: the search box's half-width, candidates per
             round, rounds (>1: cross-entropy), candidates whose move collides rejected.
+        step, score, lattice: the search's step rule, what it values a candidate by and
+            the lattice of steps among its candidates (:class:`StateSearch`); ``score``
+            ``"auto"``: where the step ends for ``exact`` (its value is exact a step ahead),
+            the target for a learnt critic (whose value between its nodes dips: a target
+            two steps ahead leaps over the dip, Fig 8.29).
+        interpolate: ``exact``: the planner's steps interpolated between grid states.
         lam, td_epochs, td_online, td_arms, td_online_epochs, epsilon, lr: TD(λ)'s trace
             decay, offline passes, online rounds, arms per round, passes per round,
             random-action share, Adam learning rate.
@@ -107,6 +114,10 @@ class ArmCriticConfig:
     candidates: int = 64
     rounds: int = 3
     check: bool = True
+    step: str = "box"
+    score: str = "auto"
+    lattice: bool = True
+    interpolate: bool = True
     lam: float = 0.8
     td_epochs: int = 40
     td_online: int = 6
@@ -121,21 +132,46 @@ class ArmCriticConfig:
     def __post_init__(self) -> None:
         choose(self.critic, CRITICS, "critic")
         choose(self.end_rule, dict.fromkeys(END_RULES), "end rule")
+        choose(self.step, SEARCH_STEPS, "step")
+        choose(self.score, SCORES, "score")
         check_interval(self.gamma, "(0, 1]", "gamma")
         check_size(self.dream, "dream", minimum=0)
         check_positive(self.box, "box")
 
 
 class ExactValue(nn.Module):
-    """The planner's exact value of the grid state nearest each state (``state → (B,)``)."""
+    """The planner's exact value ``100 · γ^k`` (``state → (B,)``): ``k`` the planner's steps
+    at the grid state nearest each state — flat across a grid cell, so that a search cannot
+    tell a state near the next cell from one near the last — or, ``interpolate=True``,
+    ``k`` interpolated multilinearly between the reached corners of the state's grid cell
+    (weights of unreached or colliding corners left out; 0 where no corner is reached)."""
 
-    def __init__(self, plan: Plan, gamma: float) -> None:
+    def __init__(self, plan: Plan, gamma: float, interpolate: bool = False) -> None:
         super().__init__()
-        self.plan, self.gamma = plan, gamma
+        self.plan, self.gamma, self.interpolate = plan, gamma, bool(interpolate)
 
     def forward(self, state: Tensor) -> Tensor:
         q = state[:, : self.plan.sim.n_joints]
-        return self.plan.value(q, self.gamma).to(state.dtype)
+        if not self.interpolate:
+            return self.plan.value(q, self.gamma).to(state.dtype)
+        plan, n = self.plan, q.shape[1]
+        x = wrap_angle(q.double()) / plan.resolution
+        low = torch.floor(x)
+        frac, low = x - low, low.long()
+        steps = q.new_zeros(q.shape[0], dtype=torch.float64)
+        weights = torch.zeros_like(steps)
+        corners = torch.cartesian_prod(*[torch.tensor([0, 1])] * n).reshape(-1, n)
+        for corner in corners.tolist():
+            offset = torch.tensor(corner, device=q.device)
+            index = torch.remainder(low + offset, plan.points_per_joint)
+            k = plan.steps[tuple(index.unbind(-1))].double()
+            w = torch.ones_like(steps)
+            for j, bit in enumerate(corner):
+                w = w * (frac[:, j] if bit else 1 - frac[:, j])
+            w = torch.where(k >= 0, w, 0.0)
+            steps, weights = steps + w * k.clamp_min(0), weights + w
+        value = 100.0 * self.gamma ** (steps / weights.clamp_min(1e-12))
+        return torch.where(weights > 0, value, 0.0).to(state.dtype)
 
 
 def arm_features(sim: ArmSim) -> Callable[[Tensor], Tensor]:
@@ -162,6 +198,17 @@ def wall_sampler(sim: ArmSim) -> Callable[[int, torch.Generator | None], Tensor]
     return lambda count, generator: with_map_goal(sim, collision_states(sim, count, generator))
 
 
+#: what the search values a candidate by: ``auto`` picks by critic (:class:`ArmCriticConfig`)
+SCORES = {"auto": "by critic: step for exact, target for a learnt one", **SEARCH_SCORES}
+
+
+def search_score(config: ArmCriticConfig) -> str:
+    """The search's ``score`` under ``config`` (``"auto"`` resolved by critic)."""
+    if config.score != "auto":
+        return config.score
+    return "step" if config.critic == "exact" else "target"
+
+
 def arm_search(sim: ArmSim, config: ArmCriticConfig, generator) -> StateSearch:
     """Action evolution with action deduction on the arm: a box of ``config.box`` control
     steps, steps of at most ``max_step``, angles wrapped, the straight move to a candidate
@@ -182,6 +229,9 @@ def arm_search(sim: ArmSim, config: ArmCriticConfig, generator) -> StateSearch:
         terminal=terminal,
         difference=lambda target, state: wrap_angle(target - state),
         generator=generator,
+        step=config.step,
+        score=search_score(config),
+        lattice=config.lattice,
     )
 
 
@@ -253,7 +303,7 @@ def learn_critic(
             from arm_env.planner import cached_plan
 
             plan = cached_plan(sim)
-        return ExactValue(plan, config.gamma), {}
+        return ExactValue(plan, config.gamma, config.interpolate), {}
     paths = arm_paths(sim, fractured)
     features = arm_features(sim)
     if config.critic in SINGLE_PASS:

@@ -7,11 +7,11 @@ trials, through the same :func:`torchfuzzy.control.rollout` every controller run
 trial ends when the tip enters the goal cell (success) or at the horizon.
 
 With the exact planner (:func:`arm_env.planner.plan`) it also reports which starts can
-reach the goal at all and how many steps an optimal controller needs
-(:func:`optimal_steps`): a start is a continuous state, not a grid state, so the reference
-is one collision-free control step to a grid state of the start's grid cell and the
-optimal grid path from there — a path the arm can really take (:func:`planner_controller`
-takes it; :mod:`arm_env.optimal`).  :mod:`arm_env.report` draws and logs an evaluation,
+reach the goal at all and how many steps an optimal controller needs, bounded from both
+sides (:mod:`arm_env.optimal`): the reference :func:`optimal_steps`, a lower bound no
+controller beats (``path_ratio`` divides by it), and :func:`planner_steps`, the steps of
+the planner's own path, a path the arm can really take (:func:`planner_controller` takes
+it; ``planner_path_ratio`` divides by it).  :mod:`arm_env.report` draws and logs an evaluation,
 :mod:`arm_env.replay` checks a saved one; their names are re-exported here.
 """
 
@@ -25,7 +25,7 @@ import torch
 from torch import Tensor
 
 from arm_env.episode import ArmEpisodes
-from arm_env.optimal import optimal_steps, planner_controller
+from arm_env.optimal import optimal_steps, planner_controller, planner_steps
 from arm_env.planner import Plan
 from arm_env.plant import ArmPlant, Controller, plant_state
 from arm_env.replay import TRAJECTORY_FORMAT, replay_trajectories, trajectory_settings
@@ -37,7 +37,7 @@ from torchfuzzy.records import TensorRecord
 
 __all__ = [  # the harness, and the names of its reference, pictures and replay
     "HEADLINE_KEYS", "Controller", "Evaluation", "distance_histogram", "evaluate",
-    "histogram_image", "log_evaluation", "optimal_steps", "planner_controller",
+    "histogram_image", "log_evaluation", "optimal_steps", "planner_controller", "planner_steps",
     "replay_trajectories", "trajectory_images",
 ]  # fmt: skip
 
@@ -50,6 +50,7 @@ HEADLINE_KEYS = (
     "reachable_fraction",
     "reachable_success_rate",
     "path_ratio",
+    "planner_path_ratio",
 )
 
 
@@ -67,8 +68,9 @@ class Evaluation(TensorRecord):
         start_distance: ``(N,)`` the same at the start.
         path_length: ``(N,)`` joint-space path length ``Σ ‖Δq‖`` (radians).
         blocked_steps: ``(N,)`` steps that stopped at a contact.
-        optimal_steps: ``(N,)`` the planner's reference (``inf``: the goal cannot be
-            reached), NaN without a plan.
+        optimal_steps: ``(N,)`` the reference, a lower bound on the steps to the goal
+            (``inf``: the goal cannot be reached), NaN without a plan.
+        planner_steps: ``(N,)`` the steps of the planner's own path, NaN without a plan.
     """
 
     q: Tensor
@@ -80,6 +82,7 @@ class Evaluation(TensorRecord):
     path_length: Tensor
     blocked_steps: Tensor
     optimal_steps: Tensor
+    planner_steps: Tensor
     per_trial_goals: bool = False  # each trial had its own goal (``evaluate(goals=...)``)
 
     @property
@@ -116,8 +119,12 @@ class Evaluation(TensorRecord):
             )
             ratio = self.steps[hit].double() / self.optimal_steps[hit].double().clamp_min(1)
             out["path_ratio"] = float(ratio.mean()) if bool(hit.any()) else nan
+            hit = reached & torch.isfinite(self.planner_steps)
+            ratio = self.steps[hit].double() / self.planner_steps[hit].double().clamp_min(1)
+            out["planner_path_ratio"] = float(ratio.mean()) if bool(hit.any()) else nan
         else:
             out["reachable_fraction"] = out["reachable_success_rate"] = out["path_ratio"] = nan
+            out["planner_path_ratio"] = nan
         return out
 
     def trajectory_data(self, sim: ArmSim) -> dict:
@@ -204,11 +211,10 @@ def evaluate(
     states = torch.cat([done.state[:1], done.next_state])[..., :n]  # (T + 1, N, n)
     moved = wrap_angle(states[1:] - states[:-1]).norm(dim=-1) * done.alive  # (T, N)
     q = states[-1]
-    optimal = (
-        optimal_steps(plan, states[0])
-        if plan is not None and goals is None
-        else torch.full((trials,), math.nan, dtype=torch.float64, device=sim.device)
-    )
+    if plan is not None and goals is None:
+        optimal, planned = optimal_steps(plan, states[0]), planner_steps(plan, states[0])
+    else:
+        optimal = planned = torch.full((trials,), math.nan, dtype=torch.float64, device=sim.device)
     return Evaluation(
         q=states.transpose(0, 1).contiguous(),
         goal=state.goal,
@@ -219,6 +225,7 @@ def evaluate(
         path_length=moved.sum(0),
         blocked_steps=blocked_steps,
         optimal_steps=optimal.double(),
+        planner_steps=planned.double(),
         per_trial_goals=goals is not None,
     )
 

@@ -60,12 +60,14 @@ def test_path_ratio_and_reachable_success_on_trials_with_unreachable_starts():
         start_distance=torch.ones(n), path_length=torch.ones(n),
         blocked_steps=torch.zeros(n, dtype=torch.long),
         optimal_steps=torch.tensor([4.0, 4.0, 5.0, math.inf], dtype=torch.float64),
+        planner_steps=torch.tensor([5.0, 6.0, 5.0, math.inf], dtype=torch.float64),
     )  # fmt: skip
     summary = evaluation.summary()
     assert summary["success_rate"] == 0.5
     assert summary["reachable_fraction"] == 0.75
     assert summary["reachable_success_rate"] == pytest.approx(2 / 3)
     assert summary["path_ratio"] == pytest.approx((8 / 4 + 6 / 4) / 2)  # steps ÷ optimum
+    assert summary["planner_path_ratio"] == pytest.approx((8 / 5 + 6 / 6) / 2)
 
 
 def test_a_manifest_key_on_one_side_only_is_a_difference_and_nan_is_the_same(tmp_path):

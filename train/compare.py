@@ -76,6 +76,7 @@ COLUMNS = (
     "mean_final_distance",
     "reachable_success_rate",
     "path_ratio",
+    "planner_path_ratio",
     "value_rmse",
     "explore_seconds",
     "train_seconds",

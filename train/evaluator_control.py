@@ -34,7 +34,7 @@ from dataclasses import dataclass, fields
 import torch
 
 from arm_env import ArmSim
-from arm_env.critics import CRITICS, ArmCriticConfig, arm_controller, learn_critic
+from arm_env.critics import CRITICS, SCORES, ArmCriticConfig, arm_controller, learn_critic
 from arm_env.evaluate import evaluate
 from arm_env.planner import cached_plan
 from arm_env.plant import with_map_goal
@@ -47,6 +47,7 @@ from arm_env.runs import (
     harness_generator,
 )
 from arm_env.value import END_RULES, value_error, value_reference, value_slice_image
+from torchfuzzy.control.blocks import SEARCH_STEPS
 from torchfuzzy.distributed import World, block_generator
 from torchfuzzy.experiment import option, parse, run_main, start_run
 
@@ -74,6 +75,10 @@ class Args(ControlArgs, ExplorationArgs):
     candidates: int = option(64, "search candidates per round", interval="[1, inf)")
     rounds: int = option(3, "search rounds (>1: cross-entropy)", interval="[1, inf)")
     check: bool = option(True, "reject candidates whose move collides")
+    step: str = option("box", "search step toward its target", choices=SEARCH_STEPS)
+    score: str = option("auto", "what the search values a candidate by", choices=SCORES)
+    lattice: bool = option(True, "add the lattice of steps to the candidates")
+    interpolate: bool = option(True, "exact: steps interpolated between grid states")
     dream: int = option(0, "NNC: rounds of dreamt paths learnt too", interval="[0, inf)")
     dream_arms: int = option(500, "arms per dreaming round", interval="[1, inf)")
     lam: float = option(0.8, "TD(λ) trace decay", interval=SHARE)

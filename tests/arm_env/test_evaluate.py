@@ -10,6 +10,7 @@ from arm_env.evaluate import (
     histogram_image,
     optimal_steps,
     planner_controller,
+    planner_steps,
     replay_trajectories,
 )
 from arm_env.planner import plan
@@ -40,28 +41,31 @@ def test_a_controller_that_does_nothing_fails_where_it_starts(solved):
     assert torch.equal(ev.q[:, -1], ev.q[:, 0])
 
 
-def test_the_planner_as_controller_reaches_every_reachable_start_optimally(solved):
+def test_the_planner_as_controller_takes_its_own_path_and_never_beats_the_bound(solved):
     sim, p = solved
     ev = evaluate(sim, planner_controller(p), trials=40, horizon=40, plan=p)
     reachable = torch.isfinite(ev.optimal_steps)
     assert bool(reachable.all())  # every free state on wall can reach the goal
     assert torch.equal(ev.reached, reachable)
-    # the reference is a path the arm really takes: nothing here beats it or falls short
-    assert torch.equal(ev.steps[ev.reached].double(), ev.optimal_steps[ev.reached])
+    # the planner's path is a path the arm really takes: exactly its count, no more
+    assert torch.equal(ev.steps[ev.reached].double(), ev.planner_steps[ev.reached])
+    # … and the reference bounds it from below
+    assert bool((ev.optimal_steps <= ev.planner_steps).all())
     s = ev.summary()
-    assert s["success_rate"] == 1.0 and s["path_ratio"] == 1.0
-    assert s["reachable_success_rate"] == 1.0
+    assert s["success_rate"] == 1.0 and s["planner_path_ratio"] == 1.0
+    assert s["path_ratio"] >= 1.0 and s["reachable_success_rate"] == 1.0
 
 
-def test_optimal_steps_is_sound_for_continuous_starts(solved):
-    # snapping a start to its nearest grid state can land in an obstacle; the reference
-    # goes through a grid state the start can step to, so it is finite for every free start
+def test_both_references_are_finite_for_every_free_start(solved):
+    # snapping a start to its nearest grid state can land in an obstacle; the planner's
+    # path goes through a grid state the start can step to, the bound falls back to the
+    # corners of the start's grid cell: both finite for every free start
     sim, p = solved
     q = sim.sample_free(300, torch.Generator().manual_seed(3), outside_goal=True)
-    steps = optimal_steps(p, q)
+    steps, bound = planner_steps(p, q), optimal_steps(p, q)
     assert bool(torch.isfinite(steps).all()) and bool((steps >= 1).all())
-    snapped = p.steps_to_goal(q)
-    assert bool((steps <= snapped + 1).all() | ~torch.isfinite(snapped).any())
+    assert bool(torch.isfinite(bound).all()) and bool((bound >= 1).all())
+    assert bool((bound <= steps).all())
 
 
 def test_batched_evaluation_equals_trials_one_by_one(solved):
@@ -140,3 +144,25 @@ def test_episodes_terminate_and_truncate_and_the_plant_agrees_with_the_simulator
 
 def test_sample_free_of_zero_states_is_empty():
     assert ArmSim("wall").sample_free(0).shape == (0, 3)
+
+
+def test_the_step_breakdown_finds_the_steps_lost(solved):
+    from arm_env.breakdown import step_breakdown
+
+    sim, p = solved
+    starts = sim.sample_free(20, torch.Generator().manual_seed(7), outside_goal=True)
+    optimal = evaluate(sim, planner_controller(p), 20, 40, starts=starts, plan=p)
+    accounts = step_breakdown(p, optimal)
+    assert accounts["lost"] == 0 and accounts["optimal_share"] == 1.0
+    assert accounts["steps"] == accounts["planner"]
+    planner = planner_controller(p)
+
+    def dawdle(state):  # half a step where the planner steps, every third call
+        dawdle.calls += 1
+        return planner(state) * (0.5 if dawdle.calls % 3 == 1 else 1.0)
+
+    dawdle.calls = 0
+    slow = step_breakdown(p, evaluate(sim, dawdle, 20, 40, starts=starts, plan=p))
+    assert slow["lost"] > 0 and slow["optimal_share"] < 1.0
+    assert slow["lost"] == pytest.approx(slow["flat"] + slow["back"])
+    assert slow["steps"] > accounts["steps"]

@@ -11,8 +11,9 @@ from arm_env.planner import plan
 SMALL_MAP = "........\n...#....\n.G.#....\n........\n......##\n........\n........\n........\n"
 
 
-def _reference_steps(sim, resolution):
-    """Plain BFS over the grid with one simulator call per state and move."""
+def _reference_steps(sim, resolution, reach):
+    """Plain BFS over the grid with one simulator call per state and move; one step from
+    the goal also where a move of the quarter-step lattice enters the goal cell."""
     m = round(2 * math.pi / resolution)
     n = sim.n_joints
     states = list(itertools.product(range(m), repeat=n))
@@ -20,9 +21,18 @@ def _reference_steps(sim, resolution):
     # free: clear by more than rounding, as the simulator's continuous collision needs
     free = {s: bool(sim.clearance(angle(s)) > 0) for s in states}
     goal = [s for s in states if free[s] and bool(sim.reached(angle(s)))]
-    moves = [v for v in itertools.product((-1, 0, 1), repeat=n) if any(v)]
+    moves = [v for v in itertools.product(range(-reach, reach + 1), repeat=n) if any(v)]
+    quarter = [v for v in itertools.product(range(-4, 5), repeat=n) if any(v)]
     steps = dict.fromkeys(goal, 0)
-    queue = deque(goal)
+    for s in states:  # the last step off the grid
+        if s in steps or not free[s]:
+            continue
+        for v in quarter:
+            dq = torch.tensor(v, dtype=sim.dtype) * (sim.max_step / 4)
+            if bool(sim.reached(wrap_angle(angle(s) + dq))) and not bool(sim.blocked(angle(s), dq)):
+                steps[s] = 1
+                break
+    queue = deque(sorted(steps, key=steps.get))
     while queue:
         s = queue.popleft()
         for v in moves:
@@ -37,29 +47,41 @@ def _reference_steps(sim, resolution):
     return {s: steps.get(s, -1) for s in states}, free
 
 
-def test_planner_matches_a_plain_bfs():
+@pytest.mark.parametrize("reach", [1, 2])
+def test_planner_matches_a_plain_bfs(reach):
     sim = ArmSim(
         from_text(SMALL_MAP), lengths=(1.5, 1.2), max_step=math.pi / 8, dtype=torch.float64
     )
-    solved = plan(sim)
-    expected, free = _reference_steps(sim, math.pi / 8)
+    solved = plan(sim, reach=reach)
+    expected, free = _reference_steps(sim, math.pi / 8 / reach, reach)
     for s, value in expected.items():
         assert int(solved.steps[s]) == value, s
         assert bool(solved.free[s]) == free[s]
     assert any(v > 2 for v in expected.values())
+    # the fine grid holds the coarse one: never more steps at a coarse grid state
+    if reach == 2:
+        coarse = plan(sim, reach=1)
+        at_coarse = solved.steps[::2, ::2]
+        both = (coarse.steps >= 0) & (at_coarse >= 0)
+        assert bool((at_coarse[both] <= coarse.steps[both]).all())
+        assert bool(((coarse.steps >= 0) <= (at_coarse >= 0)).all())
 
 
 def test_wall_plan_every_free_state_reaches_the_goal_and_paths_execute():
     sim = ArmSim("wall")
     solved = plan(sim)
-    assert solved.points_per_joint == 40 and solved.steps.shape == (40, 40, 40)
+    assert solved.points_per_joint == 80 and solved.steps.shape == (80, 80, 80)
     reachable = solved.steps >= 0
-    assert bool((solved.free <= reachable).all())  # the spec's claim about the wall map
-    assert solved.memory_bytes < 4 * 2**20
+    assert bool((solved.free <= reachable).all())  # the claim about the wall map
+    assert bool((solved.bound <= solved.steps).all())  # the bound is one
+    assert solved.memory_bytes < 8 * 2**20
     g = torch.Generator().manual_seed(0)
     starts = sim.sample_free(8, g, outside_goal=True)
     steps = solved.steps_to_goal(starts)
-    assert bool(torch.isfinite(steps).all()) and bool((steps >= 1).all())
+    # a start's nearest grid state can touch an obstacle (the harness steps to one in reach)
+    finite = torch.isfinite(steps)
+    assert int(finite.sum()) >= 6 and bool((steps[finite] >= 1).all())
+    starts, steps = starts[finite], steps[finite]
     values = solved.value(starts)
     torch.testing.assert_close(values, 100 * 0.97**steps)
     for start, count in zip(starts, steps.tolist()):
@@ -78,7 +100,9 @@ def test_planner_errors():
     with pytest.raises(ValueError, match="exceeds max_step"):
         plan(sim, resolution=0.5)
     with pytest.raises(ValueError, match="whole multiple"):
-        plan(sim, resolution=0.15)
+        plan(sim, resolution=0.15, reach=1)
+    with pytest.raises(ValueError, match="reach must be a positive int"):
+        plan(sim, reach=0)
     solved = plan(ArmSim(from_text(SMALL_MAP), lengths=(1.5, 1.2), max_step=math.pi / 4))
     with pytest.raises(ValueError, match="one state"):
         solved.path(torch.zeros(3, 2))
@@ -94,7 +118,7 @@ def test_cached_plan_loads_what_it_solved_and_resolves_a_bad_file(tmp_path):
     files = list((tmp_path / "plans").glob("*.pt"))
     assert len(files) == 1
     again = cached_plan(sim, directory=tmp_path)
-    assert torch.equal(again.steps, first.steps) and torch.equal(again.allowed, first.allowed)
+    assert torch.equal(again.steps, first.steps) and torch.equal(again.bound, first.bound)
     # another collision setting is another plan, in another file
     other = ArmSim("wall", max_step=math.pi / 4, contact_tolerance=2e-3)
     cached_plan(other, directory=tmp_path)

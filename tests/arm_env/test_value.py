@@ -139,4 +139,31 @@ def test_the_exact_value_evaluator_reaches_the_goal_from_reachable_starts(solved
     reachable = torch.isfinite(ev.optimal_steps)
     assert bool(reachable.all())
     assert bool(ev.reached.all())
-    assert ev.summary()["path_ratio"] < 1.5
+    assert ev.summary()["planner_path_ratio"] < 1.5  # against the planner's own path
+
+
+def test_the_search_of_the_step_box_shortens_the_exact_critics_paths(solved):
+    # the step box (every joint at full step where the target is farther), its lattice of
+    # steps among the candidates, candidates valued where the step ends, and the exact
+    # value interpolated between grid states: together they go from 1.50× to 1.16× the lower
+    # bound on this coarse arm (measured)
+    from arm_env.critics import ArmCriticConfig, ExactValue, arm_controller
+
+    sim, p = solved
+
+    def ratio(**options):
+        config = ArmCriticConfig(critic="exact", **options)
+        critic = ExactValue(p, config.gamma, config.interpolate)
+        controller = arm_controller(sim, critic, config, torch.Generator().manual_seed(4))
+        ev = evaluate(sim, controller.act, trials=40, horizon=40, plan=p)
+        assert bool(ev.reached.all())
+        return ev.summary()["path_ratio"]
+
+    best = dict(interpolate=True, step="box", score="step", lattice=True)
+    shortest = ratio(**best)
+    assert ratio() == shortest  # the defaults for the exact critic
+    thesis = dict(interpolate=False, step="line", score="target", lattice=False)
+    assert shortest < 1.25 and ratio(**thesis) > shortest + 0.2
+    assert ratio(**{**best, "interpolate": False}) > shortest + 0.05
+    assert ratio(**{**best, "score": "target"}) > shortest + 0.05
+    assert ratio(**{**best, "lattice": False}) > shortest  # its share is small here: 1.18

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import torch
 from torch import Tensor, nn
 
-from torchfuzzy._validation import check_finite, check_size
+from torchfuzzy._validation import check_finite, check_size, choose
 from torchfuzzy.function import Function
 from torchfuzzy.records import TensorRecord
 
@@ -271,6 +271,15 @@ class BoxSearch(nn.Module):
         return actions[torch.arange(b, device=state.device), best]
 
 
+#: how :class:`StateSearch` steps toward its target
+SEARCH_STEPS = {
+    "line": "scaled along the straight line to the target",
+    "box": "clipped per coordinate: the whole step box",
+}
+#: what :class:`StateSearch` values a candidate by
+SEARCH_SCORES = {"target": "the candidate target", "step": "the state the step reaches"}
+
+
 class StateSearch(nn.Module):
     r"""Action evolution with action deduction (thesis §8.3.1–8.3.2): for every state, a
     batched search for the *target state* of highest value in a box around it; the action
@@ -285,9 +294,16 @@ class StateSearch(nn.Module):
     bound the search looks past the next step and can leap across the dips between the
     nodes of a clustering critic (Fig 8.29); the arm then moves the first part of the way.
 
-    The action is ``d · min(1, bound / max_j |d_j|)`` for ``d = difference(target, state)``:
-    scaled rather than clipped per joint, so that the arm moves along the straight line to
-    the target, the line ``feasible`` checked.
+    The action is ``d · min(1, bound / max_j |d_j|)`` for ``d = difference(target, state)``
+    (``step="line"``): scaled rather than clipped per joint, so that the arm moves along the
+    straight line to the target, the line ``feasible`` checked.  ``step="box"`` clips every
+    coordinate to ``±bound`` instead — the whole step box, every joint at full step where
+    the target is farther — and checks the step itself.  ``score="step"`` values each
+    candidate by the state the step actually reaches rather than by the target (then the
+    step is what ``feasible`` checks); ``lattice=True`` adds the lattice
+    ``{−1, −½, 0, ½, 1}^n · bound`` of steps to every state's first round, so that the
+    corners and edges of the step box, where full steps end, are always among the
+    candidates.
 
     Args:
         width: the box's half-width, a scalar or ``(action_size,)``.
@@ -301,6 +317,10 @@ class StateSearch(nn.Module):
             candidate of its state is feasible.
         terminal: optional ``states (N, S) → (N,)`` bool; a terminal candidate is valued
             ``goal_value``.
+        step: ``"line"`` (scaled along the line to the target) or ``"box"`` (clipped per
+            coordinate).
+        score: ``"target"`` (value the target) or ``"step"`` (value where the step ends).
+        lattice: add the lattice of steps to the first round.
         difference: ``(target, state) → d`` (default ``target − state``; angles want it
             wrapped), both ``(..., action_size)``.
         goal_value: see ``terminal``.
@@ -322,8 +342,14 @@ class StateSearch(nn.Module):
         difference: Callable[[Tensor, Tensor], Tensor] | None = None,
         goal_value: float = 100.0,
         generator: torch.Generator | None = None,
+        step: str = "line",
+        score: str = "target",
+        lattice: bool = False,
     ) -> None:
         super().__init__()
+        choose(step, SEARCH_STEPS, "step")
+        choose(score, SEARCH_SCORES, "score")
+        self.step, self.score, self.lattice = step, score, bool(lattice)
         self.action_size = check_size(action_size, "action_size")
         self.candidates = check_size(candidates, "candidates")
         self.rounds = check_size(rounds, "rounds")
@@ -348,6 +374,22 @@ class StateSearch(nn.Module):
             z = torch.randn(shape, generator=self.generator, dtype=torch.float64)
             u = (mean[:, None].cpu() + std[:, None].cpu() * z).clamp(-1, 1)
         return u.to(device=like.device, dtype=like.dtype)
+
+    def _move(self, here: Tensor, target: Tensor) -> Tensor:
+        """The step toward ``target`` ``(..., n)`` from ``here`` (broadcast), within the
+        bound: scaled along the line (``step="line"``) or clipped per coordinate."""
+        d = self.difference(target, here)
+        if self.step == "box":
+            return d.clamp(-self.bound, self.bound)
+        return d * (self.bound / d.abs().amax(-1, keepdim=True).clamp_min(1e-12)).clamp_max(1.0)
+
+    def _judged(self, here: Tensor, target: Tensor) -> tuple[Tensor, Tensor]:
+        """The states a candidate is valued at and checked to: the target, or where the step
+        ends (``score="step"``); the step itself wherever it is not the line's first part."""
+        if self.step == "line" and self.score == "target":
+            return target, target
+        end = here + self._move(here, target)
+        return (end if self.score == "step" else target), end
 
     def _value(self, state: Tensor, target: Tensor, evaluator) -> Tensor:
         b, k, n = target.shape
@@ -383,10 +425,17 @@ class StateSearch(nn.Module):
             unknown = status[states].gather(1, deep) == 0
             rows, cols = unknown.nonzero(as_tuple=True)
             rows, index = states[rows], deep[rows, cols]
-            target = here[rows] + pool[rows, index] * width
-            ok = self.feasible(state[rows], target[:, None])[:, 0]
+            _, checked = self._judged(here[rows], here[rows] + pool[rows, index] * width)
+            ok = self.feasible(state[rows], checked[:, None])[:, 0]
             status[rows, index] = torch.where(ok, 1, -1).to(status.dtype)
             depth *= 2
+
+    def _steps_lattice(self, like: Tensor, width: Tensor) -> Tensor:
+        """``(L, n)`` the lattice ``{−1, −½, 0, ½, 1}^n · bound`` without 0, in box units."""
+        levels = torch.tensor([-1.0, -0.5, 0.0, 0.5, 1.0], dtype=like.dtype, device=like.device)
+        points = torch.cartesian_prod(*[levels] * self.action_size).reshape(-1, self.action_size)
+        points = points[points.abs().amax(1) > 0]
+        return (points * self.bound / width).clamp(-1, 1)
 
     @torch.no_grad()
     def forward(self, state: Tensor, model=None, evaluator=None) -> Tensor:
@@ -406,9 +455,12 @@ class StateSearch(nn.Module):
         mean = std = None
         for round_ in range(self.rounds):
             u = self._draw(b, mean, std, state)  # (B, K, n) in box units
+            if round_ == 0 and self.lattice:
+                u = torch.cat([u, self._steps_lattice(state, width).expand(b, -1, -1)], 1)
             pool = torch.cat([pool, u], 1)
-            value = torch.cat([value, self._value(state, here[:, None] + u * width, evaluator)], 1)
-            status = torch.cat([status, status.new_zeros(b, self.candidates)], 1)
+            judged, _ = self._judged(here[:, None], here[:, None] + u * width)
+            value = torch.cat([value, self._value(state, judged, evaluator)], 1)
+            status = torch.cat([status, status.new_zeros(b, u.shape[1])], 1)
             if round_ == self.rounds - 1:
                 break
             elite = self._top(state, here, width, pool, value, status,
@@ -417,6 +469,4 @@ class StateSearch(nn.Module):
             mean, std = chosen.mean(1), chosen.std(1).clamp_min(1e-3)
         best = pool[torch.arange(b, device=state.device), self._top(
             state, here, width, pool, value, status, 1)[:, 0]]  # fmt: skip
-        d = self.difference(here + best * width, here)
-        scale = (self.bound / d.abs().amax(-1).clamp_min(1e-12)).clamp_max(1.0)
-        return d * scale[:, None]
+        return self._move(here, here + best * width)

@@ -1,0 +1,53 @@
+"""The harness's reference on a map whose goal lies in a one-cell tunnel
+(``benchmarks/maps/tunnel.txt``): the thesis's grid of one control step finds no path into
+it, while the arm gets there — a reference that says "unreachable" where controllers
+succeed.  The fine grid's reference is sound there: success never exceeds the reachable
+fraction, and no trial takes fewer steps than the bound."""
+
+from pathlib import Path
+
+import pytest
+import torch
+
+from arm_env import ArmSim, load_map
+from arm_env.critics import ArmCriticConfig, ExactValue, arm_controller
+from arm_env.evaluate import evaluate, optimal_steps, planner_controller, planner_steps
+from arm_env.planner import plan
+from arm_env.runs import harness_generator
+
+TUNNEL = Path(__file__).resolve().parents[2] / "benchmarks" / "maps" / "tunnel.txt"
+
+
+@pytest.fixture(scope="module")
+def tunnel():
+    sim = ArmSim(load_map(TUNNEL))
+    return sim, plan(sim)
+
+
+def test_the_coarse_grid_misses_the_tunnel_and_the_fine_grid_finds_it(tunnel):
+    sim, fine = tunnel
+    coarse = plan(sim, reach=1)
+    q = sim.sample_free(200, torch.Generator().manual_seed(0), outside_goal=True)
+    assert not bool(torch.isfinite(planner_steps(coarse, q)).any())
+    assert float(torch.isfinite(optimal_steps(fine, q)).double().mean()) > 0.95
+    assert float(torch.isfinite(planner_steps(fine, q)).double().mean()) > 0.95
+
+
+@pytest.mark.parametrize("controller", ["planner", "exact critic"])
+def test_on_the_tunnel_no_controller_beats_the_reference(tunnel, controller):
+    sim, p = tunnel
+    if controller == "planner":
+        act = planner_controller(p)
+    else:  # the shortest search measured: the step box, valued where the step ends
+        config = ArmCriticConfig(
+            critic="exact", interpolate=True, step="box", score="step", lattice=True
+        )
+        critic = ExactValue(p, config.gamma, config.interpolate)
+        act = arm_controller(sim, critic, config, torch.Generator().manual_seed(0)).act
+    ev = evaluate(sim, act, trials=100, horizon=50, generator=harness_generator(0), plan=p)
+    s = ev.summary()
+    assert s["success_rate"] >= 0.95  # the arm threads the tunnel …
+    assert s["success_rate"] <= s["reachable_fraction"]  # … where the reference says it can
+    reached = ev.reached
+    assert bool((ev.steps[reached].double() >= ev.optimal_steps[reached]).all())
+    assert s["path_ratio"] >= 1.0
