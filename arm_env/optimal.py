@@ -2,20 +2,22 @@
 optimal controller needs from a continuous start, bounded from both sides on the planner's
 fine grid (:mod:`arm_env.planner`).
 
-- :func:`optimal_steps`, the reference: a lower bound no controller can beat.  A
-  continuous path of ``T`` control steps, rounded state by state to the nearest grid state,
-  is ``T`` grid moves (a joint that turns at most ``max_step = reach`` grid steps rounds to
-  a move of at most ``reach``) from the grid state nearest the start to one within half a
-  grid step of the goal cell: the planner's ``bound`` table counts those moves.
+- :func:`optimal_steps`, the reference: a lower bound.  A continuous path of ``T`` control
+  steps, rounded state by state to the nearest grid state, is ``T`` grid moves (a joint
+  that turns at most ``max_step = reach`` grid steps rounds to a move of at most ``reach``)
+  from the grid state nearest the start to one within half a grid step of the goal cell:
+  the planner's ``bound`` table counts those moves over the free grid states (exact in
+  free space; see below for a path that grazes an obstacle).
 - :func:`planner_steps`, what the planner's own path takes: one control step to the best
   grid state within reach, the optimal grid path from there, its last step entering the
   goal cell off the grid where that is shorter (:func:`~arm_env.planner.goal_entry`) —
   the path :func:`planner_controller` takes, an upper bound on the limit.
 
 The limit lies between the two: on ``wall`` they differ by 0.8 steps on average (12.7 and
-13.5 over the harness's 500 starts), and a controller that steps along the L∞ box of the
-interpolated exact value takes 13.6 — fewer than the planner's path from a sixth of the
-starts, never fewer than the bound.
+13.5 over the harness's 500 starts), and the exact critic's search of the step box takes
+13.3 — fewer than the planner's path from a quarter of the starts, fewer than the bound from
+2 of them (a path that grazes an obstacle, where the rounded path would pass a grid state
+touching it, which the bound's grid search does not follow).
 """
 
 from __future__ import annotations

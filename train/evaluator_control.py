@@ -34,6 +34,7 @@ from dataclasses import dataclass, fields
 import torch
 
 from arm_env import ArmSim
+from arm_env.breakdown import step_breakdown
 from arm_env.critics import CRITICS, SCORES, ArmCriticConfig, arm_controller, learn_critic
 from arm_env.evaluate import evaluate
 from arm_env.planner import cached_plan
@@ -134,6 +135,9 @@ def main() -> None:
         return critic(with_map_goal(sim, q))
 
     errors = value_error(plan, value_of, reference=reference)
+    # where the steps go, against the planner's count of steps left (arm_env.breakdown)
+    accounts = step_breakdown(plan, evaluation) if bool(evaluation.reached.any()) else {}
+    lost = {f"steps_{k}": v for k, v in accounts.items() if k not in ("trials", "steps")}
     picture = value_slice_image(plan, value_of)
     log_image(writer, "critic/value_slice", picture)
     save_png(picture, logdir / "value_slice.png")
@@ -141,6 +145,7 @@ def main() -> None:
         torch.save({"critic": args.critic, "state_dict": critic.state_dict()}, logdir / "critic.pt")
     figures = {
         **errors,
+        **lost,
         **info,
         "paths": int(fractured.lengths.shape[0]),
         "explore_seconds": explore_seconds,

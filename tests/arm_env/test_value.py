@@ -145,7 +145,7 @@ def test_the_exact_value_evaluator_reaches_the_goal_from_reachable_starts(solved
 def test_the_search_of_the_step_box_shortens_the_exact_critics_paths(solved):
     # the step box (every joint at full step where the target is farther), its lattice of
     # steps among the candidates, candidates valued where the step ends, and the exact
-    # value interpolated between grid states: together they go from 1.50× to 1.16× the lower
+    # value interpolated between grid states: together they go from 1.50× to 1.17× the lower
     # bound on this coarse arm (measured)
     from arm_env.critics import ArmCriticConfig, ExactValue, arm_controller
 
@@ -166,4 +166,5 @@ def test_the_search_of_the_step_box_shortens_the_exact_critics_paths(solved):
     assert shortest < 1.25 and ratio(**thesis) > shortest + 0.2
     assert ratio(**{**best, "interpolate": False}) > shortest + 0.05
     assert ratio(**{**best, "score": "target"}) > shortest + 0.05
-    assert ratio(**{**best, "lattice": False}) > shortest  # its share is small here: 1.18
+    for small in ({"lattice": False}, {"step": "line"}):  # their shares are small here: 1.18
+        assert ratio(**{**best, **small}) > shortest

@@ -262,27 +262,52 @@ def test_state_search_rejects_infeasible_candidates():
 
 def fully_checked_search(search, state, value, feasible):
     """StateSearch's choice written the plain way: every candidate of every round checked,
-    an infeasible one valued below every feasible one (same draws as the search)."""
+    an infeasible one valued below every feasible one (same draws as the search; equal
+    values ranked in candidate order).  The
+    step toward a target is scaled along the line or clipped per coordinate (``step``);
+    a candidate is valued at its target or where its step ends (``score``) and checked to
+    the target only for a line step valued at the target (else the step itself); the
+    lattice ``{−1, 0, 1}^n · bound`` comes first in round one."""
     b, n = state.shape[0], search.action_size
-    width = search.width.to(state)
+    here, width = state[:, :n], search.width.to(state)
+
+    def step(d):
+        if search.step == "box":
+            return d.clamp(-search.bound, search.bound)
+        return d * (search.bound / d.abs().amax(-1, keepdim=True).clamp_min(1e-12)).clamp_max(1)
+
     offsets, values, mean, std = [], [], None, None
-    for _ in range(search.rounds):
-        u = search._draw(b, mean, std, state)
-        target = state[:, None, :n] + u * width
-        v = value(target.reshape(b * search.candidates, n)).reshape(b, -1)
-        v = torch.where(feasible(state, target), v, v - 1e12)
+    for round_ in range(search.rounds):
+        if round_ == 0 and search.lattice:
+            levels = torch.tensor([-1.0, 0.0, 1.0], dtype=state.dtype)
+            grid = torch.cartesian_prod(*[levels] * n)
+            grid = (grid[grid.abs().amax(1) > 0] * search.bound / width).clamp(-1, 1)
+            count = max(search.candidates - grid.shape[0], 0)
+            u = torch.cat([grid.expand(b, -1, -1), search._draw(b, mean, std, state, count)], 1)
+        else:
+            u = search._draw(b, mean, std, state, search.candidates)
+        target = here[:, None] + u * width
+        end = here[:, None] + step(target - here[:, None])
+        judged = end if search.score == "step" else target
+        checked = target if (search.step, search.score) == ("line", "target") else end
+        v = value(judged.reshape(-1, n)).reshape(b, -1)
+        v = torch.where(feasible(state, checked), v, v - 2 * (abs(search.goal_value) + 1) * 1e6)
         offsets.append(u)
         values.append(v)
         pool, pool_value = torch.cat(offsets, 1), torch.cat(values, 1)
-        top = pool_value.topk(max(2, int(search.elite * pool.shape[1])), 1).indices
+        order = torch.sort(pool_value, dim=1, descending=True, stable=True).indices
+        top = order[:, : max(2, int(search.elite * pool.shape[1]))]
         chosen = pool.gather(1, top[..., None].expand(-1, -1, n))
         mean, std = chosen.mean(1), chosen.std(1).clamp_min(1e-3)
     best = pool[torch.arange(b), pool_value.argmax(1)]
-    d = (state[:, :n] + best * width) - state[:, :n]
-    return d * (search.bound / d.abs().amax(-1).clamp_min(1e-12)).clamp_max(1.0)[:, None]
+    return step(here + best * width - here)
 
 
-def test_state_search_checks_lazily_and_chooses_as_if_it_checked_every_candidate():
+@pytest.mark.parametrize(
+    "options",
+    [{}, {"step": "box"}, {"score": "step"}, {"step": "box", "score": "step", "lattice": True}],
+)
+def test_state_search_checks_lazily_and_chooses_as_if_it_checked_every_candidate(options):
     centre = torch.tensor([0.4, 0.4], dtype=torch.float64)
 
     def value(state):  # the peak lies behind a wall at x = 0.2 for most states
@@ -295,7 +320,7 @@ def test_state_search_checks_lazily_and_chooses_as_if_it_checked_every_candidate
         return (target[..., 0] < 0.2) | (state[:, None, 0] > 0.2)
 
     state = (torch.rand(200, 2, generator=torch.Generator().manual_seed(3)) - 0.5).double()
-    kw = dict(width=0.5, bound=0.1, action_size=2, candidates=64, rounds=3)
+    kw = dict(width=0.5, bound=0.1, action_size=2, candidates=64, rounds=3, **options)
     lazy = StateSearch(**kw, feasible=feasible, generator=torch.Generator().manual_seed(4))
     action = lazy(state, None, value)
     lazy_checks = sum(checked)
@@ -306,6 +331,13 @@ def test_state_search_checks_lazily_and_chooses_as_if_it_checked_every_candidate
     assert lazy_checks < 0.3 * 200 * 3 * 64
     behind = state[:, 0] < 0.1
     assert bool((state[behind, 0] + action[behind, 0] < 0.2).all())
+
+
+def test_state_search_refuses_an_unknown_step_or_score():
+    with pytest.raises(ValueError, match="unknown step 'diagonal'"):
+        StateSearch(width=1.0, bound=0.1, action_size=2, step="diagonal")
+    with pytest.raises(ValueError, match="unknown score 'best'"):
+        StateSearch(width=1.0, bound=0.1, action_size=2, score="best")
 
 
 def test_state_search_values_terminal_candidates_as_the_goal():

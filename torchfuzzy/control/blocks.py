@@ -271,6 +271,11 @@ class BoxSearch(nn.Module):
         return actions[torch.arange(b, device=state.device), best]
 
 
+def _ranking(value: Tensor) -> Tensor:
+    """Indices of each row from best to worst, equal values in index order."""
+    return torch.sort(value, dim=1, descending=True, stable=True).indices
+
+
 #: how :class:`StateSearch` steps toward its target
 SEARCH_STEPS = {
     "line": "scaled along the straight line to the target",
@@ -300,10 +305,10 @@ class StateSearch(nn.Module):
     coordinate to ``±bound`` instead — the whole step box, every joint at full step where
     the target is farther — and checks the step itself.  ``score="step"`` values each
     candidate by the state the step actually reaches rather than by the target (then the
-    step is what ``feasible`` checks); ``lattice=True`` adds the lattice
-    ``{−1, −½, 0, ½, 1}^n · bound`` of steps to every state's first round, so that the
-    corners and edges of the step box, where full steps end, are always among the
-    candidates.
+    step is what ``feasible`` checks); ``lattice=True`` puts the lattice ``{−1, 0, 1}^n ·
+    bound`` of steps first among every state's first-round candidates (the random draws
+    fill the rest of the ``candidates``), so that the corners and edges of the step box,
+    where full steps end, are always among them.
 
     Args:
         width: the box's half-width, a scalar or ``(action_size,)``.
@@ -320,7 +325,7 @@ class StateSearch(nn.Module):
         step: ``"line"`` (scaled along the line to the target) or ``"box"`` (clipped per
             coordinate).
         score: ``"target"`` (value the target) or ``"step"`` (value where the step ends).
-        lattice: add the lattice of steps to the first round.
+        lattice: the lattice of steps among the first round's candidates.
         difference: ``(target, state) → d`` (default ``target − state``; angles want it
             wrapped), both ``(..., action_size)``.
         goal_value: see ``terminal``.
@@ -366,8 +371,10 @@ class StateSearch(nn.Module):
         self.difference = difference if difference is not None else (lambda t, s: t - s)
         self.generator = generator
 
-    def _draw(self, b: int, mean: Tensor | None, std: Tensor | None, like: Tensor) -> Tensor:
-        shape = (b, self.candidates, self.action_size)
+    def _draw(
+        self, b: int, mean: Tensor | None, std: Tensor | None, like: Tensor, count: int
+    ) -> Tensor:
+        shape = (b, count, self.action_size)
         if mean is None:  # uniform in the box, as offsets in [-1, 1]
             u = torch.rand(shape, generator=self.generator, dtype=torch.float64) * 2 - 1
         else:
@@ -412,7 +419,9 @@ class StateSearch(nn.Module):
         depth = need  # how deep into its ranking an unresolved state is checked: doubles
         while True:
             ranked = value if self.feasible is None else value.where(status >= 0, value - penalty)
-            top = ranked.argmax(1)[:, None] if need == 1 else ranked.topk(need, 1).indices
+            # ties (box steps clipped to the same corner value the same) go to the earlier
+            # candidate, the same order as a full check's: argmax and the stable sort agree
+            top = ranked.argmax(1)[:, None] if need == 1 else _ranking(ranked)[:, :need]
             if self.feasible is None:
                 return top
             unresolved = (status.gather(1, top) == 0).any(1)
@@ -421,7 +430,7 @@ class StateSearch(nn.Module):
             # check every unknown candidate among the unresolved states' `depth` best, so
             # that a state whose best candidates all collide takes log(K) rounds, not K
             states = unresolved.nonzero().squeeze(1)
-            deep = ranked[states].topk(min(depth, ranked.shape[1]), 1).indices
+            deep = _ranking(ranked[states])[:, :depth]
             unknown = status[states].gather(1, deep) == 0
             rows, cols = unknown.nonzero(as_tuple=True)
             rows, index = states[rows], deep[rows, cols]
@@ -431,8 +440,9 @@ class StateSearch(nn.Module):
             depth *= 2
 
     def _steps_lattice(self, like: Tensor, width: Tensor) -> Tensor:
-        """``(L, n)`` the lattice ``{−1, −½, 0, ½, 1}^n · bound`` without 0, in box units."""
-        levels = torch.tensor([-1.0, -0.5, 0.0, 0.5, 1.0], dtype=like.dtype, device=like.device)
+        """``(L, n)`` the lattice ``{−1, 0, 1}^n · bound`` without 0, in box units: the step
+        box's corners, edge midpoints and face centres (26 for three joints)."""
+        levels = torch.tensor([-1.0, 0.0, 1.0], dtype=like.dtype, device=like.device)
         points = torch.cartesian_prod(*[levels] * self.action_size).reshape(-1, self.action_size)
         points = points[points.abs().amax(1) > 0]
         return (points * self.bound / width).clamp(-1, 1)
@@ -454,9 +464,12 @@ class StateSearch(nn.Module):
         status = torch.zeros(b, 0, dtype=torch.int8, device=state.device)
         mean = std = None
         for round_ in range(self.rounds):
-            u = self._draw(b, mean, std, state)  # (B, K, n) in box units
-            if round_ == 0 and self.lattice:
-                u = torch.cat([u, self._steps_lattice(state, width).expand(b, -1, -1)], 1)
+            if round_ == 0 and self.lattice:  # the lattice, and random draws for the rest
+                lattice = self._steps_lattice(state, width).expand(b, -1, -1)
+                count = max(self.candidates - lattice.shape[1], 0)
+                u = torch.cat([lattice, self._draw(b, mean, std, state, count)], 1)
+            else:
+                u = self._draw(b, mean, std, state, self.candidates)  # (B, K, n) in box units
             pool = torch.cat([pool, u], 1)
             judged, _ = self._judged(here[:, None], here[:, None] + u * width)
             value = torch.cat([value, self._value(state, judged, evaluator)], 1)
