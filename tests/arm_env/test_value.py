@@ -146,7 +146,7 @@ def test_the_search_of_the_step_box_shortens_the_exact_critics_paths(solved):
     # the step box (every joint at full step where the target is farther), its lattice of
     # steps among the candidates, candidates valued where the step ends, and the exact
     # value interpolated between grid states: together they go from 1.50× to 1.17× the lower
-    # bound on this coarse arm (measured)
+    # bound on this coarse arm (measured; interpolation and scoring the step carry it)
     from arm_env.critics import ArmCriticConfig, ExactValue, arm_controller
 
     sim, p = solved
@@ -166,5 +166,6 @@ def test_the_search_of_the_step_box_shortens_the_exact_critics_paths(solved):
     assert shortest < 1.25 and ratio(**thesis) > shortest + 0.2
     assert ratio(**{**best, "interpolate": False}) > shortest + 0.05
     assert ratio(**{**best, "score": "target"}) > shortest + 0.05
-    for small in ({"lattice": False}, {"step": "line"}):  # their shares are small here: 1.18
-        assert ratio(**{**best, **small}) > shortest
+    # the box step's and the lattice's shares are within the spread of seeds on this arm
+    # (40 trials, seeds 4–6: line 1.18–1.19 against 1.16–1.20; no lattice 1.15–1.20): their
+    # mechanism is tested against a full check in tests/torchfuzzy/test_critics.py
