@@ -10,6 +10,8 @@ before it.  The first lost step of a trial is where it parts from every optimal 
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import Tensor
 
@@ -31,9 +33,14 @@ def step_breakdown(plan: Plan, evaluation: Evaluation, near: float = 1.0) -> dic
     if q.shape[0] == 0:
         raise ValueError("no trial reached the goal from a start the planner reaches")
     trials, horizon = q.shape[0], q.shape[1] - 1
-    left = planner_steps(plan, q.reshape(-1, q.shape[-1])).reshape(trials, horizon + 1)
-    clearance = sim.clearance(q[:, :-1].reshape(-1, q.shape[-1])).reshape(trials, horizon)
-    live = torch.arange(horizon, device=q.device)[None] < steps[:, None]
+    t = torch.arange(horizon + 1, device=q.device)[None]
+    # only the states each trial went through: after its end the last state repeats
+    visited = t <= steps[:, None]  # (trials, horizon + 1)
+    left = torch.full(visited.shape, math.inf, dtype=torch.float64, device=q.device)
+    left[visited] = planner_steps(plan, q[visited])
+    live = visited[:, 1:]  # step t starts at state t < steps
+    clearance = torch.full(live.shape, math.inf, dtype=q.dtype, device=q.device)
+    clearance[live] = sim.clearance(q[:, :-1][live])
     change = left[:, 1:] - left[:, :-1]  # −1: on an optimal path
     lost = live & (change >= 0)
     flat, back = lost & (change == 0), lost & (change > 0)

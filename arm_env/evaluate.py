@@ -117,15 +117,19 @@ class Evaluation(TensorRecord):
             out["reachable_success_rate"] = (
                 float(hit.sum() / reachable.sum()) if bool(reachable.any()) else nan
             )
-            ratio = self.steps[hit].double() / self.optimal_steps[hit].double().clamp_min(1)
-            out["path_ratio"] = float(ratio.mean()) if bool(hit.any()) else nan
-            hit = reached & torch.isfinite(self.planner_steps)
-            ratio = self.steps[hit].double() / self.planner_steps[hit].double().clamp_min(1)
-            out["planner_path_ratio"] = float(ratio.mean()) if bool(hit.any()) else nan
+            out["path_ratio"] = self._path_ratio(self.optimal_steps)
+            out["planner_path_ratio"] = self._path_ratio(self.planner_steps)
         else:
             out["reachable_fraction"] = out["reachable_success_rate"] = out["path_ratio"] = nan
             out["planner_path_ratio"] = nan
         return out
+
+    def _path_ratio(self, reference: Tensor) -> float:
+        """Mean steps ÷ ``reference`` over the trials that reached a goal it reaches."""
+        hit = self.reached & torch.isfinite(reference)
+        if not bool(hit.any()):
+            return math.nan
+        return float((self.steps[hit].double() / reference[hit].double().clamp_min(1)).mean())
 
     def trajectory_data(self, sim: ArmSim) -> dict:
         """What :meth:`save_trajectories` writes: the format, the settings the trials ran

@@ -32,6 +32,14 @@ from arm_env.plant import Controller, split_state
 from arm_env.sim import wrap_angle
 
 
+def _corners(plan: Plan, q: Tensor) -> Tensor:
+    """The ``2^n`` grid indices of the grid cell around each ``q`` ``(N, n)`` → ``(N, 2^n, n)``."""
+    n, m = q.shape[-1], plan.points_per_joint
+    low = torch.floor(wrap_angle(q) / plan.resolution).long()  # (N, n)
+    bits = torch.cartesian_prod(*[torch.tensor([0, 1], device=q.device)] * n).reshape(-1, n)
+    return torch.remainder(low[:, None, :] + bits, m)
+
+
 def _within_reach(plan: Plan, q: Tensor) -> tuple[Tensor, Tensor]:
     """The grid indices ``(N, K, n)`` around each ``q`` ``(N, n)`` that might lie within one
     control step, and whether each does (``(N, K)`` bool: every joint within ``max_step``,
@@ -73,11 +81,8 @@ def optimal_steps(plan: Plan, q: Tensor) -> Tensor:
     q = plan.sim.check_state(q)
     bound = torch.where(plan.bound >= 0, plan.bound.double(), math.inf)
     nearest = bound[tuple(plan.grid_index(q).unbind(-1))]
-    n, m = q.shape[-1], plan.points_per_joint
-    low = torch.floor(wrap_angle(q) / plan.resolution).long()
-    bits = torch.cartesian_prod(*[torch.tensor([0, 1], device=q.device)] * n).reshape(-1, n)
-    corners = torch.remainder(low[:, None, :] + bits, m)
-    best = torch.where(torch.isfinite(nearest), nearest, bound[tuple(corners.unbind(-1))].amin(1))
+    corners = bound[tuple(_corners(plan, q).unbind(-1))].amin(1)
+    best = torch.where(torch.isfinite(nearest), nearest, corners)
     return torch.where(plan.sim.reached(q, plan.goal), 0.0, best.clamp_min(1))
 
 

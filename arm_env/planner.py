@@ -14,8 +14,8 @@ max_step / 2``).  The grid of one control step (``reach = 1``, the thesis's) ste
 passages a tip can thread: on a map whose goal lies in a one-cell tunnel it finds no path
 from any start, while the arm reaches the goal from nearly all of them; the fine grid holds
 the coarse one (every second point, every coarse move), so its counts are never higher, and
-it finds those paths.  It costs ~30× the coarse solve (7 s instead of 0.25 s on ``wall``,
-64³·8 states × 124 moves), once: :func:`cached_plan` keeps it on disk.
+it finds those paths.  It costs ~30× the coarse solve (9 s instead of 0.3 s on ``wall``,
+80³ states × 124 moves), once: :func:`cached_plan` keeps it on disk.
 """
 
 from __future__ import annotations
@@ -63,7 +63,7 @@ class Plan:
 
     @property
     def memory_bytes(self) -> int:
-        tensors = (self.steps, self.free, self.moves)
+        tensors = [t for t in (self.steps, self.free, self.moves, self.bound) if t is not None]
         return sum(t.numel() * t.element_size() for t in tensors)
 
     def grid_index(self, q: Tensor) -> Tensor:
@@ -101,10 +101,9 @@ class Plan:
         m, sim = self.points_per_joint, self.sim
         route = [self.grid_state(index)]
         while remaining > 0:  # one query, steps long
-            here = index
-            after = torch.remainder(here + self.moves, m)  # (K, n)
+            after = torch.remainder(index + self.moves, m)  # (K, n)
             closer = (self.steps[tuple(after.unbind(-1))] == remaining - 1).nonzero()[:, 0]
-            start = self.grid_state(here).expand(closer.numel(), -1)
+            start = self.grid_state(index).expand(closer.numel(), -1)
             ok = ~sim.blocked(start, self.moves[closer].to(sim.dtype) * self.resolution)
             if bool(ok.any()):
                 index = after[closer[ok.nonzero()[0, 0]]]
