@@ -201,8 +201,10 @@ class RuleLayer(nn.Module):
         if term_index.numel() and int(term_index.min()) < 0:
             raise ValueError("term_index must be >= 0")
         self.t_norm_name = t_norm
-        self.t_norm = choose(t_norm, T_NORMS, "T-norm")
-        self.log_t_norm = LOG_T_NORMS[t_norm]
+        # the log-domain forms exist for these two only (a product of many small memberships
+        # underflows otherwise)
+        self.log_t_norm = choose(t_norm, LOG_T_NORMS, "T-norm")
+        self.t_norm = T_NORMS[t_norm]
         self.register_buffer("term_index", term_index.long())
 
     @staticmethod
@@ -381,7 +383,7 @@ class ANFIS(RuleText, Function):
     ) -> None:
         super().__init__(in_features, out_features)
         get_membership(membership)
-        choose(t_norm, T_NORMS, "T-norm")
+        choose(t_norm, LOG_T_NORMS, "T-norm")
         if isinstance(rules, Tensor):
             term_index = rules
             counts = _terms_per_input(n_terms, in_features)
@@ -619,6 +621,41 @@ class ANFIS(RuleText, Function):
             "t_norm": self.rule_layer.t_norm_name,
             "order": self.order,
         }
+
+    def to_fis(
+        self, input_names: Sequence[str] | None = None, output_names: Sequence[str] | None = None
+    ):
+        """The network as a Sugeno :class:`~torchfuzzy.FIS` (its T-norm, weighted average, its
+        linear or constant consequents) that gives the same outputs; terms keep the
+        linguistic labels the model was read with, or are named ``t1 …`` per input."""
+        from torchfuzzy.fis import sugeno_fis
+
+        inputs, outputs = io_names(self, input_names, output_names)
+        layer = self.membership
+        values = [p.detach().double().cpu() for p in layer.stacked()]
+        input_terms = []
+        for d, count in enumerate(layer.n_terms):
+            names = self.term_names[d] if self.term_names else [f"t{k + 1}" for k in range(count)]
+            input_terms.append(
+                [
+                    (
+                        names[k],
+                        layer.kind_name,
+                        {p: float(v[d, k]) for p, v in zip(layer.kind.params, values)},
+                    )
+                    for k in range(count)
+                ]
+            )
+        return sugeno_fis(
+            inputs,
+            outputs,
+            input_terms,
+            self.rule_layer.term_index.cpu(),
+            self.consequent.constants,
+            self.consequent.coefficients,
+            and_=self.rule_layer.t_norm_name,
+            dtype=self.dtype,
+        )
 
     @classmethod
     def from_parsed_rules(cls, parsed: ParsedRules) -> ANFIS:

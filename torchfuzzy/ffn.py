@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import torch
@@ -157,6 +158,30 @@ class GaussianFFN(RuleText, Function):
             firing=firing,
         )
         return prune(rules, min_firing)
+
+    def to_fis(
+        self, input_names: Sequence[str] | None = None, output_names: Sequence[str] | None = None
+    ):
+        """The network as a Sugeno :class:`~torchfuzzy.FIS` (product AND, weighted average,
+        constant consequents) that gives the same outputs: :meth:`~torchfuzzy.FIS.to_text`
+        and :meth:`~torchfuzzy.FIS.to_fll` then write it for other tools.  Rule ``r``'s term on
+        each input is named ``r<r>``; its ``exp(-((x - c) / σ)²)`` is ``gaussian(c, σ/√2)``."""
+        from torchfuzzy.fis import sugeno_fis
+
+        inputs, outputs = io_names(self, input_names, output_names)
+        centers = self.centers.detach().double().cpu()
+        widths = self.sigmas.detach().double().cpu() / math.sqrt(2.0)
+        input_terms = [
+            [
+                (f"r{r + 1}", "gaussian", {"c": float(centers[r, d]), "sigma": float(widths[r, d])})
+                for r in range(self.n_rules)
+            ]
+            for d in range(self.in_features)
+        ]
+        rule_terms = torch.arange(self.n_rules)[:, None].expand(-1, self.in_features)
+        return sugeno_fis(
+            inputs, outputs, input_terms, rule_terms, self.consequents, dtype=self.dtype
+        )
 
     @classmethod
     def from_parsed_rules(cls, parsed: ParsedRules) -> GaussianFFN:

@@ -7,34 +7,55 @@ A rule base is text::
     TERM tip_angle positive: sigmoid(a=12, c=0)
     TERM tip_radius near: sigmoid(a=-20, c=0.8)
     TERM tip_radius far: sigmoid(a=20, c=0.8)
+    RANGE tip_radius: 0 3 clip     # inputs beyond the range are clipped to it
     RANGE command: -2 2
     TERM command minus: triangular(a=-2, b=-1, c=0)
     TERM command plus: triangular(a=0, b=1, c=2)
-    R1: IF tip_angle IS negative AND tip_radius IS near THEN command IS minus
-    R2: IF tip_angle IS positive OR tip_radius IS NOT near THEN command IS plus
+    R1: IF tip_angle IS negative AND tip_radius IS very near THEN command IS minus
+    R2: IF tip_angle IS positive OR (tip_radius IS NOT near AND tip_angle IS NOT negative)
+        THEN command IS plus WEIGHT 0.5
+
+(a rule is one line; it is wrapped here to fit).
 
 - ``TERM <variable> <name>: <mf>(param=value, …)`` defines a linguistic term with any
-  membership function of :data:`torchfuzzy.membership.MEMBERSHIPS`.  Output terms of a
-  Sugeno system are a constant or a linear equation instead: ``TERM command minus: -1`` or
-  ``TERM speed fast: 0.5*tip_radius + 1``.
-- ``RANGE <output>: low high`` is the universe of a Mamdani output (defuzzified on
-  ``resolution`` points).
-- A rule (the name before ``:`` is optional) joins clauses ``<input> IS [NOT] <term>`` with
-  ``AND`` (the T-norm) or ``OR`` (the S-norm) — one connective per rule — and concludes
-  ``<output> IS <term>`` for one or more outputs separated by commas; an optional
-  ``WEIGHT w`` ends it.  Inputs a rule does not mention do not matter to it.
-- Header settings: ``type`` (``mamdani``/``sugeno``), ``and`` (``min``/``product``), ``or``
-  (``max``/``probor``), ``implication`` (``min``/``product``), ``aggregation``
-  (``max``/``sum``/``probor``), ``defuzzification`` (Mamdani: ``centroid``, ``bisector``,
-  ``mom``, ``som``, ``lom``; Sugeno: ``wtaver``, ``wtsum``), ``resolution``, and ``default``
-  (a number or ``nan``): the output where no rule fires (default ``nan``, pyfuzzylite's
-  convention; a forward in which it happens warns once per system).
-- The Mamdani centroid integrates by the trapezoid rule on the ``resolution`` points (the
-  end points weigh half), so that a piecewise-linear output set's centroid is exact to
-  ``O(h²)``.
+  membership function of :data:`torchfuzzy.membership.MEMBERSHIPS`; the parameters may
+  also be given in order (``triangular(0, 5, 10)``).  Feet and shoulders may be infinite
+  (``trapezoidal(a=5, b=10, c=inf, d=inf)`` is a right shoulder); parameters out of order
+  (``triangular(5, 0, 0)``) or a zero width are refused.  Output terms of a Sugeno system
+  are a constant or a linear equation of the inputs instead: ``TERM command minus: -1``,
+  ``TERM speed fast: 0.5*tip_radius - 0.25*tip_angle + 1`` (``2*x+1``, ``x + 1``, ``-x``).
+- ``RANGE <variable>: low high [clip|pass]`` declares a variable's universe.  A Mamdani
+  output needs one (it is defuzzified on ``resolution`` points of it).  An input outside its
+  range is clipped to it with ``clip`` (scikit-fuzzy's behaviour, pyfuzzylite's
+  ``lock-range``) or passed through as it is with ``pass`` (the default, and what an input
+  without a RANGE gets); a Sugeno output with ``clip`` is clipped to its range.
+- A rule (the name before ``:`` is optional) is ``IF <antecedent> THEN <consequents>``.  The
+  antecedent joins clauses ``<input> IS [hedge …] <term>`` with ``AND`` (the T-norm) and
+  ``OR`` (the S-norm), ``AND`` binding tighter, and parentheses.  The hedges are
+  :data:`~torchfuzzy.membership.HEDGES` (``not``, ``very``, ``somewhat``, ``extremely``,
+  ``seldom``: pyfuzzylite's set), applied from the term outwards.  The consequents
+  ``<output> IS [hedge …] <term>`` are separated by commas (or ``AND``); a Mamdani consequent
+  may carry hedges, a Sugeno one may not.  An optional ``WEIGHT w`` (or ``WITH w``, as in
+  pyfuzzylite) in ``[0, 1]`` ends the rule and scales its firing strength, in both kinds.
+- Keywords (``TERM``, ``RANGE``, ``IF``, ``IS``, ``AND``, ``OR``, ``THEN``, ``WEIGHT``,
+  ``WITH``, ``clip``, ``pass``) and hedges are case-insensitive; variable and term names are
+  not.  ``#`` starts a comment that runs to the end of the line.
+- Header settings (``key=value`` on the ``# torchfuzzy FIS`` line): ``type``
+  (``mamdani``/``sugeno``), ``and`` (a T-norm of :data:`~torchfuzzy.membership.T_NORMS`,
+  default ``min``), ``or`` (an S-norm of :data:`~torchfuzzy.membership.S_NORMS`, default
+  ``max``), ``implication`` (a T-norm, default ``min``), ``aggregation`` (an S-norm, default
+  ``max``; ``bounded_sum`` is ``min(1, Σ)``, ``unbounded_sum`` is ``Σ``), ``defuzzification``
+  (Mamdani: ``centroid``, ``bisector``, ``mom``, ``som``, ``lom``; Sugeno: ``wtaver``,
+  ``wtsum``), ``resolution`` (points of a Mamdani output's universe, default 1001),
+  ``integration`` (``trapezoid``: ``resolution`` points from end to end, the end points
+  weighing half, so that a piecewise-linear set's centroid is exact to ``O(h²)``; or
+  ``midpoint``: the midpoints of ``resolution`` equal intervals, pyfuzzylite's rule), and
+  ``default`` (a number or ``nan``): the output where no rule fires (default ``nan``,
+  pyfuzzylite's convention; a forward in which it happens warns once per system).
 
 Errors in the text raise :class:`~torchfuzzy.rules.RuleSyntaxError` with the line, the column
-and the offending token.
+and the offending token.  :meth:`FIS.to_text` writes a system back in this syntax;
+:meth:`FIS.to_fll` and :meth:`FIS.from_fll` translate pyfuzzylite's FLL format.
 """
 
 from __future__ import annotations
@@ -45,12 +66,12 @@ import warnings
 from dataclasses import dataclass, field
 
 import torch
-from torch import Tensor
+from torch import Tensor, nn
 
 from torchfuzzy._validation import choose
 from torchfuzzy.function import Function
-from torchfuzzy.membership import MEMBERSHIPS, S_NORMS, T_NORMS
-from torchfuzzy.rules import _MF, _NUM, RuleSyntaxError
+from torchfuzzy.membership import HEDGES, MEMBERSHIPS, S_NORMS, S_PAIRS, T_PAIRS, check_params
+from torchfuzzy.rules import RuleSyntaxError, round_trip_digits
 
 # Table 8.2: one joint's command from the angle to the next joint, the tip's angle and its
 # radius in the joint's normalised polar frame (Fig 8.3; target at unit distance, angle 0).
@@ -75,14 +96,23 @@ R7: IF next_joint_angle IS large AND tip_angle IS positive AND tip_radius IS nea
 R8: IF next_joint_angle IS large AND tip_angle IS positive AND tip_radius IS far THEN command IS plus
 """  # noqa: E501
 
-IMPLICATIONS = {"min": torch.minimum, "product": torch.mul}
-AGGREGATIONS = {
-    "max": lambda m: m.amax(1),
-    "sum": lambda m: m.sum(1).clamp_max(1.0),
-    "probor": lambda m: 1.0 - (1.0 - m).prod(1),
-}
 MAMDANI_DEFUZZ = ("centroid", "bisector", "mom", "som", "lom")
 SUGENO_DEFUZZ = ("wtaver", "wtsum")
+INTEGRATIONS = ("trapezoid", "midpoint")
+SETTINGS = (
+    "type",
+    "inputs",
+    "outputs",
+    "and",
+    "or",
+    "implication",
+    "aggregation",
+    "defuzzification",
+    "resolution",
+    "integration",
+    "default",
+)
+KEYWORDS = {"IF", "IS", "AND", "OR", "THEN", "WEIGHT", "WITH"}
 
 
 @dataclass
@@ -96,36 +126,93 @@ class Term:
 
 
 @dataclass
+class Range:
+    """A variable's universe ``[low, high]``; ``clip``: values outside are clipped to it."""
+
+    low: float
+    high: float
+    clip: bool = False
+
+
+@dataclass
 class Clause:
+    """``variable IS [hedges…] term``; ``hedges`` as written (the last applies first)."""
+
     variable: str
     term: str
-    negated: bool = False
+    hedges: tuple[str, ...] = ()
+
+
+@dataclass
+class Connective:
+    """``operands`` joined by ``operator`` (``"AND"``: the T-norm, ``"OR"``: the S-norm)."""
+
+    operator: str
+    operands: list[Clause | Connective]
 
 
 @dataclass
 class FuzzyRule:
     name: str
-    antecedents: list[Clause]
-    connective: str  # "AND" or "OR"
+    antecedent: Clause | Connective
     consequents: list[Clause]
     weight: float = 1.0
 
+    def clauses(self) -> list[Clause]:
+        """The antecedent's clauses, left to right."""
+        found, stack = [], [self.antecedent]
+        while stack:
+            node = stack.pop()
+            if isinstance(node, Clause):
+                found.append(node)
+            else:
+                stack.extend(reversed(node.operands))
+        return found
+
+
+# --------------------------------------------------------------------------- the parser
+_TOKEN = re.compile(
+    r"(?P<number>(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)"
+    r"|(?P<name>[A-Za-z_]\w*)"
+    r"|(?P<symbol>\+-|±|[(),:*+\-=])"
+    r"|(?P<space>\s+)"
+    r"|(?P<bad>.)"
+)
+
 
 class _Line:
-    """Whitespace tokens of one line with their columns, for error messages."""
+    """The tokens of one line with their columns, for error messages."""
 
     def __init__(self, line: str, line_no: int) -> None:
         self.line, self.line_no = line, line_no
-        self.tokens = [(m.group(), m.start()) for m in re.finditer(r"[^\s,]+|,", line)]
+        self.tokens: list[tuple[str, str, int]] = []
+        for match in _TOKEN.finditer(line):
+            kind = match.lastgroup
+            if kind == "bad":
+                raise RuleSyntaxError("unexpected character", line_no, match.start(), line)
+            if kind != "space":
+                self.tokens.append((kind, match.group(), match.start()))
         self.pos = 0
 
     def error(self, message: str, column: int | None = None) -> RuleSyntaxError:
         if column is None:
-            column = self.tokens[self.pos][1] if self.pos < len(self.tokens) else len(self.line)
+            column = self.tokens[self.pos][2] if self.pos < len(self.tokens) else len(self.line)
         return RuleSyntaxError(message, self.line_no, column, self.line)
 
-    def peek(self) -> str | None:
-        return self.tokens[self.pos][0] if self.pos < len(self.tokens) else None
+    def peek(self, ahead: int = 0) -> str | None:
+        at = self.pos + ahead
+        return self.tokens[at][1] if at < len(self.tokens) else None
+
+    def peek_kind(self, ahead: int = 0) -> str | None:
+        at = self.pos + ahead
+        return self.tokens[at][0] if at < len(self.tokens) else None
+
+    def at(self, keyword: str) -> bool:
+        token = self.peek()
+        return token is not None and token.upper() == keyword.upper()
+
+    def column(self) -> int:
+        return self.tokens[self.pos][2] if self.pos < len(self.tokens) else len(self.line)
 
     def take(self, what: str) -> str:
         token = self.peek()
@@ -135,77 +222,94 @@ class _Line:
         return token
 
     def expect(self, keyword: str) -> None:
-        token = self.peek()
-        if token is None or token.upper() != keyword:
+        if not self.at(keyword):
             raise self.error(f"expected {keyword}")
         self.pos += 1
 
+    def name(self, what: str, known: list[str] | set[str] | None = None) -> str:
+        if self.peek_kind() != "name":
+            raise self.error(f"expected {what}")
+        token = self.peek()
+        if known is not None and token not in known:
+            raise self.error(f"unknown {what}; known: {', '.join(sorted(known))}")
+        self.pos += 1
+        return token
 
-def _word(line: _Line, what: str, known: set[str] | None = None) -> str:
-    token = line.take(what)
-    if known is not None and token not in known:
-        line.pos -= 1
-        raise line.error(f"unknown {what}; known: {', '.join(sorted(known))}")
-    return token
+    def number(self, what: str) -> float:
+        """An optionally signed number, ``inf`` or ``nan``."""
+        column, sign = self.column(), 1.0
+        if self.peek() in ("-", "+"):
+            sign = -1.0 if self.take("sign") == "-" else 1.0
+        kind, token = self.peek_kind(), self.peek()
+        if kind == "number" or (kind == "name" and token.lower() in ("inf", "nan")):
+            self.pos += 1
+            return sign * float(token)
+        raise self.error(f"expected a number for {what}", column)
+
+    def end(self, what: str = "the line") -> None:
+        if self.peek() is not None:
+            raise self.error(f"unexpected text after {what}")
 
 
-def parse_fis_text(text: str) -> tuple[dict[str, str], list[Term], dict[str, tuple], list]:
-    """Parse rule-base text into header settings, terms, output ranges and rules."""
+def parse_fis_text(
+    text: str,
+) -> tuple[dict[str, str], list[Term], dict[str, Range], list[FuzzyRule]]:
+    """Parse rule-base text into header settings, terms, ranges and rules."""
     if not isinstance(text, str):
         raise TypeError(f"text must be a str, got {type(text).__name__}")
     settings: dict[str, str] | None = None
     terms: list[Term] = []
-    ranges: dict[str, tuple[float, float]] = {}
+    ranges: dict[str, Range] = {}
     rules: list[FuzzyRule] = []
     inputs: list[str] = []
     outputs: list[str] = []
     for line_no, raw in enumerate(text.splitlines(), start=1):
-        body = raw.split("  #", 1)[0].rstrip()
-        if not body.strip():
-            continue
-        if body.lstrip().startswith("#"):
-            words = body.lstrip("# ").split()
+        if raw.lstrip().startswith("#"):
+            words = raw.lstrip("# \t").split()
             if settings is None and words[:2] == ["torchfuzzy", "FIS"]:
-                settings = {}
-                for word in words[2:]:
-                    key, eq, value = word.partition("=")
-                    if not eq:
-                        raise RuleSyntaxError("expected key=value", line_no, raw.find(word), raw)
-                    settings[key] = value
-                for key in ("inputs", "outputs"):
-                    if key not in settings:
-                        raise RuleSyntaxError(f"header must give {key}=…", line_no, 0, raw)
-                inputs = settings["inputs"].split(",")
-                outputs = settings["outputs"].split(",")
+                settings = _parse_header(raw, line_no, words[2:])
+                inputs, outputs = settings["inputs"].split(","), settings["outputs"].split(",")
+            continue
+        body = raw.split("#", 1)[0].rstrip()
+        if not body.strip():
             continue
         if settings is None:
             raise RuleSyntaxError(
                 "expected the '# torchfuzzy FIS inputs=… outputs=…' header first", line_no, 0, raw
             )
         line = _Line(body, line_no)
-        head = line.peek()
-        if head == "TERM":
+        if line.at("TERM"):
             line.take("TERM")
-            variable = _word(line, "variable", set(inputs) | set(outputs))
-            name = line.take("term name")
-            if not name.endswith(":"):
-                raise line.error("expected ':' after the term name", line.tokens[line.pos - 1][1])
-            name = name[:-1]
-            if any(t.variable == variable and t.name == name for t in terms):
-                raise line.error(f"term {name!r} of {variable} defined twice", line.tokens[2][1])
-            column = line.tokens[line.pos][1] if line.peek() else len(body)
-            terms.append(_parse_term(variable, name, body[column:], variable in outputs, line))
-        elif head == "RANGE":
-            line.take("RANGE")
-            variable = line.take("output")
-            if variable.rstrip(":") not in outputs:
+            variable = line.name("variable", inputs + outputs)
+            column = line.column()
+            name = line.name("term name")
+            if line.take("':' after the term name") != ":":
                 line.pos -= 1
-                raise line.error(f"unknown output; known: {', '.join(outputs)}")
-            low = _num(line, "the range's low end")
-            high = _num(line, "the range's high end")
+                raise line.error("expected ':' after the term name")
+            if any(t.variable == variable and t.name == name for t in terms):
+                raise line.error(f"term {name!r} of {variable} defined twice", column)
+            terms.append(_parse_term(line, variable, name, variable in outputs, inputs))
+        elif line.at("RANGE"):
+            line.take("RANGE")
+            variable = line.name("variable", inputs + outputs)
+            if line.peek() == ":":
+                line.take(":")
+            column = line.column()
+            low = line.number("the range's low end")
+            high = line.number("the range's high end")
             if not low < high:
-                raise line.error("RANGE needs low < high", line.tokens[2][1])
-            ranges[variable.rstrip(":")] = (low, high)
+                raise line.error("RANGE needs low < high", column)
+            clip = False
+            if line.peek() is not None:
+                policy = line.name("a policy (clip or pass)", None).lower()
+                if policy not in ("clip", "pass"):
+                    line.pos -= 1
+                    raise line.error("a range's policy is clip or pass")
+                clip = policy == "clip"
+            line.end("the range")
+            if variable in ranges:
+                raise line.error(f"{variable} has two RANGE lines", 0)
+            ranges[variable] = Range(low, high, clip)
         else:
             rules.append(_parse_rule(line, len(rules) + 1, inputs, outputs, terms))
     if settings is None:
@@ -215,120 +319,238 @@ def parse_fis_text(text: str) -> tuple[dict[str, str], list[Term], dict[str, tup
     return settings, terms, ranges, rules
 
 
-def _num(line: _Line, what: str) -> float:
-    token = line.take(what)
-    if not re.fullmatch(_NUM, token):
-        line.pos -= 1
-        raise line.error(f"expected a number for {what}")
-    return float(token)
+def _parse_header(raw: str, line_no: int, words: list[str]) -> dict[str, str]:
+    settings = {}
+    for word in words:
+        key, eq, value = word.partition("=")
+        if not eq:
+            raise RuleSyntaxError("expected key=value", line_no, raw.find(word), raw)
+        if key not in SETTINGS:
+            raise RuleSyntaxError(
+                f"unknown setting {key!r}; known: {', '.join(SETTINGS)}",
+                line_no,
+                raw.find(word),
+                raw,
+            )
+        settings[key] = value
+    for key in ("inputs", "outputs"):
+        if key not in settings:
+            raise RuleSyntaxError(f"header must give {key}=…", line_no, 0, raw)
+    names = settings["inputs"].split(",") + settings["outputs"].split(",")
+    for name in names:
+        if not re.fullmatch(r"[A-Za-z_]\w*", name) or name.upper() in KEYWORDS:
+            raise RuleSyntaxError(
+                f"variable name {name!r} must be an identifier and not a keyword",
+                line_no,
+                raw.find(name),
+                raw,
+            )
+    if len(set(names)) != len(names):
+        raise RuleSyntaxError("a variable is named twice in inputs/outputs", line_no, 0, raw)
+    return settings
 
 
-def _parse_term(variable: str, name: str, text: str, is_output: bool, line: _Line) -> Term:
-    column = line.line.find(text)
-    if call := _MF.fullmatch(text.strip()):
-        mf = call["mf"]
+def _parse_term(line: _Line, variable: str, name: str, is_output: bool, inputs) -> Term:
+    column = line.column()
+    if line.peek_kind() == "name" and line.peek(1) == "(":
+        mf = line.take("membership function")
         if mf not in MEMBERSHIPS:
             raise line.error(
                 f"unknown membership function; valid: {', '.join(MEMBERSHIPS)}", column
             )
-        params = {}
-        for arg in filter(None, (a.strip() for a in call["args"].split(","))):
-            key, eq, value = arg.partition("=")
-            arg_col = line.line.find(arg, column)
-            if not eq or not re.fullmatch(_NUM, value.strip()):
-                raise line.error("expected param=number", arg_col)
-            params[key.strip()] = float(value)
         wanted = MEMBERSHIPS[mf].params
+        line.take("(")
+        params: dict[str, float] = {}
+        positional = 0
+        while line.peek() != ")":
+            if line.peek() is None:
+                raise line.error("expected ')'")
+            if params or positional:
+                if line.take("','") != ",":
+                    line.pos -= 1
+                    raise line.error("expected ',' between parameters")
+            arg_col = line.column()
+            if line.peek_kind() == "name" and line.peek(1) == "=":
+                key = line.take("parameter")
+                line.take("=")
+                if key not in wanted or key in params:
+                    raise line.error(f"{mf} takes parameters {', '.join(wanted)}", arg_col)
+                params[key] = line.number(key)
+            else:
+                if positional >= len(wanted) or params:
+                    raise line.error(f"{mf} takes parameters {', '.join(wanted)}", arg_col)
+                params[wanted[positional]] = line.number(wanted[positional])
+                positional += 1
+        line.take(")")
+        line.end("the term")
         if sorted(params) != sorted(wanted):
             raise line.error(f"{mf} takes parameters {', '.join(wanted)}", column)
-        return Term(variable, name, mf, params)
+        try:
+            check_params(mf, params)
+        except ValueError as error:
+            raise line.error(str(error), column) from None
+        return Term(variable, name, mf, {p: params[p] for p in wanted})
     if not is_output:
         raise line.error("expected 'mf(param=value, …)'", column)
-    constant, coefficients = 0.0, {}
-    pos = column
-    for part in re.split(r"\s\+\s", text):
-        col = line.line.find(part.strip(), pos)
-        pos = col + len(part.strip())
-        token = part.strip()
-        coef, star, var = token.partition("*")
-        if not re.fullmatch(_NUM, coef.strip()):
-            raise line.error("expected 'mf(…)', a number or 'k*input + … + c'", col)
-        if star:
-            coefficients[var.strip()] = float(coef)
-        else:
-            constant += float(coef)
+    constant, coefficients = _parse_linear(line, inputs)
     return Term(variable, name, None, {}, constant, coefficients)
+
+
+def _parse_linear(line: _Line, inputs: list[str]) -> tuple[float, dict[str, float]]:
+    """``0.5*x - 0.25*y + 1``, ``2*x+1``, ``x + 1``, ``-x``, ``3``: signed terms, each a
+    number, an input, or a number times an input."""
+    constant, coefficients = 0.0, {}
+    first = True
+    while True:
+        column = line.column()
+        sign = 1.0
+        if line.peek() in ("+", "-"):
+            sign = -1.0 if line.take("sign") == "-" else 1.0
+        elif not first:
+            raise line.error("expected '+' or '-' between the terms of a linear output")
+        if not first and line.peek() in ("+", "-"):  # a signed term: ``x + -0.25*y``
+            sign *= -1.0 if line.take("sign") == "-" else 1.0
+        if line.peek_kind() == "number" or (line.peek() or "").lower() in ("inf", "nan"):
+            value = line.number("a coefficient")
+            if line.peek() == "*":
+                line.take("*")
+                variable = line.name("input", inputs)
+                coefficients[variable] = coefficients.get(variable, 0.0) + sign * value
+            else:
+                constant += sign * value
+        elif line.peek_kind() == "name":
+            variable = line.name("input", inputs)
+            value = 1.0
+            if line.peek() == "*":
+                line.take("*")
+                value = line.number("a coefficient")
+            coefficients[variable] = coefficients.get(variable, 0.0) + sign * value
+        else:
+            raise line.error(
+                "expected 'mf(…)', a number or a linear equation such as '0.5*x - 0.25*y + 1'",
+                column,
+            )
+        first = False
+        if line.peek() is None:
+            break
+    for value in [constant, *coefficients.values()]:
+        if not math.isfinite(value):
+            raise line.error("a linear output's coefficients must be finite", 0)
+    return constant, coefficients
 
 
 def _parse_rule(
     line: _Line, number: int, inputs: list[str], outputs: list[str], terms: list[Term]
 ) -> FuzzyRule:
     name = f"R{number}"
-    if line.peek() and line.peek().endswith(":"):
-        name = line.take("rule name")[:-1]
+    if line.peek_kind() == "name" and line.peek(1) == ":" and not line.at("IF"):
+        name = line.take("rule name")
+        line.take(":")
     line.expect("IF")
     defined = {(t.variable, t.name) for t in terms}
 
     def clause(variables: list[str], kind: str) -> Clause:
-        variable = _word(line, kind, set(variables))
+        variable = line.name(kind, variables)
         line.expect("IS")
-        negated = False
-        if (line.peek() or "").upper() == "NOT":
-            line.take("NOT")
-            negated = True
+        hedges = []
+        while (
+            (line.peek() or "").lower() in HEDGES
+            and line.peek_kind(1) == "name"
+            and line.peek(1).upper() not in KEYWORDS
+        ):
+            hedges.append(line.take("hedge").lower())
+        if line.peek_kind() != "name":
+            raise line.error("expected a term")
         term = line.take("term")
         if (variable, term) not in defined:
             line.pos -= 1
             known = ", ".join(sorted(t for v, t in defined if v == variable)) or "none"
             raise line.error(f"{variable} has no term {term!r}; known: {known}")
-        return Clause(variable, term, negated)
+        return Clause(variable, term, tuple(hedges))
 
-    antecedents = [clause(inputs, "input")]
-    connective = None
-    while (line.peek() or "").upper() in ("AND", "OR"):
-        word = line.take("connective").upper()
-        if connective is not None and word != connective:
-            line.pos -= 1
-            raise line.error(f"a rule uses one connective; this one already uses {connective}")
-        connective = word
-        antecedents.append(clause(inputs, "input"))
-    if len({c.variable for c in antecedents}) != len(antecedents):
-        raise line.error("an input appears twice in one rule", line.tokens[0][1])
+    def expression() -> Clause | Connective:  # OR of ANDs
+        operands = [conjunction()]
+        while line.at("OR"):
+            line.take("OR")
+            operands.append(conjunction())
+        return operands[0] if len(operands) == 1 else Connective("OR", operands)
+
+    def conjunction() -> Clause | Connective:
+        operands = [atom()]
+        while line.at("AND"):
+            line.take("AND")
+            operands.append(atom())
+        return operands[0] if len(operands) == 1 else Connective("AND", operands)
+
+    def atom() -> Clause | Connective:
+        if line.peek() == "(":
+            line.take("(")
+            inner = expression()
+            if line.peek() != ")":
+                raise line.error("expected ')'")
+            line.take(")")
+            return inner
+        return clause(inputs, "input")
+
+    antecedent = expression()
     line.expect("THEN")
-    consequents = []
-    while True:
+    consequents = [clause(outputs, "output")]
+    while line.peek() == "," or line.at("AND"):
+        line.take("separator")
         consequents.append(clause(outputs, "output"))
-        if line.peek() == ",":
-            line.take(",")
-            continue
-        break
+    if len({c.variable for c in consequents}) != len(consequents):
+        raise line.error("an output is concluded twice in one rule", 0)
     weight = 1.0
-    if (line.peek() or "").upper() == "WEIGHT":
+    if line.at("WEIGHT") or line.at("WITH"):
         line.take("WEIGHT")
-        weight = _num(line, "the weight")
+        column = line.column()
+        weight = line.number("the weight")
         if not 0 <= weight <= 1:
-            line.pos -= 1
-            raise line.error("WEIGHT must lie in [0, 1]")
-    if line.peek() is not None:
-        raise line.error("unexpected text after the rule")
-    return FuzzyRule(name, antecedents, connective or "AND", consequents, weight)
+            raise line.error("WEIGHT must lie in [0, 1]", column)
+    line.end("the rule")
+    return FuzzyRule(name, antecedent, consequents, weight)
 
 
+# --------------------------------------------------------------------------- writing
+def _format_number(value: float, digits: int | None) -> str:
+    if math.isinf(value):
+        return "inf" if value > 0 else "-inf"
+    return f"{value:.{digits}g}" if digits else repr(float(value))
+
+
+def format_expression(node: Clause | Connective, nested: bool = False) -> str:
+    """An antecedent as rule text; nested connectives are parenthesised."""
+    if isinstance(node, Clause):
+        return f"{node.variable} IS {' '.join([*node.hedges, node.term])}"
+    inner = f" {node.operator} ".join(format_expression(o, nested=True) for o in node.operands)
+    return f"({inner})" if nested else inner
+
+
+def format_linear(constant: float, coefficients: dict[str, float], digits=None) -> str:
+    parts = [f"{_format_number(c, digits)}*{name}" for name, c in coefficients.items() if c]
+    text = " + ".join([*parts, _format_number(constant, digits)])
+    return text.replace("+ -", "- ")
+
+
+# --------------------------------------------------------------------------- the system
 class FIS(Function):
     r"""A Mamdani or Sugeno fuzzy inference system over a hand-written rule base, vectorised
     over the batch (no loop over samples).
 
-    Rule firing: clause memberships joined by the T-norm (AND) or S-norm (OR), times the
-    rule weight.  Mamdani: each rule's output set cut (``min``) or scaled (``product``) by its
-    firing strength, aggregated over rules on ``resolution`` points of the output's RANGE,
-    then defuzzified.  Sugeno: :math:`\sum_r w_r f_r(x) / \sum_r w_r` (``wtaver``) or
-    :math:`\sum_r w_r f_r(x)` (``wtsum``).
+    Rule firing: each rule's antecedent evaluated as written (clause memberships through
+    their hedges, joined by the T-norm for AND and the S-norm for OR), times the rule weight.
+    Mamdani: each rule's output set cut by the implication T-norm at its firing strength,
+    aggregated over rules by the aggregation S-norm on ``resolution`` points of the output's
+    RANGE, then defuzzified.  Sugeno: :math:`\sum_r w_r f_r(x) / \sum_r w_r` (``wtaver``) or
+    :math:`\sum_r w_r f_r(x)` (``wtsum``).  Where no rule concluding an output fires, that
+    output is the header's ``default``.
 
-    Where no rule fires at all (every firing strength exactly 0) a Mamdani output is the
-    middle of its range and a Sugeno ``wtaver`` output is 0; :meth:`firing_strengths`
-    shows when that happens.
-
-    Build it with :meth:`from_text` (syntax in the module docstring).
+    Build it with :meth:`from_text` (syntax in the module docstring) or :meth:`from_fll`.
+    With ``trainable=True`` the membership parameters (and a Sugeno system's linear
+    consequents) are :class:`~torch.nn.Parameter`\ s, so a hand-written rule base can be tuned
+    by gradient descent and printed back with :meth:`to_text`; otherwise they are buffers.
+    Training may move a triangle's feet past its peak: the membership then stays finite, but
+    :meth:`to_text` writes the parameters as they are and :meth:`from_text` refuses them.
 
     Shape:
         ``(*, n_inputs)`` → ``(*, n_outputs)``
@@ -343,108 +565,125 @@ class FIS(Function):
         self,
         settings: dict[str, str],
         terms: list[Term],
-        ranges: dict[str, tuple[float, float]],
+        ranges: dict[str, Range],
         rules: list[FuzzyRule],
         device=None,
         dtype=None,
+        trainable: bool = False,
     ) -> None:
         self.input_names = settings["inputs"].split(",")
         self.output_names = settings["outputs"].split(",")
         super().__init__(len(self.input_names), len(self.output_names))
-        self.type = choose(
-            settings.get("type", "mamdani"), {"mamdani": "mamdani", "sugeno": "sugeno"}, "FIS type"
-        )
-        self.and_name = settings.get("and", "min")
-        self.or_name = settings.get("or", "max")
-        self.t_norm = choose(self.and_name, T_NORMS, "T-norm (and=)")
-        self.s_norm = choose(self.or_name, S_NORMS, "S-norm (or=)")
+        options = {
+            key: value.lower()
+            for key, value in settings.items()
+            if key not in ("inputs", "outputs")
+        }
+        self.type = options.get("type", "mamdani")
+        choose(self.type, dict.fromkeys(("mamdani", "sugeno")), "FIS type")
+        self.and_name = options.get("and", "min")
+        self.or_name = options.get("or", "max")
+        self.t_pair = choose(self.and_name, T_PAIRS, "T-norm (and=)")
+        self.s_pair = choose(self.or_name, S_PAIRS, "S-norm (or=)")
         defuzz = SUGENO_DEFUZZ if self.type == "sugeno" else MAMDANI_DEFUZZ
-        default = defuzz[0]
-        self.defuzzification = choose(
-            settings.get("defuzzification", default), dict(zip(defuzz, defuzz)), "defuzzification"
-        )
-        self.implication = choose(settings.get("implication", "min"), IMPLICATIONS, "implication")
-        self.aggregation = choose(settings.get("aggregation", "max"), AGGREGATIONS, "aggregation")
-        self.resolution = int(settings.get("resolution", 1001))
+        self.defuzzification = options.get("defuzzification", defuzz[0])
+        choose(self.defuzzification, dict.fromkeys(defuzz), f"{self.type} defuzzification")
+        self.implication_name = options.get("implication", "min")
+        self.implication = choose(self.implication_name, T_PAIRS, "implication")
+        self.aggregation_name = options.get("aggregation", "max")
+        if self.aggregation_name == "sum":
+            raise ValueError(
+                "aggregation=sum is ambiguous: write bounded_sum for min(1, Σ) (what 'sum' "
+                "meant before) or unbounded_sum for Σ"
+            )
+        self.aggregation = choose(self.aggregation_name, S_NORMS, "aggregation")
+        self.integration = options.get("integration", "trapezoid")
+        choose(self.integration, dict.fromkeys(INTEGRATIONS), "integration")
         try:
-            self.default = float(settings.get("default", "nan"))
+            self.resolution = int(options.get("resolution", "1001"))
+        except ValueError:
+            raise ValueError(
+                f"resolution= must be an integer, got {settings['resolution']!r}"
+            ) from None
+        if self.resolution < 2:
+            raise ValueError(f"resolution= must be at least 2, got {self.resolution}")
+        try:
+            self.default = float(options.get("default", "nan"))
         except ValueError:
             raise ValueError(
                 f"default= must be a number or nan, got {settings['default']!r}"
             ) from None
         self._warned = False
-        self.settings, self.terms, self.ranges, self.rule_list = settings, terms, ranges, rules
+        self.trainable = bool(trainable)
+        self.settings, self.ranges, self.rule_list = dict(settings), dict(ranges), list(rules)
         kw = {"device": device, "dtype": dtype or torch.get_default_dtype()}
+        for variable in ranges:
+            if variable not in self.input_names + self.output_names:
+                raise ValueError(f"RANGE for unknown variable {variable!r}")
 
-        input_terms = [t for t in terms if t.variable in self.input_names]
-        output_terms = [t for t in terms if t.variable in self.output_names]
-        in_id = {(t.variable, t.name): i for i, t in enumerate(input_terms)}
-        out_id = {(t.variable, t.name): i for i, t in enumerate(output_terms)}
-        self._input_terms, self._output_terms = input_terms, output_terms
-        self._kinds = sorted({t.mf for t in input_terms})
-        for kind in self._kinds:  # one parameter matrix per membership kind
-            group = [t for t in input_terms if t.mf == kind]
-            params = [[t.params[p] for p in MEMBERSHIPS[kind].params] for t in group]
-            self.register_buffer(f"_in_{kind}", torch.tensor(params, **kw))  # (k, P)
-            self.register_buffer(
-                f"_in_{kind}_input",
-                torch.tensor([self.input_names.index(t.variable) for t in group], device=device),
-            )
-            self.register_buffer(
-                f"_in_{kind}_id",
-                torch.tensor([in_id[(t.variable, t.name)] for t in group], device=device),
-            )
+        self._input_terms = [t for t in terms if t.variable in self.input_names]
+        self._output_terms = [t for t in terms if t.variable in self.output_names]
+        self._in_id = {(t.variable, t.name): i for i, t in enumerate(self._input_terms)}
+        self._out_id = {(t.variable, t.name): i for i, t in enumerate(self._output_terms)}
+        for term in self._input_terms:
+            if term.mf is None:
+                raise ValueError(
+                    f"input term {term.name} of {term.variable} needs a membership function"
+                )
+        self._kinds = self._register_terms("in", self._input_terms, self.input_names, kw)
 
-        n_rules = len(rules)
-        antecedent = torch.full((n_rules, self.in_features), -1, dtype=torch.long)
-        negated = torch.zeros(n_rules, self.in_features, dtype=torch.bool)
-        consequent = torch.full((n_rules, self.out_features), -1, dtype=torch.long)
-        negated_out = torch.zeros(n_rules, self.out_features, dtype=torch.bool)
+        for rule in rules:
+            for c in rule.clauses():
+                if (c.variable, c.term) not in self._in_id:
+                    raise ValueError(f"rule {rule.name}: input {c.variable} has no term {c.term!r}")
+                for hedge in c.hedges:
+                    choose(hedge, HEDGES, "hedge")
+            for c in rule.consequents:
+                if (c.variable, c.term) not in self._out_id:
+                    raise ValueError(
+                        f"rule {rule.name}: output {c.variable} has no term {c.term!r}"
+                    )
+                for hedge in c.hedges:
+                    choose(hedge, HEDGES, "hedge")
+            if not 0 <= rule.weight <= 1:
+                raise ValueError(f"rule {rule.name}: weight must lie in [0, 1], got {rule.weight}")
+        concludes = torch.zeros(len(rules), self.out_features, dtype=torch.bool)
+        conclusion = torch.zeros(len(rules), self.out_features, dtype=torch.long)
+        self._hedges = [[() for _ in self.output_names] for _ in rules]  # (R, O)
         for r, rule in enumerate(rules):
-            for c in rule.antecedents:
-                d = self.input_names.index(c.variable)
-                antecedent[r, d] = in_id[(c.variable, c.term)]
-                negated[r, d] = c.negated
             for c in rule.consequents:
                 o = self.output_names.index(c.variable)
-                consequent[r, o] = out_id[(c.variable, c.term)]
-                negated_out[r, o] = c.negated
-        if self.type == "sugeno" and bool(negated_out.any()):
-            raise ValueError("Sugeno consequents cannot be negated (IS NOT)")
-        self.register_buffer("antecedent", antecedent.to(device))
-        self.register_buffer("negated", negated.to(device))
-        self.register_buffer("consequent", consequent.to(device))
-        self.register_buffer("negated_out", negated_out.to(device))
-        self.register_buffer(
-            "is_or", torch.tensor([r.connective == "OR" for r in rules], device=device)
-        )
+                concludes[r, o] = True
+                conclusion[r, o] = self._out_id[(c.variable, c.term)]
+                self._hedges[r][o] = c.hedges
+        self.register_buffer("concludes", concludes.to(device))  # (R, O): rule r concludes o
+        self.register_buffer("conclusion", conclusion.to(device))  # (R, O): with this term
         self.register_buffer("weights", torch.tensor([r.weight for r in rules], **kw))
+        low = [ranges[v].low if v in ranges else -math.inf for v in self.input_names]
+        high = [ranges[v].high if v in ranges else math.inf for v in self.input_names]
+        self.register_buffer("input_low", torch.tensor(low, **kw))
+        self.register_buffer("input_high", torch.tensor(high, **kw))
+        self.register_buffer(
+            "input_clip",
+            torch.tensor([v in ranges and ranges[v].clip for v in self.input_names], device=device),
+        )
 
         if self.type == "mamdani":
-            if any(t.mf is None for t in output_terms):
+            if any(t.mf is None for t in self._output_terms):
                 raise ValueError("Mamdani output terms must be membership functions")
             missing = [o for o in self.output_names if o not in ranges]
             if missing:
                 raise ValueError(f"Mamdani outputs need a RANGE line: missing for {missing}")
-            universe = torch.stack(
-                [torch.linspace(*ranges[o], self.resolution, **kw) for o in self.output_names]
-            )  # (O, U)
-            shapes = torch.stack(
-                [
-                    MEMBERSHIPS[t.mf](
-                        universe[self.output_names.index(t.variable)],
-                        *[torch.tensor(t.params[p], **kw) for p in MEMBERSHIPS[t.mf].params],
-                    )
-                    for t in output_terms
-                ]
-            )  # (K_out, U)
-            self.register_buffer("universe", universe)
-            self.register_buffer("output_shapes", shapes)
+            self._out_kinds = self._register_terms("out", self._output_terms, self.output_names, kw)
+            universe = torch.stack([self._universe(ranges[o], kw) for o in self.output_names])
+            self.register_buffer("universe", universe)  # (O, U)
         else:
-            if any(t.mf is not None for t in output_terms):
+            if any(t.mf is not None for t in self._output_terms):
                 raise ValueError("Sugeno output terms must be constants or linear equations")
-            linear = torch.zeros(len(output_terms), self.in_features + 1, **kw)
-            for k, t in enumerate(output_terms):
+            if any(c.hedges for r in rules for c in r.consequents):
+                raise ValueError("Sugeno consequents cannot carry hedges (IS NOT, IS very …)")
+            linear = torch.zeros(len(self._output_terms), self.in_features + 1, **kw)
+            for k, t in enumerate(self._output_terms):
                 for name, value in t.coefficients.items():
                     if name not in self.input_names:
                         raise ValueError(
@@ -452,20 +691,152 @@ class FIS(Function):
                         )
                     linear[k, self.input_names.index(name)] = value
                 linear[k, -1] = t.constant
-            self.register_buffer("output_linear", linear)  # (K_out, D+1)
+            self._store("output_linear", linear)  # (K_out, D+1)
+        out_low = [
+            ranges[v].low if v in ranges and ranges[v].clip else -math.inf
+            for v in self.output_names
+        ]
+        out_high = [
+            ranges[v].high if v in ranges and ranges[v].clip else math.inf
+            for v in self.output_names
+        ]
+        self.register_buffer("output_low", torch.tensor(out_low, **kw))
+        self.register_buffer("output_high", torch.tensor(out_high, **kw))
+
+    def _store(self, name: str, value: Tensor) -> None:
+        if self.trainable:
+            self.register_parameter(name, nn.Parameter(value))
+        else:
+            self.register_buffer(name, value)
+
+    def _register_terms(self, side: str, terms: list[Term], names: list[str], kw) -> list[str]:
+        """One parameter matrix ``(k, P)`` per membership kind, with the variable and the
+        term's position of each row."""
+        kinds = sorted({t.mf for t in terms})
+        ids = {(t.variable, t.name): i for i, t in enumerate(terms)}
+        for kind in kinds:
+            group = [t for t in terms if t.mf == kind]
+            params = [[t.params[p] for p in MEMBERSHIPS[kind].params] for t in group]
+            self._store(f"_{side}_{kind}", torch.tensor(params, **kw))
+            self.register_buffer(
+                f"_{side}_{kind}_variable",
+                torch.tensor([names.index(t.variable) for t in group], device=kw["device"]),
+            )
+            self.register_buffer(
+                f"_{side}_{kind}_id",
+                torch.tensor([ids[(t.variable, t.name)] for t in group], device=kw["device"]),
+            )
+        return kinds
+
+    def _universe(self, span: Range, kw) -> Tensor:
+        if self.integration == "trapezoid":
+            return torch.linspace(span.low, span.high, self.resolution, **kw)
+        step = (span.high - span.low) / self.resolution
+        return span.low + (torch.arange(self.resolution, **kw) + 0.5) * step
 
     @classmethod
-    def from_text(cls, text: str, device=None, dtype=None) -> FIS:
-        return cls(*parse_fis_text(text), device=device, dtype=dtype)
+    def from_text(cls, text: str, device=None, dtype=None, trainable: bool = False) -> FIS:
+        return cls(*parse_fis_text(text), device=device, dtype=dtype, trainable=trainable)
+
+    @classmethod
+    def from_fll(cls, text: str, device=None, dtype=None, trainable: bool = False) -> FIS:
+        """Build a system from pyfuzzylite's FLL text (see :mod:`torchfuzzy.fll`)."""
+        from torchfuzzy.fll import parse_fll
+
+        return cls(*parse_fll(text), device=device, dtype=dtype, trainable=trainable)
+
+    def to_fll(self, name: str = "torchfuzzy") -> str:
+        """This system in pyfuzzylite's FLL format (see :mod:`torchfuzzy.fll`)."""
+        from torchfuzzy.fll import format_fll
+
+        return format_fll(self, name)
+
+    # ------------------------------------------------------------------- the terms now
+    def _current_terms(self, side: str) -> list[Term]:
+        """The terms with their parameters as they are now (after training)."""
+        terms = self._input_terms if side == "in" else self._output_terms
+        current = [
+            Term(t.variable, t.name, t.mf, dict(t.params), t.constant, dict(t.coefficients))
+            for t in terms
+        ]
+        for kind in self._kinds if side == "in" else getattr(self, "_out_kinds", []):
+            values = getattr(self, f"_{side}_{kind}").detach().double().cpu().tolist()
+            for row, index in zip(values, getattr(self, f"_{side}_{kind}_id").tolist()):
+                current[index].params = dict(zip(MEMBERSHIPS[kind].params, row))
+        if side == "out" and self.type == "sugeno":
+            table = self.output_linear.detach().double().cpu().tolist()
+            for term, row in zip(current, table):
+                term.coefficients = {n: c for n, c in zip(self.input_names, row[:-1]) if c}
+                term.constant = row[-1]
+        return current
+
+    def to_text(self, digits: int | None = None) -> str:
+        """The system as rule text that :meth:`from_text` reads back into the same outputs.
+        Numbers are written with enough digits to reproduce the module's dtype exactly
+        (``digits`` chooses fewer, for reading)."""
+        digits = digits or round_trip_digits(self.dtype)
+        num = lambda v: _format_number(v, digits)  # noqa: E731
+        header = {
+            "type": self.type,
+            "inputs": ",".join(self.input_names),
+            "outputs": ",".join(self.output_names),
+            "and": self.and_name,
+            "or": self.or_name,
+        }
+        if self.type == "mamdani":
+            header.update(
+                implication=self.implication_name,
+                aggregation=self.aggregation_name,
+                resolution=str(self.resolution),
+                integration=self.integration,
+            )
+        header.update(defuzzification=self.defuzzification, default=num(self.default))
+        lines = ["# torchfuzzy FIS " + " ".join(f"{k}={v}" for k, v in header.items())]
+        for variable in self.input_names + self.output_names:
+            if variable in self.ranges:
+                span = self.ranges[variable]
+                policy = " clip" if span.clip else ""
+                lines.append(f"RANGE {variable}: {num(span.low)} {num(span.high)}{policy}")
+        for term in self._current_terms("in") + self._current_terms("out"):
+            if term.mf is None:
+                body = format_linear(term.constant, term.coefficients, digits)
+            else:
+                body = (
+                    f"{term.mf}(" + ", ".join(f"{k}={num(v)}" for k, v in term.params.items()) + ")"
+                )
+            lines.append(f"TERM {term.variable} {term.name}: {body}")
+        for rule in self.rule_list:
+            consequents = ", ".join(format_expression(c) for c in rule.consequents)
+            weight = f" WEIGHT {num(rule.weight)}" if rule.weight != 1 else ""
+            lines.append(
+                f"{rule.name}: IF {format_expression(rule.antecedent)} THEN {consequents}{weight}"
+            )
+        return "\n".join(lines) + "\n"
+
+    # ------------------------------------------------------------------- inference
+    def _memberships(self, side: str, kinds: list[str], points: Tensor, batched: bool) -> Tensor:
+        """Every term of one side, kind by kind, in the terms' order: ``(N, K)`` for a batch
+        ``points`` ``(N, D)`` (``batched``), or ``(K, U)`` on each variable's universe
+        ``points`` ``(V, U)``."""
+        values, ids = [], []
+        for kind in kinds:
+            params = getattr(self, f"_{side}_{kind}")  # (k, P)
+            variable = getattr(self, f"_{side}_{kind}_variable")
+            if batched:
+                values.append(MEMBERSHIPS[kind](points[:, variable], *params.T))  # (N, k)
+            else:
+                values.append(MEMBERSHIPS[kind](points[variable], *params.T[:, :, None]))
+            ids.append(getattr(self, f"_{side}_{kind}_id"))
+        order = torch.cat(ids).argsort()
+        return torch.cat(values, 1)[:, order] if batched else torch.cat(values, 0)[order]
 
     def memberships(self, x: Tensor) -> Tensor:
-        """``(N, D)`` → ``(N, K)``: the membership of each sample in every input term."""
-        mu = x.new_zeros(x.shape[0], len(self._input_terms))
-        for kind in self._kinds:
-            params = getattr(self, f"_in_{kind}")  # (k, P)
-            columns = x[:, getattr(self, f"_in_{kind}_input")]  # (N, k)
-            mu[:, getattr(self, f"_in_{kind}_id")] = MEMBERSHIPS[kind](columns, *params.T)
-        return mu
+        """``(N, D)`` → ``(N, K)``: the membership of each sample in every input term (after
+        each input's range policy)."""
+        return self._memberships("in", self._kinds, self._within_ranges(x), batched=True)
+
+    def _within_ranges(self, x: Tensor) -> Tensor:
+        return torch.where(self.input_clip, torch.clamp(x, self.input_low, self.input_high), x)
 
     def firing_strengths(self, x: Tensor) -> Tensor:
         """``(*, D)`` → ``(*, R)`` weighted firing strength of every rule."""
@@ -474,21 +845,25 @@ class FIS(Function):
         return flat.reshape(*x.shape[:-1], len(self.rule_list))
 
     def _firing(self, x: Tensor) -> Tensor:
-        mu = self.memberships(x)[:, self.antecedent.clamp_min(0)]  # (N, R, D)
-        mu = torch.where(self.negated, 1.0 - mu, mu)
-        unused = self.antecedent < 0
-        conj = self.t_norm(torch.where(unused, 1.0, mu), -1)  # (N, R)
-        disj = self.s_norm(torch.where(unused, 0.0, mu), -1)
-        return torch.where(self.is_or, disj, conj) * self.weights
+        mu = self.memberships(x)  # (N, K)
+        strengths = [self._degree(rule.antecedent, mu) for rule in self.rule_list]
+        return torch.stack(strengths, -1) * self.weights  # (N, R)
+
+    def _degree(self, node: Clause | Connective, mu: Tensor) -> Tensor:
+        if isinstance(node, Clause):
+            return _hedged(mu[:, self._in_id[(node.variable, node.term)]], node.hedges)
+        pair = self.t_pair if node.operator == "AND" else self.s_pair
+        values = [self._degree(operand, mu) for operand in node.operands]
+        result = values[0]
+        for value in values[1:]:
+            result = pair(result, value)
+        return result
 
     def forward_flat(self, x: Tensor) -> Tensor:
         w = self._firing(x)  # (N, R)
-        if self.type == "sugeno":
-            out = self._sugeno(x, w)
-        else:
-            out = torch.stack([self._mamdani(w, o) for o in range(self.out_features)], -1)
-        fired = torch.stack([(torch.where(self.consequent[:, o] >= 0, w, 0.0) > 0).any(-1)
-                             for o in range(self.out_features)], -1)  # fmt: skip
+        out = self._sugeno(x, w) if self.type == "sugeno" else self._mamdani(w)
+        out = torch.clamp(out, self.output_low, self.output_high)
+        fired = ((w[:, :, None] > 0) & self.concludes).any(1)  # (N, O)
         if not bool(fired.all()):
             if not self._warned and math.isnan(self.default):
                 self._warned = True
@@ -502,58 +877,82 @@ class FIS(Function):
         return out
 
     def _sugeno(self, x: Tensor, w: Tensor) -> Tensor:
+        x = self._within_ranges(x)
         augmented = torch.cat([x, torch.ones_like(x[:, :1])], 1)  # (N, D+1)
         values = augmented @ self.output_linear.T  # (N, K_out)
         outputs = []
         for o in range(self.out_features):
-            used = self.consequent[:, o] >= 0  # (R,)
-            f = values[:, self.consequent[:, o].clamp_min(0)]  # (N, R)
-            wo = torch.where(used, w, 0.0)
-            total = (wo * f).sum(-1)
+            wo = torch.where(self.concludes[:, o], w, 0.0)
+            total = (wo * values[:, self.conclusion[:, o]]).sum(-1)
             if self.defuzzification == "wtaver":
                 norm = wo.sum(-1)
                 total = torch.where(norm > 0, total / torch.where(norm > 0, norm, 1.0), 0.0)
             outputs.append(total)
         return torch.stack(outputs, -1)
 
-    def _mamdani(self, w: Tensor, o: int) -> Tensor:
-        index = self.consequent[:, o]
-        shapes = self.output_shapes[index.clamp_min(0)]  # (R, U)
-        shapes = torch.where(self.negated_out[:, o, None], 1.0 - shapes, shapes)
-        shapes = torch.where((index >= 0)[:, None], shapes, 0.0)
-        cut = self.implication(w[:, :, None], shapes[None])  # (N, R, U)
-        aggregated = self.aggregation(cut)  # (N, U)
-        return defuzzify(aggregated, self.universe[o], self.defuzzification)
+    def output_sets(self) -> Tensor:
+        """``(K_out, U)``: every Mamdani output term on its output's universe."""
+        return self._memberships("out", self._out_kinds, self.universe, batched=False)
+
+    def _mamdani(self, w: Tensor) -> Tensor:
+        sets = self.output_sets()
+        outputs = []
+        for o in range(self.out_features):
+            shapes = sets[self.conclusion[:, o]]  # (R, U)
+            if any(hedges[o] for hedges in self._hedges):
+                shapes = torch.stack(
+                    [_hedged(shape, hedges[o]) for shape, hedges in zip(shapes, self._hedges)]
+                )
+            shapes = torch.where(self.concludes[:, o, None], shapes, 0.0)
+            cut = self.implication(w[:, :, None], shapes[None])  # (N, R, U)
+            aggregated = self.aggregation(cut, 1)  # (N, U)
+            outputs.append(
+                defuzzify(aggregated, self.universe[o], self.defuzzification, self.integration)
+            )
+        return torch.stack(outputs, -1)
 
     def extra_repr(self) -> str:
         return (
             f"type={self.type!r}, inputs={self.input_names}, outputs={self.output_names}, "
             f"rules={len(self.rule_list)}, defuzzification={self.defuzzification!r}"
+            + (", trainable=True" if self.trainable else "")
         )
 
 
-def defuzzify(mu: Tensor, universe: Tensor, method: str = "centroid") -> Tensor:
+def _hedged(mu: Tensor, hedges: tuple[str, ...]) -> Tensor:
+    for hedge in reversed(hedges):
+        mu = HEDGES[hedge](mu)
+    return mu
+
+
+def defuzzify(
+    mu: Tensor, universe: Tensor, method: str = "centroid", integration: str = "trapezoid"
+) -> Tensor:
     """Crisp value of fuzzy sets ``mu`` ``(N, U)`` sampled on ``universe`` ``(U,)``.
 
-    ``centroid`` (centre of area, the trapezoid rule on the uniform ``universe``: the end
-    points weigh half), ``bisector`` (the point splitting the area in half),
-    ``mom``/``som``/``lom`` (mean, smallest, largest of the maxima).  An empty set (all 0)
+    ``centroid`` (centre of area), ``bisector`` (the point where the area to its left is
+    closest to half the whole; ties averaged), ``mom``/``som``/``lom`` (mean, smallest, largest
+    of the maxima).  ``integration``: ``"trapezoid"`` (``universe`` runs from end to end and
+    the end points weigh half) or ``"midpoint"`` (``universe`` is the midpoints of equal
+    intervals, every point weighing the same: pyfuzzylite's rule).  An empty set (all 0)
     gives the middle of the universe (:class:`FIS` replaces it by its ``default``).
     """
     choose(method, dict.fromkeys(MAMDANI_DEFUZZ), "defuzzification")
+    choose(integration, dict.fromkeys(INTEGRATIONS), "integration")
     middle = (universe[0] + universe[-1]) / 2
-    area = mu.sum(-1)
-    empty = area <= 0
+    weight = torch.ones_like(universe)
+    if integration == "trapezoid":
+        weight[0] = weight[-1] = 0.5
+    area = mu * weight
+    total = area.sum(-1)
+    empty = total <= 0
     if method == "centroid":
-        weight = torch.ones_like(universe)
-        weight[0] = weight[-1] = 0.5  # the trapezoid rule
-        trapezoid = mu * weight
-        total = trapezoid.sum(-1)
-        value = (trapezoid * universe).sum(-1) / torch.where(total > 0, total, 1.0)
+        value = (area * universe).sum(-1) / torch.where(empty, 1.0, total)
     elif method == "bisector":
-        cumulative = mu.cumsum(-1)
-        index = torch.searchsorted(cumulative, (area / 2)[:, None]).clamp_max(len(universe) - 1)
-        value = universe[index[:, 0]]
+        share = area.cumsum(-1) / torch.where(empty, 1.0, total)[:, None]
+        gap = (share - 0.5).abs()
+        closest = (gap == gap.amin(-1, keepdim=True)).to(universe.dtype)
+        value = (closest * universe).sum(-1) / closest.sum(-1)
     else:
         at_max = mu >= mu.amax(-1, keepdim=True)  # (N, U)
         if method == "mom":
@@ -563,3 +962,47 @@ def defuzzify(mu: Tensor, universe: Tensor, method: str = "centroid") -> Tensor:
         else:
             value = torch.where(at_max, universe, -torch.inf).amax(-1)
     return torch.where(empty, middle, value)
+
+
+def sugeno_fis(
+    input_names: list[str],
+    output_names: list[str],
+    input_terms: list[list[tuple[str, str, dict[str, float]]]],
+    rule_terms: Tensor,
+    constants: Tensor,
+    coefficients: Tensor | None = None,
+    and_: str = "product",
+    dtype=None,
+) -> FIS:
+    """A Sugeno system (weighted average, one rule per row) from a learnt model's tensors:
+    ``input_terms[d]`` lists input ``d``'s terms as ``(name, mf, params)``, ``rule_terms``
+    ``(R, D)`` the term of each input in each rule, ``constants`` ``(R, O)`` and
+    ``coefficients`` ``(R, O, D)`` (first order) the rules' consequents.  The models'
+    ``to_fis()`` methods build on it."""
+    terms = [
+        Term(variable, name, mf, params)
+        for variable, row in zip(input_names, input_terms)
+        for name, mf, params in row
+    ]
+    rules = []
+    constants = constants.detach().double().cpu()
+    slopes = None if coefficients is None else coefficients.detach().double().cpu()
+    for r, row in enumerate(rule_terms.tolist()):
+        clauses = [
+            Clause(v, input_terms[d][k][0]) for d, (v, k) in enumerate(zip(input_names, row))
+        ]
+        antecedent = clauses[0] if len(clauses) == 1 else Connective("AND", clauses)
+        consequents = []
+        for o, output in enumerate(output_names):
+            coefs = {} if slopes is None else dict(zip(input_names, slopes[r, o].tolist()))
+            terms.append(Term(output, f"r{r + 1}", None, {}, float(constants[r, o]), coefs))
+            consequents.append(Clause(output, f"r{r + 1}"))
+        rules.append(FuzzyRule(f"R{r + 1}", antecedent, consequents))
+    settings = {
+        "type": "sugeno",
+        "inputs": ",".join(input_names),
+        "outputs": ",".join(output_names),
+        "and": and_,
+        "defuzzification": "wtaver",
+    }
+    return FIS(settings, terms, {}, rules, dtype=dtype)

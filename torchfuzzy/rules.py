@@ -23,6 +23,8 @@ from dataclasses import dataclass, field
 import torch
 from torch import Tensor
 
+from torchfuzzy.membership import MEMBERSHIPS, check_params
+
 LABEL_SETS: dict[int, tuple[str, ...]] = {
     2: ("low", "high"),
     3: ("low", "medium", "high"),
@@ -137,7 +139,7 @@ class ParsedRules:
 
 _NUM = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?|[-+]?inf|nan"
 _NAME = r"[A-Za-z_][\w.()\-\[\]]*?"
-_ABOUT = re.compile(rf"about\s+(?P<c>{_NUM})\s*\(±\s*(?P<w>{_NUM})\)$")
+_ABOUT = re.compile(rf"about\s+(?P<c>{_NUM})\s*\((?:±|\+-)\s*(?P<w>{_NUM})\)$")  # ± or +-
 _MF = re.compile(r"(?P<mf>[A-Za-z_]\w*)\((?P<args>[^)]*)\)$")
 _CLAUSE = re.compile(
     r"(?P<input>\S+)\s+is\s+(?:(?!about\s)(?P<label>[A-Za-z_]\w*)\s+)?(?P<term>.+)$"
@@ -237,6 +239,15 @@ def parse_rules_text(text: str) -> ParsedRules:
                     if not eq:
                         raise RuleSyntaxError("expected param=value", line_no, arg_col, line)
                     params[key.strip()] = _number(value, line_no, arg_col + len(key) + 1, line)
+                if mf in MEMBERSHIPS:  # models whose terms are 'about' refuse it later
+                    wanted = MEMBERSHIPS[mf].params
+                    if sorted(params) != sorted(wanted):
+                        message = f"{mf} takes parameters {', '.join(wanted)}"
+                        raise RuleSyntaxError(message, line_no, term_col, line)
+                    try:
+                        check_params(mf, params)
+                    except ValueError as error:
+                        raise RuleSyntaxError(str(error), line_no, term_col, line) from None
             elif term.startswith("about "):
                 rest = term[len("about ") :].lstrip()
                 rest_col = term_col + len(term) - len(rest)

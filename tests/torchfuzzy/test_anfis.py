@@ -1,4 +1,5 @@
 import copy
+import re
 from pathlib import Path
 
 import pytest
@@ -265,7 +266,13 @@ def test_bad_configuration_and_input():
     with pytest.raises(ValueError, match="unknown training method"):
         model.fit(x, x[:, :1], method="genetic")
     text = model.rules_text().replace("bell(a=", "gaussian(a=", 1)
-    with pytest.raises(ValueError, match="must be bell"):
+    with pytest.raises(ValueError, match="gaussian takes parameters c, sigma"):
+        from_rules_text(text)
+    text = re.sub(r"bell\(a=[^)]*\)", "gaussian(c=0, sigma=1)", model.rules_text(), count=1)
+    with pytest.raises(ValueError, match="must be bell"):  # one kind for the whole model
+        from_rules_text(text)
+    text = re.sub(r"bell\(a=[^)]*\)", "triangular(a=5, b=0, c=0)", model.rules_text(), count=1)
+    with pytest.raises(ValueError, match="must be in non-decreasing order"):
         from_rules_text(text)
 
 

@@ -110,8 +110,8 @@ def test_syntax_errors_point_at_the_token():
     terms = "TERM a low: gaussian(c=0, sigma=1)\nTERM b low: sigmoid(a=1, c=0)\nTERM u one: 1\n"
     message = _error(header + terms + "IF a IS low AND b IS lo THEN u IS one\n")
     assert "line 5, column 22" in message and "b has no term 'lo'" in message
-    message = _error(header + terms + "IF a IS low AND b IS low OR a IS low THEN u IS one\n")
-    assert "one connective" in message and "'OR'" in message
+    message = _error(header + terms + "IF (a IS low AND b IS low OR a IS low THEN u IS one\n")
+    assert "expected ')'" in message and "column 39" in message
     message = _error(header + terms + "IF a IS low u IS one\n")
     assert "expected THEN" in message and "column 13" in message
     message = _error(header + terms + "IF c IS low THEN u IS one\n")
@@ -132,8 +132,10 @@ def test_configuration_errors():
     text = FIS_TEXT.format(type="mamdani", and_="product", outputs=MAMDANI_OUTPUTS)
     with pytest.raises(ValueError, match=r"RANGE line: missing for \['v'\]"):
         FIS.from_text(text.replace("RANGE v: -1 1\n", ""))
-    with pytest.raises(ValueError, match="unknown T-norm \\(and=\\) 'lukasiewicz'"):
-        FIS.from_text(text.replace("and=product", "and=lukasiewicz"))
+    with pytest.raises(ValueError, match="unknown T-norm \\(and=\\) 'yager'"):
+        FIS.from_text(text.replace("and=product", "and=yager"))
+    with pytest.raises(ValueError, match="aggregation=sum is ambiguous: write bounded_sum"):
+        FIS.from_text(text.replace("and=product", "and=product aggregation=sum"))
     with pytest.raises(ValueError, match="Sugeno output terms must be constants"):
         FIS.from_text(text.replace("type=mamdani", "type=sugeno"))
     fis = FIS.from_text(text)
@@ -213,8 +215,10 @@ def _mamdani_by_hand(w, implication, aggregation, points=1001):
             cut = [w[0] * small, w[1] * big]
         if aggregation == "max":
             mu = max(cut)
-        elif aggregation == "sum":
+        elif aggregation == "bounded_sum":
             mu = min(1.0, cut[0] + cut[1])
+        elif aggregation == "unbounded_sum":
+            mu = cut[0] + cut[1]
         else:  # probor
             mu = 1 - (1 - cut[0]) * (1 - cut[1])
         weight = 0.5 if k in (0, points - 1) else 1.0  # the trapezoid rule
@@ -223,7 +227,7 @@ def _mamdani_by_hand(w, implication, aggregation, points=1001):
 
 
 @pytest.mark.parametrize("implication", ["min", "product"])
-@pytest.mark.parametrize("aggregation", ["max", "sum", "probor"])
+@pytest.mark.parametrize("aggregation", ["max", "bounded_sum", "unbounded_sum", "probor"])
 @pytest.mark.parametrize("and_, or_", [("min", "max"), ("product", "probor")])
 def test_mamdani_implication_and_aggregation_by_hand(implication, aggregation, and_, or_):
     extra = f"implication={implication} aggregation={aggregation}"
@@ -240,12 +244,13 @@ def test_the_choices_change_the_output():
     values = {
         (i, a): _mamdani_by_hand(FIRING_P1["min", "max"], i, a)
         for i in ("min", "product")
-        for a in ("max", "sum", "probor")
+        for a in ("max", "bounded_sum", "probor")
     }
     assert len({round(v, 6) for v in values.values()}) == 6
-    # at P2 the summed sets pass 1, so the cap of `sum` matters
-    capped = _mamdani_by_hand((1.0, 1.0), "min", "sum")
+    # at P2 the summed sets pass 1, so the cap of `bounded_sum` matters
+    capped = _mamdani_by_hand((1.0, 1.0), "min", "bounded_sum")
     assert abs(capped - _mamdani_by_hand((1.0, 1.0), "min", "probor")) > 1e-3
+    assert abs(capped - _mamdani_by_hand((1.0, 1.0), "min", "unbounded_sum")) > 1e-3
 
 
 def test_state_dict_round_trip_reproduces_outputs():
