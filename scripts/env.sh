@@ -24,3 +24,8 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
     python -m pip install --quiet -e ".[dev,gym,rl]"
     touch "$stamp"
 fi
+# pyfuzzylite (the FLL interop tests run against it) declares numpy<2 but runs with numpy 2:
+# installed without its dependencies, so that it never downgrades the project's numpy.
+if ! python -c "import fuzzylite" >/dev/null 2>&1; then
+    python -m pip install --quiet --no-deps "pyfuzzylite==8.0.6"
+fi

@@ -70,7 +70,7 @@ from torch import Tensor, nn
 
 from torchfuzzy._validation import choose
 from torchfuzzy.function import Function
-from torchfuzzy.membership import HEDGES, MEMBERSHIPS, S_NORMS, S_PAIRS, T_PAIRS, check_params
+from torchfuzzy.membership import HEDGES, MEMBERSHIPS, S_PAIRS, T_PAIRS, check_params, fold
 from torchfuzzy.rules import RuleSyntaxError, round_trip_digits
 
 # Table 8.2: one joint's command from the angle to the next joint, the tip's angle and its
@@ -265,7 +265,7 @@ def parse_fis_text(
     outputs: list[str] = []
     for line_no, raw in enumerate(text.splitlines(), start=1):
         if raw.lstrip().startswith("#"):
-            words = raw.lstrip("# \t").split()
+            words = raw.lstrip()[1:].split("#", 1)[0].split()  # a later '#' is a comment
             if settings is None and words[:2] == ["torchfuzzy", "FIS"]:
                 settings = _parse_header(raw, line_no, words[2:])
                 inputs, outputs = settings["inputs"].split(","), settings["outputs"].split(",")
@@ -361,11 +361,11 @@ def _parse_term(line: _Line, variable: str, name: str, is_output: bool, inputs) 
         wanted = MEMBERSHIPS[mf].params
         line.take("(")
         params: dict[str, float] = {}
-        positional = 0
+        positional = 0  # parameters given in order, before any given by name
         while line.peek() != ")":
             if line.peek() is None:
                 raise line.error("expected ')'")
-            if params or positional:
+            if params:
                 if line.take("','") != ",":
                     line.pos -= 1
                     raise line.error("expected ',' between parameters")
@@ -377,7 +377,7 @@ def _parse_term(line: _Line, variable: str, name: str, is_output: bool, inputs) 
                     raise line.error(f"{mf} takes parameters {', '.join(wanted)}", arg_col)
                 params[key] = line.number(key)
             else:
-                if positional >= len(wanted) or params:
+                if positional >= len(wanted) or len(params) > positional:
                     raise line.error(f"{mf} takes parameters {', '.join(wanted)}", arg_col)
                 params[wanted[positional]] = line.number(wanted[positional])
                 positional += 1
@@ -596,7 +596,9 @@ class FIS(Function):
                 "aggregation=sum is ambiguous: write bounded_sum for min(1, Σ) (what 'sum' "
                 "meant before) or unbounded_sum for Σ"
             )
-        self.aggregation = choose(self.aggregation_name, S_NORMS, "aggregation")
+        # folded rule by rule, as pyfuzzylite does: the maxima that mom/som/lom and the
+        # bisector look for then agree to the last bit
+        self.aggregation = fold(choose(self.aggregation_name, S_PAIRS, "aggregation"))
         self.integration = options.get("integration", "trapezoid")
         choose(self.integration, dict.fromkeys(INTEGRATIONS), "integration")
         try:
@@ -861,19 +863,23 @@ class FIS(Function):
 
     def forward_flat(self, x: Tensor) -> Tensor:
         w = self._firing(x)  # (N, R)
-        out = self._sugeno(x, w) if self.type == "sugeno" else self._mamdani(w)
+        if self.type == "sugeno":
+            out = self._sugeno(x, w)
+            defined = ((w[:, :, None] > 0) & self.concludes).any(1)  # (N, O): a rule fired
+        else:
+            out, defined = self._mamdani(w)  # defined: the aggregated set is not empty
         out = torch.clamp(out, self.output_low, self.output_high)
-        fired = ((w[:, :, None] > 0) & self.concludes).any(1)  # (N, O)
-        if not bool(fired.all()):
+        if not bool(defined.all()):
             if not self._warned and math.isnan(self.default):
                 self._warned = True
                 warnings.warn(
-                    f"no rule fired for {int((~fired).any(-1).sum())} of {x.shape[0]} inputs: "
-                    "their output is default=nan (give the header default=<number> to choose)",
+                    f"no rule fired for {int((~defined).any(-1).sum())} of {x.shape[0]} inputs "
+                    "(or the output sets they cut are empty): their output is default=nan "
+                    "(give the header default=<number> to choose)",
                     RuntimeWarning,
                     stacklevel=3,
                 )
-            out = torch.where(fired, out, self.default)
+            out = torch.where(defined, out, self.default)
         return out
 
     def _sugeno(self, x: Tensor, w: Tensor) -> Tensor:
@@ -894,9 +900,11 @@ class FIS(Function):
         """``(K_out, U)``: every Mamdani output term on its output's universe."""
         return self._memberships("out", self._out_kinds, self.universe, batched=False)
 
-    def _mamdani(self, w: Tensor) -> Tensor:
+    def _mamdani(self, w: Tensor) -> tuple[Tensor, Tensor]:
+        """The defuzzified outputs ``(N, O)`` and where their aggregated sets are not empty
+        (where no rule fires they are empty; a drastic implication can empty them too)."""
         sets = self.output_sets()
-        outputs = []
+        outputs, defined = [], []
         for o in range(self.out_features):
             shapes = sets[self.conclusion[:, o]]  # (R, U)
             if any(hedges[o] for hedges in self._hedges):
@@ -909,7 +917,8 @@ class FIS(Function):
             outputs.append(
                 defuzzify(aggregated, self.universe[o], self.defuzzification, self.integration)
             )
-        return torch.stack(outputs, -1)
+            defined.append((aggregated > 0).any(-1))
+        return torch.stack(outputs, -1), torch.stack(defined, -1)
 
     def extra_repr(self) -> str:
         return (
@@ -949,7 +958,8 @@ def defuzzify(
     if method == "centroid":
         value = (area * universe).sum(-1) / torch.where(empty, 1.0, total)
     elif method == "bisector":
-        share = area.cumsum(-1) / torch.where(empty, 1.0, total)[:, None]
+        cumulative = area.cumsum(-1)
+        share = cumulative / torch.where(empty, 1.0, cumulative[:, -1])[:, None]
         gap = (share - 0.5).abs()
         closest = (gap == gap.amin(-1, keepdim=True)).to(universe.dtype)
         value = (closest * universe).sum(-1) / closest.sum(-1)

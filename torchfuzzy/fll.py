@@ -38,7 +38,9 @@ will then differ from it by the quadrature error (``O(h²)``, about ``1e-6`` at 
 What FLL can hold that a :class:`~torchfuzzy.FIS` cannot is refused with a clear error
 naming the line: other term types, term heights, disabled variables or rule blocks,
 ``lock-previous``, activation methods other than ``General``, settings that differ between
-outputs or rule blocks.
+outputs or rule blocks, and hedges in a consequent (pyfuzzylite applies them to the rule's
+firing degree; :class:`~torchfuzzy.FIS` to the output set, MATLAB's reading of
+``THEN y IS NOT big``), which neither direction translates.
 """
 
 from __future__ import annotations
@@ -114,6 +116,12 @@ def format_fll(fis: FIS, name: str = "torchfuzzy") -> str:
             "it with integration=midpoint for the same numbers",
             UserWarning,
             stacklevel=3,
+        )
+    if any(c.hedges for rule in fis.rule_list for c in rule.consequents):
+        raise ValueError(
+            "FLL cannot hold this system's hedged consequents: pyfuzzylite applies a "
+            "consequent's hedges to the rule's firing degree, torchfuzzy to the output set "
+            "(MATLAB's reading of 'THEN y IS NOT big'); move the hedge into the antecedent"
         )
     inputs = fis._current_terms("in")
     outputs = fis._current_terms("out")
@@ -255,6 +263,13 @@ def parse_fll(text: str):
             rules.append(_parse_rule(line, len(rules) + 1, inputs, outputs, terms))
         except ValueError as error:
             raise FllError(str(error), line_no, raw) from None
+        if any(c.hedges for c in rules[-1].consequents):
+            raise FllError(
+                "hedges in a consequent are not supported (pyfuzzylite applies them to the "
+                "rule's firing degree, torchfuzzy to the output set)",
+                line_no,
+                raw,
+            )
     if not rules:
         raise ValueError("FLL text holds no rules")
     return settings, terms, ranges, rules

@@ -219,7 +219,10 @@ S_PAIRS: dict[str, Callable[[Tensor, Tensor], Tensor]] = {
 }
 
 
-def _fold(pair: Callable[[Tensor, Tensor], Tensor]) -> Callable[..., Tensor]:
+def fold(pair: Callable[[Tensor, Tensor], Tensor]) -> Callable[..., Tensor]:
+    """A binary norm as a reduction ``(mu, dim)`` that folds it left to right (the order
+    pyfuzzylite computes, so results agree to the last bit)."""
+
     def reduce(mu: Tensor, dim: int = -1) -> Tensor:
         operands = mu.unbind(dim)
         result = operands[0]
@@ -239,14 +242,14 @@ def complement(mu: Tensor) -> Tensor:
 T_NORMS: dict[str, Callable[..., Tensor]] = {
     "product": t_product,
     "min": t_min,
-    **{name: _fold(pair) for name, pair in T_PAIRS.items() if name not in ("product", "min")},
+    **{name: fold(pair) for name, pair in T_PAIRS.items() if name not in ("product", "min")},
 }
 S_NORMS: dict[str, Callable[..., Tensor]] = {
     "max": s_max,
     "probor": s_probabilistic,
     "bounded_sum": s_bounded_sum,
     "unbounded_sum": s_unbounded_sum,
-    **{name: _fold(pair) for name, pair in S_PAIRS.items() if name not in ("max", "probor")},
+    **{name: fold(pair) for name, pair in S_PAIRS.items() if name not in ("max", "probor")},
 }
 S_NORMS = {name: S_NORMS[name] for name in S_PAIRS}  # one order for both tables
 

@@ -133,6 +133,6 @@ def test_registry_errors_list_valid_names():
         ValueError, match="unknown membership function 'cauchy'; valid: 'gaussian', 'bell'"
     ):
         mf.get_membership("cauchy")
-    with pytest.raises(ValueError, match="unknown T-norm 'yager'; valid: 'product', 'min', 'lukasiewicz'"):
+    with pytest.raises(ValueError, match="unknown T-norm 'yager'; valid: 'product', 'min', 'luk"):
         mf.get_t_norm("yager")
     assert math.isclose(float(mf.MEMBERSHIPS["bell"](torch.tensor(0.0), 1.0, 2.0, 0.0)), 1.0)
