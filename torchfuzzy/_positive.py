@@ -19,6 +19,8 @@ def check_positive_tensor(value: Tensor, name: str, shape: tuple[int, ...]) -> T
         value = value.expand(shape) if value.dim() <= len(shape) else value
         if tuple(value.shape) != shape:
             raise ValueError(f"{name} must have shape {shape}, got {tuple(value.shape)}")
+    if value.device.type == "meta":  # no values to check (construction on the meta device)
+        return value
     if not bool((value > 0).all()) or not bool(torch.isfinite(value).all()):
         raise ValueError(f"{name} must be finite and > 0 everywhere")
     return value

@@ -198,13 +198,12 @@ class RuleLayer(nn.Module):
                 f"term_index must be an (n_rules, in_features) integer tensor, got shape "
                 f"{tuple(term_index.shape)} and dtype {term_index.dtype}"
             )
-        if term_index.numel() and int(term_index.min()) < 0:
+        if term_index.numel() and not term_index.is_meta and int(term_index.min()) < 0:
             raise ValueError("term_index must be >= 0")
         self.t_norm_name = t_norm
         # the log-domain forms exist for these two only (a product of many small memberships
         # underflows otherwise)
-        self.log_t_norm = choose(t_norm, LOG_T_NORMS, "T-norm")
-        self.t_norm = T_NORMS[t_norm]
+        choose(t_norm, LOG_T_NORMS, "T-norm")
         self.register_buffer("term_index", term_index.long())
 
     @staticmethod
@@ -228,10 +227,10 @@ class RuleLayer(nn.Module):
         return mu.gather(2, index).transpose(1, 2)  # (N, R, D)
 
     def forward(self, mu: Tensor) -> Tensor:
-        return self.t_norm(self._gather(mu))  # (N, R)
+        return T_NORMS[self.t_norm_name](self._gather(mu))  # (N, R)
 
     def log_firing(self, log_mu: Tensor) -> Tensor:
-        return self.log_t_norm(self._gather(log_mu))  # (N, R)
+        return LOG_T_NORMS[self.t_norm_name](self._gather(log_mu))  # (N, R)
 
     def extra_repr(self) -> str:
         return f"n_rules={self.n_rules}, t_norm={self.t_norm_name!r}"
@@ -291,6 +290,13 @@ class TSKConsequent(nn.Module):
             if order == 1
             else None
         )
+
+    @torch.no_grad()
+    def reset_parameters(self) -> None:
+        """Every consequent 0 (the least-squares step of hybrid learning sets them)."""
+        self.constants.zero_()
+        if self.coefficients is not None:
+            self.coefficients.zero_()
 
     def rule_outputs(self, x: Tensor) -> Tensor:
         """``f_r(x)`` for every rule: ``(N, R, O)``."""
@@ -422,6 +428,12 @@ class ANFIS(RuleText, Function):
         )
         self.summation = SumLayer()
         self.term_names: list[list[str]] | None = None  # linguistic labels from rule text
+
+    def reset_parameters(self) -> None:
+        """Back to the state after construction: terms spread evenly over ``[-1, 1]`` on each
+        input, every consequent 0 (then :meth:`initialize` places them on data)."""
+        self.membership.reset_parameters()
+        self.consequent.reset_parameters()
 
     # ----------------------------------------------------------------- the network
     def normalised_firing(self, x: Tensor) -> Tensor:

@@ -583,22 +583,22 @@ class FIS(Function):
         choose(self.type, dict.fromkeys(("mamdani", "sugeno")), "FIS type")
         self.and_name = options.get("and", "min")
         self.or_name = options.get("or", "max")
-        self.t_pair = choose(self.and_name, T_PAIRS, "T-norm (and=)")
-        self.s_pair = choose(self.or_name, S_PAIRS, "S-norm (or=)")
+        # names only on the instance (the functions are looked up when used), so that a
+        # FIS pickles: torch.save(fis), spawn multiprocessing
+        choose(self.and_name, T_PAIRS, "T-norm (and=)")
+        choose(self.or_name, S_PAIRS, "S-norm (or=)")
         defuzz = SUGENO_DEFUZZ if self.type == "sugeno" else MAMDANI_DEFUZZ
         self.defuzzification = options.get("defuzzification", defuzz[0])
         choose(self.defuzzification, dict.fromkeys(defuzz), f"{self.type} defuzzification")
         self.implication_name = options.get("implication", "min")
-        self.implication = choose(self.implication_name, T_PAIRS, "implication")
+        choose(self.implication_name, T_PAIRS, "implication")
         self.aggregation_name = options.get("aggregation", "max")
         if self.aggregation_name == "sum":
             raise ValueError(
                 "aggregation=sum is ambiguous: write bounded_sum for min(1, Σ) (what 'sum' "
                 "meant before) or unbounded_sum for Σ"
             )
-        # folded rule by rule, as pyfuzzylite does: the maxima that mom/som/lom and the
-        # bisector look for then agree to the last bit
-        self.aggregation = fold(choose(self.aggregation_name, S_PAIRS, "aggregation"))
+        choose(self.aggregation_name, S_PAIRS, "aggregation")
         self.integration = options.get("integration", "trapezoid")
         choose(self.integration, dict.fromkeys(INTEGRATIONS), "integration")
         try:
@@ -854,7 +854,7 @@ class FIS(Function):
     def _degree(self, node: Clause | Connective, mu: Tensor) -> Tensor:
         if isinstance(node, Clause):
             return _hedged(mu[:, self._in_id[(node.variable, node.term)]], node.hedges)
-        pair = self.t_pair if node.operator == "AND" else self.s_pair
+        pair = T_PAIRS[self.and_name] if node.operator == "AND" else S_PAIRS[self.or_name]
         values = [self._degree(operand, mu) for operand in node.operands]
         result = values[0]
         for value in values[1:]:
@@ -912,8 +912,10 @@ class FIS(Function):
                     [_hedged(shape, hedges[o]) for shape, hedges in zip(shapes, self._hedges)]
                 )
             shapes = torch.where(self.concludes[:, o, None], shapes, 0.0)
-            cut = self.implication(w[:, :, None], shapes[None])  # (N, R, U)
-            aggregated = self.aggregation(cut, 1)  # (N, U)
+            cut = T_PAIRS[self.implication_name](w[:, :, None], shapes[None])  # (N, R, U)
+            # folded rule by rule, as pyfuzzylite does: the maxima that mom/som/lom and the
+            # bisector look for then agree to the last bit
+            aggregated = fold(S_PAIRS[self.aggregation_name])(cut, 1)  # (N, U)
             outputs.append(
                 defuzzify(aggregated, self.universe[o], self.defuzzification, self.integration)
             )

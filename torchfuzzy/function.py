@@ -49,6 +49,16 @@ class Function(nn.Module):
         yield from self.buffers()
 
     def check_input(self, x: Tensor, name: str = "x") -> Tensor:
+        if (
+            isinstance(x, Tensor)
+            and x.is_floating_point()
+            and x.dtype != self.dtype
+            and torch.is_autocast_enabled(x.device.type)
+        ):
+            # under torch.autocast a layer receives whatever precision the previous op chose
+            # (as nn.Linear does); fuzzy memberships and normalisations are computed in the
+            # module's own dtype, which autocast's float32 list allows
+            x = x.to(self.dtype)
         return check_input(x, self.in_features, name, self.dtype, self.device)
 
     def forward(self, x: Tensor) -> Tensor:

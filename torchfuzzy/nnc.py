@@ -290,14 +290,34 @@ class NNC(RuleText, Function):
             setattr(self, name, buf.new_empty((0, *buf.shape[1:])))
         return self
 
-    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+    def get_extra_state(self) -> dict[str, object]:
+        # the settings that change what the stored nodes mean
+        return {"mode": self.mode, "bias": self.bias}
+
+    def set_extra_state(self, state: dict[str, object]) -> None:
+        for key in ("mode", "bias"):
+            if key in state and state[key] != getattr(self, key):
+                raise ValueError(
+                    f"this state_dict was saved from an NNC with {key}={state[key]!r}, but this "
+                    f"NNC has {key}={getattr(self, key)!r}: its nodes would mean something "
+                    f"else; build the NNC with {key}={state[key]!r}"
+                )
+
+    def _load_from_state_dict(
+        self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, errors
+    ):
         # The node count is learned, so adopt the stored sizes before the usual copy.
         for name in ("centers", "values", "counts", "sigmas", "fixed"):
             stored = state_dict.get(prefix + name)
             if stored is not None:
                 buf = getattr(self, name)
                 setattr(self, name, buf.new_empty(stored.shape))
-        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+        super()._load_from_state_dict(
+            state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, errors
+        )
+        extra = prefix + "_extra_state"
+        if extra not in state_dict and extra in missing_keys:
+            missing_keys.remove(extra)  # saved before the settings were stored: nothing to check
 
     # ------------------------------------------------------------------ training
     def fit(self, x: Tensor, y: Tensor) -> NNC:
