@@ -6,17 +6,15 @@ python benchmarks/anfis.py [--quick] [--device cpu|cuda] [--epochs E]
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import torch
 
 from torchfuzzy import ANFIS
 from torchfuzzy.anfis import JangStepRule
 from torchfuzzy.benchmark import median_seconds, parse_args, report
-from torchfuzzy.datasets import load_jang_file, mackey_glass_dataset
+from torchfuzzy.datasets import JANG_DATA, load_jang_file, mackey_glass_dataset
 from torchfuzzy.reference import anfis_hybrid_epoch_reference
 
-DATA = Path(__file__).resolve().parents[1] / "data" / "jang" / "mackey_glass.trn"
+DATA = JANG_DATA / "mackey_glass.trn"
 
 
 def main() -> None:

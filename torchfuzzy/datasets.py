@@ -100,9 +100,26 @@ def mackey_glass_dataset(
     return x, series[t + 6][:, None]
 
 
-def load_jang_file(path: str | Path, dtype=torch.float64) -> tuple[Tensor, Tensor]:
-    """A whitespace-separated file of rows ``x1 … xD y`` → ``(N, D)``, ``(N, 1)``."""
+#: Jang's Mackey–Glass files and his final published model, shipped with the package
+JANG_DATA = Path(__file__).resolve().parent / "data" / "jang"
+JANG_FILES = ("mackey_glass.trn", "mackey_glass.chk", "published_model.json")
+
+
+def _jang_path(path: str | Path) -> Path:
+    """A file's path, or one of :data:`JANG_FILES` by name (shipped with the package, so it is
+    found from an installed wheel as from a clone)."""
     path = Path(path)
+    if not path.exists() and str(path) in JANG_FILES:
+        return JANG_DATA / str(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no such file (bundled names: {', '.join(JANG_FILES)})")
+    return path
+
+
+def load_jang_file(path: str | Path, dtype=torch.float64) -> tuple[Tensor, Tensor]:
+    """A whitespace-separated file of rows ``x1 … xD y`` → ``(N, D)``, ``(N, 1)``; ``path``
+    may name a bundled file: ``load_jang_file("mackey_glass.trn")``."""
+    path = _jang_path(path)
     try:
         data = np.loadtxt(path, ndmin=2)
     except ValueError as err:
@@ -126,7 +143,7 @@ def ndei(prediction: Tensor, target: Tensor) -> float:
     return float(rmse / target.double().std(unbiased=False))
 
 
-def published_model_rules_text(path: str | Path) -> str:
+def published_model_rules_text(path: str | Path = "published_model.json") -> str:
     """Rule text for the final Mackey–Glass ANFIS printed in Jang (1993) (Table VI premises and
     the consequent matrix C), from the JSON that records it; ``from_rules_text`` loads it.
 
@@ -136,7 +153,7 @@ def published_model_rules_text(path: str | Path) -> str:
     """
     import json
 
-    path = Path(path)
+    path = _jang_path(path)
     spec = json.loads(path.read_text())
     try:
         inputs, output, premises, matrix = (

@@ -83,7 +83,10 @@ def parse(args_type: type, description: str, argv: list[str] | None = None):
     (and ``choices`` or ``interval``, see :func:`option`), parse ``argv`` (default the
     command line) and return the dataclass.  A value outside its choices or interval ends
     the script at once, before any work, with argparse's message and status 2."""
-    parser = argparse.ArgumentParser(description=description)
+    # the script's whole docstring, laid out as written (usage lines, paragraphs)
+    parser = argparse.ArgumentParser(
+        description=description, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     for f in dataclasses.fields(args_type):
         flag = "--" + f.name.replace("_", "-")
         help_ = f.metadata.get("help", "")

@@ -116,7 +116,7 @@ def joint_names(n: int) -> tuple[list[str], list[str]]:
 
 
 def main() -> None:
-    args = parse(Args, __doc__.splitlines()[0])
+    args = parse(Args, __doc__)
     if args.quick:
         args.cap(steps=2_000, arms=32, trials=16, test_trials=16, horizon=30, rules=8, warmup=10)
         args.hidden = "32,32"

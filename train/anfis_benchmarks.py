@@ -6,7 +6,7 @@
 - ``sinc``: example 1, z = sinc(x)·sinc(y), 121 grid points on [-10, 10]², 16 rules.
 - ``three-input``: example 2, (1 + x^0.5 + y^-1 + z^-1.5)², 216 train / 125 check points,
   8 rules, average percentage error.
-- ``mackey-glass``: example 4 on Jang's own files (data/jang), Jang's initial bell terms
+- ``mackey-glass``: example 4 on Jang's own files (torchfuzzy/data/jang), Jang's initial bell terms
   (a = 0.444045, b = 2, centres 0.425606 and 1.313696 on every input), 16 rules.
 - ``mackey-glass-generated``: the same on a series this script integrates by RK4
   (τ = 17, x(0) = 1.2), t = 118…1117, first 500 pairs train, last 500 check.
@@ -28,9 +28,9 @@ from tqdm import tqdm
 from torchfuzzy import ANFIS
 from torchfuzzy import datasets as jang
 from torchfuzzy.anfis import rmse
+from torchfuzzy.datasets import JANG_DATA
 from torchfuzzy.experiment import RunArgs, finish_run, option, parse, start_run
 
-ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ("sinc", "three-input", "mackey-glass", "mackey-glass-generated")
 # Jang (1993): figures printed in the paper, for the table
 PAPER = {
@@ -43,7 +43,7 @@ PAPER = {
 @dataclass
 class Args(RunArgs):
     example: str = option("all", "the example", choices=("all", *EXAMPLES))
-    data_dir: str = option(str(ROOT / "data" / "jang"), "Jang's .trn/.chk files")
+    data_dir: str = option(str(JANG_DATA), "Jang's .trn/.chk files")
     epochs: int = option(0, "epochs (0: the example's own)", interval="[0, inf)")
     step_size: float = option(0.1, "Jang's initial step size k", interval="(0, inf)")
 
@@ -114,7 +114,7 @@ def run_example(name: str, args: Args, writer) -> dict[str, float]:
 
 
 def main() -> None:
-    args = parse(Args, __doc__.splitlines()[0])
+    args = parse(Args, __doc__)
     writer, logdir = start_run("anfis_benchmarks", args)
     names = EXAMPLES if args.example == "all" else (args.example,)
     results = {name: run_example(name, args, writer) for name in names}

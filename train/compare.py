@@ -94,7 +94,7 @@ class Args(ArmRunArgs, ExplorationArgs):
 
 
 def main() -> None:
-    args = parse(Args, __doc__.splitlines()[0])
+    args = parse(Args, __doc__)
     names = [v for v in args.controllers.split(",") if v] or list(CONTROLLERS)
     unknown = [v for v in names if v not in CONTROLLERS]
     if unknown:

@@ -33,7 +33,7 @@ def target(x: torch.Tensor) -> torch.Tensor:
 
 
 def main() -> None:
-    args = parse(Args, __doc__.splitlines()[0])
+    args = parse(Args, __doc__)
     if args.quick:
         args.cap(epochs=40, samples=400)
     writer, logdir = start_run("demo", args)

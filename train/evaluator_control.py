@@ -100,7 +100,7 @@ class Args(ControlArgs, ExplorationArgs):
 
 
 def main() -> None:
-    args = parse(Args, __doc__.splitlines()[0])
+    args = parse(Args, __doc__)
     if args.quick:
         args.cap(starts=12, max_generations=30, trials=16, horizon=30, td_epochs=3, td_online=1)
         args.cap(td_arms=16, units=20, dream_arms=16)

@@ -75,7 +75,7 @@ class Args(RunArgs):
 
 
 def main() -> None:
-    args = parse(Args, __doc__.splitlines()[0])
+    args = parse(Args, __doc__)
     if args.quick:
         args.cap(starts=24, trials=1, max_generations=40)
         args.cap(consistency_starts=2, consistency_repeats=2)

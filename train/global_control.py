@@ -90,7 +90,7 @@ def fit_nnc(args, x, y, xt, yt, writer, sigma: float, tag: str | None) -> NNC:
 
 
 def main() -> None:
-    args = parse(Args, __doc__.splitlines()[0])
+    args = parse(Args, __doc__)
     if args.quick:
         args.cap(starts=12, max_generations=30, trials=16, epochs=20, centers=20)
     begin = time.perf_counter()

@@ -138,7 +138,7 @@ def local_actor_on(sim: ArmSim, function):
 
 
 def main() -> None:
-    args = parse(Args, __doc__.splitlines()[0])
+    args = parse(Args, __doc__)
     if args.quick:
         args.cap(starts=64, max_generations=20, trials=16, epochs=30)
     begin = time.perf_counter()

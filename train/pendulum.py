@@ -195,7 +195,7 @@ def train_sb3(name: str, args: Args, logdir) -> tuple[Act, dict]:
 
 
 def main() -> None:
-    args = parse(Args, __doc__.splitlines()[0])
+    args = parse(Args, __doc__)
     names = [v for v in args.controllers.split(",") if v]
     unknown = [v for v in names if v not in CONTROLLERS]
     if unknown or not names:

@@ -26,7 +26,7 @@ class Args(RunArgs):
 
 
 def main() -> None:
-    args = parse(Args, __doc__.splitlines()[0])
+    args = parse(Args, __doc__)
     writer, logdir = start_run("plan", args)
     sim = ArmSim(args.map, device=args.device, backend=args.sim_backend)
     solved = plan(sim)

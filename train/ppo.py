@@ -37,7 +37,7 @@ class Args(ControlArgs):
 
 
 def main() -> None:
-    args = parse(Args, __doc__.splitlines()[0])
+    args = parse(Args, __doc__)
     try:
         from stable_baselines3 import PPO
         from stable_baselines3.common.vec_env import VecMonitor

@@ -79,7 +79,7 @@ def map_list(args) -> list[str]:
 
 
 def main() -> None:
-    args = parse(Args, __doc__.splitlines()[0])
+    args = parse(Args, __doc__)
     maps = map_list(args)
     if args.quick:  # what evaluator_control.py --quick runs
         args.cap(trials=16, horizon=30)

@@ -1,6 +1,5 @@
 import copy
 import re
-from pathlib import Path
 
 import pytest
 import torch
@@ -15,10 +14,15 @@ from torchfuzzy.anfis import (
     TSKConsequent,
     rmse,
 )
-from torchfuzzy.datasets import load_jang_file, mackey_glass_series, published_model_rules_text
+from torchfuzzy.datasets import (
+    JANG_DATA,
+    load_jang_file,
+    mackey_glass_series,
+    published_model_rules_text,
+)
 from torchfuzzy.reference import anfis_hybrid_epoch_reference, anfis_reference
 
-DATA = Path(__file__).resolve().parents[2] / "data" / "jang"
+DATA = JANG_DATA
 
 
 def _mg():

@@ -1,0 +1,59 @@
+"""What a user of the package gets: whole --help texts, the data files in the wheel, the
+licence and the type-hint marker."""
+
+import ast
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPTS = sorted(p for p in (ROOT / "train").glob("*.py") if "parse(Args" in p.read_text())
+
+
+def test_every_script_is_covered():
+    assert len(SCRIPTS) >= 10
+
+
+@pytest.mark.parametrize("script", SCRIPTS, ids=lambda p: p.stem)
+def test_help_shows_the_whole_description_and_the_choices(script):
+    run = subprocess.run(
+        [sys.executable, str(script), "--help"], capture_output=True, text=True, cwd=ROOT
+    )
+    assert run.returncode == 0, run.stderr[-2000:]
+    doc = ast.get_docstring(ast.parse(script.read_text()), clean=False)
+    last = [line.strip() for line in doc.strip().splitlines() if line.strip()][-1]
+    assert last in run.stdout  # the description is not cut after its first line
+    assert "{auto,eager,compiled}" in run.stdout or "--sim-backend" not in run.stdout
+
+
+@pytest.mark.timeout(600)
+def test_the_wheel_ships_the_data_the_licence_and_py_typed(tmp_path):
+    build = subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-w",
+         str(tmp_path), str(ROOT)],
+        capture_output=True, text=True,
+    )  # fmt: skip
+    assert build.returncode == 0, build.stderr[-3000:]
+    (wheel,) = tmp_path.glob("*.whl")
+    names = zipfile.ZipFile(wheel).namelist()
+    for name in ("mackey_glass.trn", "mackey_glass.chk", "published_model.json"):
+        assert f"torchfuzzy/data/jang/{name}" in names
+    assert "torchfuzzy/py.typed" in names
+    assert "arm_env/maps/wall.txt" in names
+    assert any(n.endswith(".dist-info/licenses/LICENSE") for n in names)
+    # load_jang_file finds a bundled file by name from the installed package, anywhere
+    target = tmp_path / "site"
+    zipfile.ZipFile(wheel).extractall(target)
+    code = (
+        "import sys; sys.path.insert(0, sys.argv[1]); import torchfuzzy.datasets as d; "
+        "x, y = d.load_jang_file('mackey_glass.trn'); assert d.__file__.startswith(sys.argv[1]); "
+        "print(tuple(x.shape), tuple(y.shape))"
+    )
+    run = subprocess.run(
+        [sys.executable, "-c", code, str(target)], capture_output=True, text=True, cwd=tmp_path
+    )
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert run.stdout.strip() == "(500, 4) (500, 1)"
