@@ -265,13 +265,13 @@ def test_a_trainable_fis_learns_and_prints_what_it_learnt():
     x = torch.linspace(-1, 1, 101, dtype=F64)[:, None]
     target = 3 * x - 0.5
     optimiser = torch.optim.Adam(fis.parameters(), lr=0.05)
-    first = float(torch.nn.functional.mse_loss(fis(x), target))
+    first = torch.nn.functional.mse_loss(fis(x), target).item()
     for _ in range(200):
         optimiser.zero_grad()
         loss = torch.nn.functional.mse_loss(fis(x), target)
         loss.backward()
         optimiser.step()
-    assert float(loss) < first / 20
+    assert loss.item() < first / 20
     printed = fis.to_text()
     assert "TERM y up: 1\n" not in printed  # the consequents moved and print as they are now
     torch.testing.assert_close(FIS.from_text(printed, dtype=F64)(x), fis(x), rtol=0, atol=0)

@@ -119,3 +119,10 @@ def test_structural_errors():
         )
     with pytest.raises(ValueError, match="input_names must be 3 distinct names"):
         _models(torch.float64)["ffn"].rules_text(input_names=["a", "a", "b"])
+
+
+def test_plus_minus_is_written_either_way():
+    text = "# torchfuzzy GaussianFFN inputs=a outputs=y\nR1: IF a is about 1 ({pm}0.5) THEN y = 3\n"
+    unicode, ascii = (from_rules_text(text.format(pm=pm)) for pm in ("±", "+-"))
+    x = torch.linspace(-1, 3, 9, dtype=unicode.dtype)[:, None]
+    torch.testing.assert_close(unicode(x), ascii(x), rtol=0, atol=0)
