@@ -2,6 +2,7 @@
 licence and the type-hint marker."""
 
 import ast
+import shutil
 import subprocess
 import sys
 import zipfile
@@ -31,9 +32,14 @@ def test_help_shows_the_whole_description_and_the_choices(script):
 
 @pytest.mark.timeout(600)
 def test_the_wheel_ships_the_data_the_licence_and_py_typed(tmp_path):
+    # built from a copy: setuptools writes build/ and *.egg-info into the tree it builds
+    source = tmp_path / "source"
+    shutil.copytree(ROOT, source, ignore=shutil.ignore_patterns(
+        ".git", ".venv", "runs", "build", "dist", "*.egg-info", "__pycache__", ".*_cache",
+        ".hypothesis"))  # fmt: skip
     build = subprocess.run(
         [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-w",
-         str(tmp_path), str(ROOT)],
+         str(tmp_path), str(source)],
         capture_output=True, text=True,
     )  # fmt: skip
     assert build.returncode == 0, build.stderr[-3000:]
