@@ -1,7 +1,7 @@
 """Clustering used to place rules and hidden units (thesis §2.4.2).
 
 - :func:`kmeans`: Lloyd's k-means through scikit-learn (k-means++ seeding).
-- :func:`fuzzy_c_means`: Bezdek's fuzzy c-means, in torch (any device).
+- :func:`fuzzy_c_means` / :class:`FuzzyCMeans`: Bezdek's fuzzy c-means, in torch (any device).
 - :func:`subtractive_clustering`: Chiu's subtractive (mountain) clustering, in torch.
 
 Each takes ``(N, D)`` data and returns centres ``(K, D)`` on the data's device and dtype.
@@ -13,6 +13,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from torchfuzzy._distances import squared_distances_to
 from torchfuzzy._validation import check_finite, check_positive, check_size, check_tensor, choose
 
 
@@ -51,6 +52,114 @@ def kmeans(
     return centers, labels
 
 
+class FuzzyCMeans:
+    """Bezdek's fuzzy c-means as an estimator (scikit-learn's conventions: ``fit`` returns
+    the estimator, learnt attributes end in ``_``).
+
+    Alternates ``c_k = Σ u_nk^m x_n / Σ u_nk^m`` and ``u_nk ∝ d_nk^(-2/(m-1))`` until the
+    memberships move less than ``tol`` (or ``max_iter`` iterations).  Distances come from
+    :func:`torchfuzzy._distances.squared_distances_to`, which shifts both sides by the centres'
+    mean first, so float32 data far from the origin cluster as well as data near it.
+
+    Args:
+        n_clusters: clusters ``K``.
+        m: the fuzzifier, ``> 1`` (2 is Bezdek's usual choice).
+        max_iter, tol: stopping rule.
+        init: ``"random"`` (random memberships, rows summing to 1: scikit-fuzzy's start) or
+            a ``(K, D)`` tensor of initial centres.
+        generator: seeds the random start.
+
+    Attributes (after :meth:`fit`):
+        cluster_centers_: ``(K, D)``.
+        memberships_: ``(N, K)``, rows summing to 1.
+        objective_history_: the objective ``J = Σ_nk u_nk^m |x_n - c_k|²`` after each
+            iteration (non-increasing).
+        n_iter_: iterations used.
+        partition_coefficient_: ``Σ u_nk² / N`` in ``[1/K, 1]`` (scikit-fuzzy's ``fpc``; 1 is
+            a crisp partition).
+    """
+
+    def __init__(
+        self,
+        n_clusters: int,
+        m: float = 2.0,
+        max_iter: int = 300,
+        tol: float = 1e-6,
+        init: str | Tensor = "random",
+        generator: torch.Generator | None = None,
+    ) -> None:
+        self.n_clusters = check_size(n_clusters, "n_clusters")
+        self.m = check_positive(m, "m")
+        if self.m <= 1.0:
+            raise ValueError(f"m (fuzzifier) must be > 1, got {m}")
+        self.max_iter = check_size(max_iter, "max_iter")
+        self.tol = check_positive(tol, "tol", allow_zero=True)
+        if isinstance(init, str):
+            choose(init, {"random": None}, "init")
+        else:
+            init = check_finite(check_tensor(init, "init"), "init")
+            if init.dim() != 2 or init.shape[0] != n_clusters:
+                raise ValueError(
+                    f"init must be 'random' or a ({n_clusters}, D) tensor of centres, got "
+                    f"shape {tuple(init.shape)}"
+                )
+        self.init = init
+        self.generator = generator
+
+    def _memberships(self, x: Tensor, centers: Tensor) -> tuple[Tensor, Tensor]:
+        d2 = squared_distances_to(x, centers).clamp_min(torch.finfo(x.dtype).tiny)  # (N, K)
+        # u_nk = 1 / Σ_j (d_nk / d_nj)^(2/(m-1)), in log space to survive tiny distances
+        return torch.softmax(-d2.log() / (self.m - 1.0), dim=1), d2
+
+    def fit(self, x: Tensor) -> FuzzyCMeans:
+        x = _check_data(x)
+        if self.n_clusters > x.shape[0]:
+            raise ValueError(
+                f"n_clusters ({self.n_clusters}) must not exceed the {x.shape[0]} samples"
+            )
+        if isinstance(self.init, str):
+            u = torch.rand(x.shape[0], self.n_clusters, generator=self.generator, dtype=x.dtype).to(
+                x.device
+            )
+            u = u / u.sum(1, keepdim=True)
+        else:
+            if self.init.shape[1] != x.shape[1]:
+                raise ValueError(
+                    f"init centres have {self.init.shape[1]} features, x has {x.shape[1]}"
+                )
+            u, _ = self._memberships(x, self.init.to(x))
+        # centred data: the weighted means that make the centres then keep the dtype's
+        # precision however far the data lie from the origin (float32 at an offset of 1000
+        # would otherwise lose about 1e-4 of every centre)
+        offset = x.mean(0)
+        x = x - offset
+        history = []
+        for _ in range(self.max_iter):
+            um = u**self.m  # (N, K)
+            centers = (um.T @ x) / um.sum(0)[:, None]  # (K, D)
+            new_u, d2 = self._memberships(x, centers)
+            history.append(float((new_u**self.m * d2).sum()))
+            shift = float((new_u - u).abs().max())
+            u = new_u
+            if shift < self.tol:
+                break
+        self.cluster_centers_, self.memberships_ = centers + offset, u
+        self.objective_history_, self.n_iter_ = history, len(history)
+        self.partition_coefficient_ = float(u.square().sum() / x.shape[0])
+        return self
+
+    def predict(self, x: Tensor) -> Tensor:
+        """Memberships ``(N, K)`` of new samples in the fitted clusters."""
+        if not hasattr(self, "cluster_centers_"):
+            raise RuntimeError("FuzzyCMeans is not fitted: call fit(x) first")
+        x = _check_data(x)
+        if x.shape[1] != self.cluster_centers_.shape[1]:
+            raise ValueError(
+                f"x has {x.shape[1]} features, the clusters {self.cluster_centers_.shape[1]}"
+            )
+        return self._memberships(x.to(self.cluster_centers_), self.cluster_centers_)[0]
+
+
 def fuzzy_c_means(
     x: Tensor,
     n_clusters: int,
@@ -58,34 +167,13 @@ def fuzzy_c_means(
     max_iter: int = 300,
     tol: float = 1e-6,
     generator: torch.Generator | None = None,
+    init: str | Tensor = "random",
 ) -> tuple[Tensor, Tensor]:
     """Fuzzy c-means (Bezdek): centres ``(K, D)`` and memberships ``(N, K)`` (rows sum to 1).
-
-    Alternates ``c_k = Σ u_nk^m x_n / Σ u_nk^m`` and ``u_nk ∝ d_nk^(-2/(m-1))`` until the
-    memberships move less than ``tol``.
-    """
-    x = _check_data(x)
-    check_size(n_clusters, "n_clusters")
-    if n_clusters > x.shape[0]:
-        raise ValueError(f"n_clusters ({n_clusters}) must not exceed the {x.shape[0]} samples")
-    m = check_positive(m, "m")
-    if m <= 1.0:
-        raise ValueError(f"m (fuzzifier) must be > 1, got {m}")
-    u = torch.rand(x.shape[0], n_clusters, generator=generator, dtype=x.dtype).to(x.device)
-    u = u / u.sum(1, keepdim=True)
-    exponent = 2.0 / (m - 1.0)
-    for _ in range(max_iter):
-        um = u**m  # (N, K)
-        centers = (um.T @ x) / um.sum(0)[:, None]  # (K, D)
-        d2 = torch.cdist(x, centers).square().clamp_min(torch.finfo(x.dtype).tiny)  # (N, K)
-        # u_nk = 1 / Σ_j (d_nk / d_nj)^(2/(m-1)), computed in log space to survive tiny d
-        log_inv = -0.5 * exponent * d2.log()
-        new_u = torch.softmax(log_inv, dim=1)
-        shift = (new_u - u).abs().max()
-        u = new_u
-        if shift < tol:
-            break
-    return centers, u
+    :class:`FuzzyCMeans` is the same with the objective history, the iterations used, the
+    partition coefficient and prediction on new data."""
+    model = FuzzyCMeans(n_clusters, m, max_iter, tol, init, generator).fit(x)
+    return model.cluster_centers_, model.memberships_
 
 
 def subtractive_clustering(
