@@ -14,7 +14,14 @@ import torch
 from torch import Tensor
 
 from torchfuzzy._distances import squared_distances_to
-from torchfuzzy._validation import check_finite, check_positive, check_size, check_tensor, choose
+from torchfuzzy._validation import (
+    NotFittedError,
+    check_finite,
+    check_positive,
+    check_size,
+    check_tensor,
+    choose,
+)
 
 
 def _check_data(x: Tensor, name: str = "x") -> Tensor:
@@ -151,7 +158,7 @@ class FuzzyCMeans:
     def predict(self, x: Tensor) -> Tensor:
         """Memberships ``(N, K)`` of new samples in the fitted clusters."""
         if not hasattr(self, "cluster_centers_"):
-            raise RuntimeError("FuzzyCMeans is not fitted: call fit(x) first")
+            raise NotFittedError("FuzzyCMeans is not fitted: call fit(x) first")
         x = _check_data(x)
         if x.shape[1] != self.cluster_centers_.shape[1]:
             raise ValueError(

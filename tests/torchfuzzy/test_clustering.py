@@ -1,6 +1,7 @@
 import pytest
 import torch
 
+from torchfuzzy import NotFittedError
 from torchfuzzy.clustering import FuzzyCMeans, fuzzy_c_means, kmeans, subtractive_clustering
 
 CENTRES = torch.tensor([[0.0, 0.0], [4.0, 0.0], [0.0, 4.0]], dtype=torch.float64)
@@ -81,7 +82,7 @@ def test_fuzzy_c_means_reports_its_run_and_predicts_new_data():
 
 
 def test_fuzzy_c_means_errors():
-    with pytest.raises(RuntimeError, match="FuzzyCMeans is not fitted"):
+    with pytest.raises(NotFittedError, match="FuzzyCMeans is not fitted"):
         FuzzyCMeans(3).predict(CENTRES)
     with pytest.raises(ValueError, match=r"init must be 'random' or a \(3, D\) tensor"):
         FuzzyCMeans(3, init=torch.zeros(2, 2))
