@@ -95,12 +95,15 @@ class ArmEpisodes:
 
     Args:
         sim: the simulator.
-        horizon: the time limit (control steps); ``truncated`` when it is reached.
+        horizon: the time limit (control steps); ``truncated`` when it is reached.  ``None``:
+            no limit here (a Gymnasium ``TimeLimit`` wrapper keeps it instead).
     """
 
-    def __init__(self, sim: ArmSim, horizon: int = 50) -> None:
-        if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
-            raise ValueError(f"horizon must be a positive int, got {horizon!r}")
+    def __init__(self, sim: ArmSim, horizon: int | None = 50) -> None:
+        if horizon is not None and (
+            isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1
+        ):
+            raise ValueError(f"horizon must be a positive int or None, got {horizon!r}")
         self.sim, self.horizon = sim, horizon
 
     @property
@@ -183,7 +186,10 @@ class ArmEpisodes:
         )
         elapsed = state.elapsed + 1
         terminated = result.reached
-        truncated = (elapsed >= self.horizon) & ~terminated
+        if self.horizon is None:
+            truncated = torch.zeros_like(terminated)
+        else:
+            truncated = (elapsed >= self.horizon) & ~terminated
         nxt = ArmState(q=result.q, goal=state.goal, elapsed=elapsed)
         points = result.points[:, 1:].flatten(1)
         observation = torch.cat([result.q, points, result.distance[:, None]], 1)

@@ -5,7 +5,12 @@ Registered when ``arm_env`` is imported with gymnasium installed:
 
 - ``gymnasium.make("arm_env/Wall-v0")``: the shipped ``wall`` map (one id per shipped map
   with a goal);
-- ``gymnasium.make("arm_env/Arm-v0", map="path/to/map.txt")``: any map file or shipped name.
+- ``gymnasium.make("arm_env/Arm-v0", map="path/to/map.txt")``: any map file or shipped name;
+- each id's time limit is its spec's ``max_episode_steps`` (50), kept by Gymnasium's
+  ``TimeLimit`` wrapper, so ``gymnasium.make(id, max_episode_steps=100)`` sets it;
+- ``gymnasium.make_vec(id, num_envs=N, vectorization_mode="vector_entry_point")`` gives the
+  batched :class:`~arm_env.vector_env.ArmVectorEnv` (N arms in one simulator call) instead
+  of N copies of this env.
 
 Observation (Table 1.1): the ``n`` joint angles, the x-y of every joint after the base and
 of the tip (``2n``), and the smoothed obstacle-aware distance to the goal — ``3n + 1``
@@ -54,7 +59,9 @@ class ArmEnv(gymnasium.Env):
 
     Args:
         map: map name, path or :class:`~arm_env.maps.GridMap` (ignored when ``sim`` is given).
-        max_episode_steps: the time limit (truncation).
+        max_episode_steps: a time limit kept by the env itself (truncation); ``None`` (the
+            default, Gymnasium's convention) leaves it to a ``TimeLimit`` wrapper, which
+            ``gymnasium.make`` adds from the spec or its own ``max_episode_steps=``.
         render_mode: ``None`` or ``"rgb_array"``.
         sim: an existing simulator to use.
         device: torch device of the simulation.
@@ -65,7 +72,7 @@ class ArmEnv(gymnasium.Env):
     def __init__(
         self,
         map: str | GridMap = "wall",
-        max_episode_steps: int = 50,
+        max_episode_steps: int | None = None,
         render_mode: str | None = None,
         sim: ArmSim | None = None,
         device=None,
@@ -136,10 +143,14 @@ def register_environments() -> None:
     from arm_env.maps import load_map, shipped_maps
 
     registry = gymnasium.envs.registry
-    entry = "arm_env.gym_env:ArmEnv"
+    common = {
+        "entry_point": "arm_env.gym_env:ArmEnv",
+        "vector_entry_point": "arm_env.vector_env:ArmVectorEnv",
+        "max_episode_steps": 50,
+    }
     if "arm_env/Arm-v0" not in registry:
-        gymnasium.register("arm_env/Arm-v0", entry_point=entry)
+        gymnasium.register("arm_env/Arm-v0", **common)
     for name in shipped_maps():
         env_id = f"arm_env/{name.title()}-v0"
         if env_id not in registry and load_map(name).goal is not None:
-            gymnasium.register(env_id, entry_point=entry, kwargs={"map": name})
+            gymnasium.register(env_id, kwargs={"map": name}, **common)

@@ -73,6 +73,7 @@ class ArmVectorEnv(VectorEnv):
         self._state = None
         self._needs_reset = np.zeros(num_envs, dtype=bool)
         self._generator = torch.Generator()
+        self._generator.seed()  # fresh entropy until reset(seed=…), as Gymnasium's np_random
 
     @property
     def _q(self) -> torch.Tensor:

@@ -94,3 +94,50 @@ def test_ppo_trains_on_the_sb3_vec_env():
     model.learn(256)
     action, _ = model.predict(env.reset(), deterministic=True)
     assert action.shape == (8, 3)
+
+
+def test_make_sets_the_time_limit_and_the_spec_says_it():
+    assert gymnasium.spec("arm_env/Wall-v0").max_episode_steps == 50
+    for limit in (100, 7):
+        env = gymnasium.make("arm_env/Wall-v0", max_episode_steps=limit)
+        assert env.spec.max_episode_steps == limit
+        env.reset(seed=0)
+        steps, truncated, terminated = 0, False, False
+        while not (truncated or terminated):
+            _, _, terminated, truncated, _ = env.step(np.zeros(3, np.float32))
+            steps += 1
+        assert truncated and not terminated and steps == limit  # standing still: the limit
+    env = gymnasium.make("arm_env/Wall-v0")  # the spec's 50
+    env.reset(seed=0)
+    for _ in range(50):
+        _, _, terminated, truncated, _ = env.step(np.zeros(3, np.float32))
+    assert truncated
+
+
+def test_make_vec_gives_the_batched_vector_env():
+    from arm_env.vector_env import ArmVectorEnv
+
+    envs = gymnasium.make_vec(
+        "arm_env/Wall-v0", num_envs=6, vectorization_mode="vector_entry_point"
+    )
+    assert isinstance(envs, ArmVectorEnv) and envs.num_envs == 6
+    assert envs.max_episode_steps == 50
+    obs, _ = envs.reset(seed=0)
+    assert obs.shape == (6, 10)
+    short = gymnasium.make_vec(
+        "arm_env/Wall-v0", num_envs=2, vectorization_mode="vector_entry_point",
+        max_episode_steps=4,
+    )  # fmt: skip
+    assert short.max_episode_steps == 4
+
+
+def test_unseeded_envs_draw_fresh_entropy_and_seeded_ones_repeat():
+    from arm_env.vector_env import ArmVectorEnv
+
+    first, second = ArmVectorEnv(4).reset()[0], ArmVectorEnv(4).reset()[0]
+    assert not np.allclose(first, second)
+    np.testing.assert_array_equal(
+        ArmVectorEnv(4).reset(seed=3)[0], ArmVectorEnv(4).reset(seed=3)[0]
+    )
+    single = [gymnasium.make("arm_env/Wall-v0").reset()[0] for _ in range(2)]
+    assert not np.allclose(*single)
