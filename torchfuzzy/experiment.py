@@ -11,9 +11,11 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
 import json
 import math
 import os
+import re
 import subprocess
 import time
 from collections.abc import Callable
@@ -175,6 +177,32 @@ class DiscardingWriter:
         return lambda *args, **kwargs: None
 
 
+#: options that name a run (cleanrl's ``<env>__<exp>__<seed>__<time>``): the first of these
+#: an ``Args`` has, before the seed and the time
+LABEL_OPTIONS = ("critic", "controller", "model", "map")
+
+
+def run_name(args) -> str:
+    """``<label>__seed<seed>__<time>__<settings digest>``: the label is the first of
+    :data:`LABEL_OPTIONS` the script has (``nnc-antq-walls__seed0__20261218-130102__3fa9c1``);
+    the digest of every setting keeps two runs with different settings apart even when they
+    start in the same second."""
+    settings = dataclasses.asdict(args)
+    label = next((str(settings[k]) for k in LABEL_OPTIONS if settings.get(k)), "run")
+    label = re.sub(r"[^\w.-]+", "-", Path(label).stem if "/" in label else label)
+    digest = hashlib.sha1(json.dumps(settings, sort_keys=True, default=str).encode()).hexdigest()
+    return f"{label}__seed{args.seed}__{time.strftime('%Y%m%d-%H%M%S')}__{digest[:6]}"
+
+
+def _new_run_folder(experiment: str, args) -> Path:
+    base = Path("runs") / experiment / run_name(args)
+    folder, n = base, 1
+    while folder.exists():  # the same settings twice in one second: a folder each
+        n += 1
+        folder = base.with_name(f"{base.name}-{n}")
+    return folder
+
+
 def start_run(experiment: str, args, world: World | None = None) -> tuple[SummaryWriter, Path]:
     """Seed torch, make the run folder (``args.logdir`` or ``runs/<experiment>/<run>``) and
     its writer, hyper-parameters first.  In a world of several ranks, rank 0's folder on
@@ -183,8 +211,7 @@ def start_run(experiment: str, args, world: World | None = None) -> tuple[Summar
     world = world or World()
     if not world.is_main:
         return DiscardingWriter(), Path(world.broadcast(None))
-    run_name = f"seed{args.seed}-{time.strftime('%Y%m%d-%H%M%S')}"
-    logdir = Path(args.logdir or f"runs/{experiment}/{run_name}")
+    logdir = Path(args.logdir) if args.logdir else _new_run_folder(experiment, args)
     logdir.mkdir(parents=True, exist_ok=True)
     world.broadcast(str(logdir))
     # the settings, so that --resume RUN_DIR alone continues with them
@@ -195,9 +222,37 @@ def start_run(experiment: str, args, world: World | None = None) -> tuple[Summar
     return writer, logdir
 
 
+def _hparams(logdir: Path) -> dict[str, Any]:
+    """The run's settings (``args.json``) as TensorBoard hyper-parameters (numbers, strings
+    and booleans; anything else as its text)."""
+    path = logdir / "args.json"
+    if not path.exists():
+        return {}
+    settings = json.loads(path.read_text())
+    return {
+        k: v if isinstance(v, (bool, int, float, str)) else str(v)
+        for k, v in settings.items()
+        if k not in ("logdir", "summary_json", "resume")
+    }
+
+
+def log_hparams(writer, logdir: Path, summary: dict[str, Any]) -> None:
+    """The settings with the final figures as metrics (``final/<key>``), for TensorBoard's
+    HParams dashboard; written into the run's own folder."""
+    metrics = {
+        f"final/{k}": float(v)
+        for k, v in summary.items()
+        if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+    }
+    hparams = _hparams(logdir)
+    if hparams and metrics and hasattr(writer, "add_hparams"):
+        writer.add_hparams(hparams, metrics, run_name=".")
+
+
 def finish_run(
     writer: SummaryWriter, logdir: Path, summary: dict[str, Any], summary_json: str | None
 ) -> None:
+    log_hparams(writer, logdir, summary)
     writer.flush()
     writer.close()
     width = max(len(k) for k in summary)

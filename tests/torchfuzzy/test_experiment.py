@@ -1,7 +1,8 @@
+import re
 import sys
 from dataclasses import dataclass, field
 
-from torchfuzzy.experiment import parse
+from torchfuzzy.experiment import RunArgs, finish_run, option, parse, start_run
 
 
 @dataclass
@@ -19,3 +20,39 @@ def test_parse_keeps_boolean_defaults_and_can_turn_them_off(monkeypatch):
     monkeypatch.setattr(sys, "argv", ["x", "--quick", "--no-check", "--count", "5"])
     args = parse(_Args, "test")
     assert args.quick is True and args.check is False and args.count == 5
+
+
+@dataclass
+class _RunArgs(RunArgs):
+    critic: str = option("exact", "a critic")
+    rate: float = option(0.1, "a rate")
+
+
+def test_runs_of_other_settings_get_their_own_cleanrl_style_folders(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    folders = []
+    for rate in (0.1, 0.2, 0.2):  # the last: the same settings again, in the same second
+        writer, logdir = start_run("exp", _RunArgs(critic="td-rbf", rate=rate))
+        writer.close()
+        folders.append(logdir)
+    assert len(set(folders)) == 3
+    assert all(
+        re.fullmatch(r"td-rbf__seed0__\d{8}-\d{6}__[0-9a-f]{6}(-\d)?", f.name) for f in folders
+    )
+    assert folders[0].name.split("__")[-1] != folders[1].name.split("__")[-1]  # the digest
+    assert (tmp_path / folders[0]).parent == tmp_path / "runs" / "exp"
+
+
+def test_finish_run_logs_the_settings_with_the_final_figures(tmp_path, monkeypatch):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    monkeypatch.chdir(tmp_path)
+    writer, logdir = start_run("exp", _RunArgs(rate=0.3))
+    finish_run(writer, logdir, {"success_rate": 0.75, "label": "x", "bad": float("nan")}, None)
+    events = EventAccumulator(str(logdir))
+    events.Reload()
+    assert "_hparams_/experiment" in events.summary_metadata
+    assert events.Scalars("final/success_rate")[0].value == 0.75
+    assert "final/bad" not in events.Tags()["scalars"]  # NaN is no metric
+    plugin = events.summary_metadata["_hparams_/session_start_info"].plugin_data.content
+    assert b"rate" in plugin and b"critic" in plugin
