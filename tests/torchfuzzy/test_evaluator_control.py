@@ -200,3 +200,45 @@ def test_td_training_refuses_what_it_cannot_learn_from():
         train_td(critic, _walks([0.0]), TDConfig(online_rounds=1))
     with pytest.raises(ValueError, match="epsilon"):
         TDConfig(epsilon=1.5)
+
+
+def test_the_td_test_error_is_measured_on_rollouts_not_yet_learnt():
+    g = torch.Generator().manual_seed(0)
+    critic = TDCritic(MLP(1, (8,), 1, output="sigmoid", dtype=torch.float64), gamma=G,
+                      lam=0.8, lr=1e-2, batch_size=64)  # fmt: skip
+    controller = EvaluatorControl(critic, _search(g), Line())
+    learnt: list[torch.Tensor] = []  # the states of every fit so far
+    measured: list[tuple[torch.Tensor, int]] = []  # each td_error call: states, fits before
+    fit, td_error = critic.fit, critic.td_error
+
+    def recording_fit(paths, **kwargs):
+        learnt.append(paths.transitions.state)
+        return fit(paths, **kwargs)
+
+    def recording_td_error(transitions):
+        measured.append((transitions.state, len(learnt)))
+        return td_error(transitions)
+
+    critic.fit, critic.td_error = recording_fit, recording_td_error
+    tags: list[str] = []
+
+    class Writer:
+        def add_scalar(self, tag, value, step):
+            tags.append(tag)
+
+    def starts(count):
+        return torch.rand(count, 1, generator=g, dtype=torch.float64) * 4.5 - 2.0
+
+    config = TDConfig(epochs=2, online_rounds=3, online_batch=8, online_steps=6,
+                      online_epochs=2, epsilon=0.2, bound=STEP)  # fmt: skip
+    train_td(critic, _walks([-1.5, 0.5]), config, controller, starts, g, writer=Writer())
+    errors = [tag for tag in tags if tag.startswith("td/td_error")]  # one per td_error call
+    tests = [call for call, tag in zip(measured, errors) if tag == "td/td_error_test"]
+    assert len(tests) == 3  # one per round
+    for states, fits_before in tests:
+        # the tested transitions are exactly what the next fit adds to the data: the critic
+        # had learnt everything before them, and them not at all
+        before, after = learnt[fits_before - 1], learnt[fits_before]
+        assert after.shape[0] == before.shape[0] + states.shape[0]
+        assert torch.equal(after[: before.shape[0]], before)
+        assert torch.equal(after[before.shape[0] :], states)

@@ -451,7 +451,7 @@ def train_td(
                 log("td/value_rmse", value_error(), epoch)
             epoch += 1
     experience = [offline] if offline is not None else []
-    held_out = None
+    first_dreams = None
     arms = len(world.share(range(config.online_batch)))
     rounds = range(config.online_rounds)
     for round_ in tqdm(rounds, desc="TD online rounds", disable=None if world.is_main else True):
@@ -461,17 +461,20 @@ def train_td(
         device = done.state.device
         # every rank's dreams, in rank order, on every rank
         dreams = [p.to(device) for p in world.all_gather(Paths.from_rollout(done).to("cpu"))]
-        if held_out is None:  # the first round's dreams are the TD test set
-            held_out = Paths.cat(dreams).transitions
+        fresh = Paths.cat(dreams).transitions
+        if first_dreams is None:
+            first_dreams = fresh
+        # the test error: on this round's dreams before the critic learns them (rollouts it
+        # has never trained on; each round's are new, so the curve is held out throughout)
+        log("td/td_error_test", critic.td_error(fresh), epoch)
         experience.extend(dreams)
         data = Paths.cat(experience)
         for _ in range(config.online_epochs):
             log("td/return_rmse", critic.fit(data, generator=generator), epoch)
             log("td/td_error_train", critic.td_error(data.transitions), epoch)
-            log("td/td_error_test", critic.td_error(held_out), epoch)
             epoch += 1
         if world.is_main and value_error is not None:
             log("td/value_rmse", value_error(), epoch)
         log("td/online_success", float(torch.cat(reached).double().mean()), round_)
-    first = offline.transitions if offline is not None else held_out
+    first = offline.transitions if offline is not None else first_dreams
     return {"td_epochs": epoch, "td_error": critic.td_error(first)}
