@@ -7,7 +7,13 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from PIL import Image, ImageDraw
+
+try:
+    from PIL import Image, ImageDraw
+except ImportError as err:  # pragma: no cover - exercised only without the extra
+    raise ImportError(
+        "arm_env.render (pictures of the arm) needs Pillow: pip install 'torchfuzzy-control[train]'"
+    ) from err
 from torch import Tensor
 
 from arm_env.maps import GridMap
@@ -104,45 +110,3 @@ def save_png(image: np.ndarray, path: str | Path) -> Path:
 def log_image(writer, tag: str, image: np.ndarray, step: int = 0) -> None:
     """Add an image from :func:`render` to a TensorBoard ``SummaryWriter``."""
     writer.add_image(tag, torch.from_numpy(image.copy()), step, dataformats="HWC")
-
-
-SERIES_COLORS = [(30, 90, 200), (220, 110, 30), (40, 150, 70), (170, 40, 150)]
-
-
-def line_chart(
-    x: list[float], series: dict[str, list[float]], title: str = "", size=(480, 280)
-) -> np.ndarray:
-    """A small line chart (e.g. train and test error against σ, Fig 8.25) as an RGB array."""
-    if not series or any(len(v) != len(x) for v in series.values()) or len(x) < 1:
-        raise ValueError("line_chart needs series of the same length as x (at least one point)")
-    w, h = size
-    image = Image.new("RGB", size, (255, 255, 255))
-    draw = ImageDraw.Draw(image)
-    left, right, top, bottom = 50, w - 10, 25, h - 30
-    values = [v for vs in series.values() for v in vs if np.isfinite(v)]
-    lo, hi = (min(values), max(values)) if values else (0.0, 1.0)
-    hi = hi if hi > lo else lo + 1.0
-    x_lo, x_hi = min(x), max(x) if max(x) > min(x) else min(x) + 1.0
-
-    def pixel(a, b):
-        return (
-            left + (a - x_lo) / (x_hi - x_lo) * (right - left),
-            bottom - (b - lo) / (hi - lo) * (bottom - top),
-        )
-
-    draw.line([left, bottom, right, bottom], fill=(0, 0, 0))
-    draw.line([left, top, left, bottom], fill=(0, 0, 0))
-    draw.text((left, bottom + 5), f"{x_lo:.3g}", fill=(0, 0, 0))
-    draw.text((right - 40, bottom + 5), f"{x_hi:.3g}", fill=(0, 0, 0))
-    draw.text((5, top), f"{hi:.3g}", fill=(0, 0, 0))
-    draw.text((5, bottom - 10), f"{lo:.3g}", fill=(0, 0, 0))
-    draw.text((left + 5, 5), title, fill=(0, 0, 0))
-    for i, (name, vs) in enumerate(series.items()):
-        color = SERIES_COLORS[i % len(SERIES_COLORS)]
-        points = [pixel(a, b) for a, b in zip(x, vs) if np.isfinite(b)]
-        if len(points) > 1:
-            draw.line(points, fill=color, width=2)
-        for px_, py_ in points:
-            draw.ellipse([px_ - 3, py_ - 3, px_ + 3, py_ + 3], fill=color)
-        draw.text((right - 120, top + 14 * i), name, fill=color)
-    return np.asarray(image)

@@ -23,32 +23,18 @@ def distance_histogram(evaluation: Evaluation, bins: int = 20) -> tuple[np.ndarr
     return np.histogram(d, bins=bins, range=(0.0, top))
 
 
-def histogram_image(evaluation: Evaluation, bins: int = 20, size=(480, 240)) -> np.ndarray:
-    """The histogram of final distances as an RGB array (Fig 8.26), drawn with Pillow."""
-    from PIL import Image, ImageDraw
+def histogram_image(evaluation: Evaluation, bins: int = 20) -> np.ndarray:
+    """The histogram of final distances as an RGB array (Fig 8.26): trials against the tip's
+    final distance to the goal in cells, success and mean distance in the title."""
+    from arm_env.charts import histogram_chart
 
     counts, edges = distance_histogram(evaluation, bins)
-    w, h = size
-    image = Image.new("RGB", size, (255, 255, 255))
-    draw = ImageDraw.Draw(image)
-    left, bottom, top = 40, h - 30, 20
-    scale = (bottom - top) / max(int(counts.max()), 1)
-    width = (w - left - 10) / bins
-    for i, c in enumerate(counts):
-        x0 = left + i * width
-        draw.rectangle([x0 + 1, bottom - c * scale, x0 + width - 1, bottom], fill=(60, 110, 200))
-    draw.line([left, bottom, w - 10, bottom], fill=(0, 0, 0))
-    draw.line([left, top, left, bottom], fill=(0, 0, 0))
-    draw.text((left, bottom + 5), "0", fill=(0, 0, 0))
-    draw.text((w - 60, bottom + 5), f"{edges[-1]:.1f} cells", fill=(0, 0, 0))
-    draw.text((5, top), str(int(counts.max())), fill=(0, 0, 0))
     summary = evaluation.summary()
-    caption = (
-        f"final distance: success {summary['success_rate']:.0%}, "
-        f"mean {summary['mean_final_distance']:.2f}"
+    title = (
+        f"{evaluation.trials} trials: success {summary['success_rate']:.1%}, "
+        f"mean final distance {summary['mean_final_distance']:.2f} cells"
     )
-    draw.text((left + 10, 2), caption, fill=(0, 0, 0))
-    return np.asarray(image)
+    return histogram_chart(counts, edges, title, "final distance to the goal (cells)", "trials")
 
 
 def trajectory_images(sim: ArmSim, evaluation: Evaluation, count: int = 4) -> list[np.ndarray]:

@@ -199,27 +199,12 @@ def value_error(
     }
 
 
-def _colour(v: np.ndarray, scale: float) -> np.ndarray:
-    """Values in [0, scale] → RGB (dark blue → teal → yellow); NaN black."""
-    stops = np.array([[20, 20, 90], [30, 150, 140], [250, 230, 60]], dtype=np.float64)
-    t = np.clip(np.nan_to_num(v / scale, nan=0.0), 0, 1) * (len(stops) - 1)
-    low = np.floor(t).astype(int).clip(0, len(stops) - 2)
-    frac = (t - low)[..., None]
-    rgb = stops[low] * (1 - frac) + stops[low + 1] * frac
-    rgb[np.isnan(v)] = 0
-    return rgb.astype(np.uint8)
-
-
-def value_slice_image(
-    plan: Plan,
-    value: Callable[[Tensor], Tensor],
-    last_joint: float = 0.0,
-    goal_value: float = 100.0,
-    pixels: int = 4,
-) -> np.ndarray:
-    """The value over the grid's ``(q1, q2)`` plane at the grid value of the last joints
-    nearest ``last_joint``: the critic's (left) beside the exact one (right), ``(H, W, 3)``
-    uint8; states that collide are black; the critic is shown everywhere else."""
+def value_slice(
+    plan: Plan, value: Callable[[Tensor], Tensor], last_joint: float = 0.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The critic's and the exact value over the grid's ``(q1, q2)`` plane at the grid value
+    of the last joints nearest ``last_joint``: two ``(m, m)`` arrays indexed ``[q2, q1]`` in
+    increasing angle, NaN where the state collides, and the ``m`` angles of either axis."""
     sim = plan.sim
     m = plan.points_per_joint
     fixed = int(round(last_joint / plan.resolution)) % m
@@ -233,8 +218,28 @@ def value_slice_image(
     exact = plan.value(states).double().cpu()
     guess[~free.cpu()] = math.nan
     exact[~free.cpu()] = math.nan
-    left = _colour(guess.reshape(m, m).numpy(), goal_value)
-    right = _colour(exact.reshape(m, m).numpy(), goal_value)
-    gap = np.full((m, 2, 3), 255, dtype=np.uint8)
-    image = np.concatenate([left, gap, right], 1)
-    return np.kron(image, np.ones((pixels, pixels, 1), dtype=np.uint8))
+    angles = plan.grid_state(torch.arange(m)[:, None]).reshape(-1).double().cpu()
+    order = angles.argsort()  # grid index → angle wraps at π: the axes in increasing angle
+    guess, exact = (v.reshape(m, m)[order][:, order].T.numpy() for v in (guess, exact))
+    return guess, exact, angles[order].numpy()
+
+
+def value_slice_image(
+    plan: Plan,
+    value: Callable[[Tensor], Tensor],
+    last_joint: float = 0.0,
+    goal_value: float = 100.0,
+) -> np.ndarray:
+    """:func:`value_slice` drawn: the critic's value (left) beside the exact one (right) on
+    one colour scale ``[0, goal_value]`` with its colour bar, the joint angles ``q1``, ``q2``
+    on the axes in radians, states that collide black."""
+    from arm_env.charts import value_maps_chart
+
+    guess, exact, angles = value_slice(plan, value, last_joint)
+    half = plan.resolution / 2
+    extent = (angles[0] - half, angles[-1] + half, angles[0] - half, angles[-1] + half)
+    fixed = int(round(last_joint / plan.resolution)) % plan.points_per_joint
+    shown = float(plan.grid_state(torch.tensor([fixed]))[0])
+    title = f"value over (q1, q2), the later joints at {shown:.2f} rad"
+    maps = {"critic": guess, "exact (planner)": exact}
+    return value_maps_chart(maps, extent, goal_value, "q1 (rad)", "q2 (rad)", title)

@@ -63,3 +63,35 @@ def test_the_wheel_ships_the_data_the_licence_and_py_typed(tmp_path):
     )
     assert run.returncode == 0, run.stderr[-2000:]
     assert run.stdout.strip() == "(500, 4) (500, 1)"
+
+
+def test_the_library_imports_and_runs_without_the_train_extra():
+    # tensorboard, Pillow and matplotlib hidden: the layers, the simulator and the harness
+    # still import and run; what needs them names the extra
+    code = """
+import importlib.abc, sys
+class Hide(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path, target=None):
+        if name.split(".")[0] in ("tensorboard", "PIL", "matplotlib"):
+            raise ImportError(f"{name} hidden")
+sys.meta_path.insert(0, Hide())
+import torch, torchfuzzy, arm_env
+from torchfuzzy import ANFIS, FIS
+from torchfuzzy.fis import JOINT_CONTROL_RULES
+from arm_env import ArmSim
+x = torch.rand(8, 2)
+ANFIS(2, 2, 1).initialize(x)(x)
+FIS.from_text(JOINT_CONTROL_RULES)(torch.rand(4, 3))
+ArmSim("wall").sample_free(4, torch.Generator().manual_seed(0))
+for module in ("torchfuzzy.experiment", "arm_env.render"):
+    try:
+        __import__(module)
+    except ImportError as error:
+        assert "torchfuzzy-control[train]" in str(error), error
+    else:
+        raise AssertionError(module + " imported without its extra")
+print("ok")
+"""
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+    assert run.returncode == 0, run.stderr[-3000:]
+    assert run.stdout.strip() == "ok"

@@ -24,7 +24,14 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from torch.utils.tensorboard import SummaryWriter
+
+try:
+    from torch.utils.tensorboard import SummaryWriter
+except ImportError as err:  # pragma: no cover - exercised only without the extra
+    raise ImportError(
+        "torchfuzzy.experiment (the training scripts' runs) needs tensorboard: "
+        "pip install 'torchfuzzy-control[train]'"
+    ) from err
 
 from torchfuzzy._validation import check_interval, parse_interval
 from torchfuzzy.distributed import BlockCheckpoints, WorkQueue, World, single_process_env

@@ -23,10 +23,11 @@ from dataclasses import dataclass
 import torch
 
 from arm_env import ArmSim, wrap_angle
+from arm_env.charts import line_chart
 from arm_env.evaluate import evaluate
 from arm_env.planner import cached_plan
 from arm_env.plant import ArmPlant
-from arm_env.render import line_chart, log_image, save_png
+from arm_env.render import log_image, save_png
 from arm_env.runs import (
     ControlArgs,
     ExplorationArgs,
@@ -127,7 +128,7 @@ def main() -> None:
             errors["test"].append(rmse(swept, xt, yt) if xt.numel() else math.nan)
             writer.add_scalar("sigma_sweep/rmse_train", errors["train"][-1], int(round(100 * s)))
             writer.add_scalar("sigma_sweep/rmse_test", errors["test"][-1], int(round(100 * s)))
-        chart = line_chart(sigmas, errors, "NNC RMSE against sigma (Fig 8.25)")
+        chart = line_chart(sigmas, errors, "NNC RMSE against sigma (Fig 8.25)", "sigma", "RMSE")
         log_image(writer, "sigma_sweep/chart", chart)
         save_png(chart, logdir / "sigma_sweep.png")
     train_seconds = time.perf_counter() - train_begin

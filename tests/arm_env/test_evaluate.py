@@ -1,5 +1,6 @@
 import math
 
+import numpy as np
 import pytest
 import torch
 
@@ -113,7 +114,8 @@ def test_saved_trajectories_replay_under_the_rules(solved, tmp_path):
     torch.save(data, tmp_path / "jump.pt")
     with pytest.raises(ValueError, match="trial 0"):
         replay_trajectories(tmp_path / "jump.pt")
-    assert histogram_image(ev).shape[2] == 3
+    picture = histogram_image(ev)
+    assert picture.dtype == np.uint8 and picture.shape[2] == 3 and picture.shape[0] >= 300
 
 
 def test_episodes_terminate_and_truncate_and_the_plant_agrees_with_the_simulator():
@@ -166,3 +168,35 @@ def test_the_step_breakdown_finds_the_steps_lost(solved):
     assert slow["lost"] > 0 and slow["optimal_share"] < 1.0
     assert slow["lost"] == pytest.approx(slow["flat"] + slow["back"])
     assert slow["steps"] > accounts["steps"]
+
+
+def test_the_charts_have_axes_ticks_and_labels():
+    from matplotlib.figure import Figure
+
+    from arm_env import charts
+
+    drawn = {}
+    real = charts.figure_array
+
+    def keep(figure: Figure):
+        drawn["figure"] = figure
+        return real(figure)
+
+    charts.figure_array = keep
+    try:
+        charts.histogram_chart(np.array([3, 0, 5, 1]), np.linspace(0, 2, 5), "t", "distance")
+        axes = drawn["figure"].axes[0]
+        assert axes.get_xlabel() == "distance" and axes.get_ylabel() == "count"
+        assert len(axes.get_xticks()) >= 4 and len(axes.get_yticks()) >= 4
+        maps = {"a": np.eye(3), "b": np.full((3, 3), np.nan)}
+        charts.value_maps_chart(maps, (0, 1, 0, 1), 1.0, "q1", "q2", "v")
+        figure = drawn["figure"]
+        assert len(figure.axes) == 3  # two maps and the colour bar
+        assert figure.axes[2].get_ylabel() == "value"
+        charts.line_chart([1, 2, 3], {"train": [3, 2, 1], "test": [4, 3, 3]}, "", "σ", "RMSE")
+        axes = drawn["figure"].axes[0]
+        assert [t.get_text() for t in axes.get_legend().get_texts()] == ["train", "test"]
+    finally:
+        charts.figure_array = real
+    with pytest.raises(ValueError, match="edges must have 3 entries"):
+        charts.histogram_chart(np.array([1, 2]), np.array([0.0, 1.0]))

@@ -3,6 +3,7 @@ the value error against the planner, and evaluator-based control with the exact 
 
 import math
 
+import numpy as np
 import pytest
 import torch
 
@@ -19,6 +20,7 @@ from arm_env.value import (
     straight_move_clear,
     tip_speed,
     value_error,
+    value_slice,
     value_slice_image,
 )
 from torchfuzzy.control import Mocca, StateSearch
@@ -107,13 +109,20 @@ def test_value_error_is_zero_for_the_exact_value_and_the_rms_for_zero(solved):
     assert 0 < zero["value_states_near_obstacles"] < zero["value_states"]
 
 
-def test_value_slice_image_shows_both_values(solved):
+def test_value_slice_shows_both_values_on_labelled_axes(solved):
     _, p = solved
-    image = value_slice_image(p, lambda q: p.value(q), pixels=2)
+    guess, exact, angles = value_slice(p, lambda q: p.value(q))
     m = p.points_per_joint
-    assert image.shape == (2 * m, 2 * (2 * m + 2), 3)
-    left, right = image[:, : 2 * m], image[:, 2 * m + 4 :]
-    assert (left == right).all()  # the exact value beside itself
+    assert guess.shape == exact.shape == (m, m) and angles.shape == (m,)
+    assert bool((np.diff(angles) > 0).all())  # the axes run in increasing angle
+    np.testing.assert_array_equal(guess, exact)  # the exact value beside itself
+    assert np.isnan(exact).any() and np.isfinite(exact).any()  # collisions shown apart
+    zero, _, _ = value_slice(p, lambda q: torch.zeros(q.shape[0], dtype=q.dtype))
+    assert np.nanmax(zero) == 0.0
+    image = value_slice_image(p, lambda q: p.value(q))
+    assert image.dtype == np.uint8 and image.shape[2] == 3
+    assert image.shape[0] >= 400 and image.shape[1] >= 900  # room for axes and a colour bar
+    assert len(np.unique(image.reshape(-1, 3), axis=0)) > 50  # a colour scale, text, ticks
 
 
 def test_the_exact_value_evaluator_reaches_the_goal_from_reachable_starts(solved):
