@@ -505,6 +505,9 @@ class NNC(RuleText, Function):
             self._tree = (key, tree)
         return self._tree[1]
 
+    # scikit-learn's ball tree and the numba kernel are not traceable: under torch.compile
+    # this path runs as it is, between the compiled parts (a graph break)
+    @torch.compiler.disable
     def _forward_local(self, x: Tensor) -> Tensor:
         """Eq 2.11 over the nodes within ``cutoff · max σ`` of each query (see ``cutoff`` in
         the class docstring), found by scikit-learn's ball tree as one sparse neighbour

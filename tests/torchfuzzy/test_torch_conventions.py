@@ -111,3 +111,13 @@ def test_nnc_state_dict_refuses_another_mode_or_bias(data):
     # a state dict saved before the settings were stored still loads
     old = {k: v for k, v in saved.items() if k != "_extra_state"}
     NNC(2, 1, radius=0.2, sigma=0.2, mode="mean").load_state_dict(old)
+
+
+def test_nnc_with_many_nodes_runs_under_torch_compile():
+    g = torch.Generator().manual_seed(0)
+    x = torch.rand(3000, 3, generator=g)
+    nnc = NNC(3, 1, radius=0.05, sigma=0.05).fit(x, x.sum(1, keepdim=True))
+    assert nnc.n_nodes >= 512  # the neighbour-search path, not the small dense one
+    queries = torch.rand(200, 3, generator=g)
+    compiled = torch.compile(nnc)
+    torch.testing.assert_close(compiled(queries), nnc(queries), rtol=0, atol=0)
