@@ -374,6 +374,8 @@ class ANFIS(RuleText, Function):
         torch.Size([200, 1])
     """
 
+    define_terms = True  # grid rules share their terms: each is written once, on a TERM line
+
     def __init__(
         self,
         in_features: int,

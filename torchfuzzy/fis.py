@@ -71,7 +71,7 @@ from torch import Tensor, nn
 from torchfuzzy._validation import choose
 from torchfuzzy.function import Function
 from torchfuzzy.membership import HEDGES, MEMBERSHIPS, S_PAIRS, T_PAIRS, check_params, fold
-from torchfuzzy.rules import RuleSyntaxError, round_trip_digits
+from torchfuzzy.rules import RuleSyntaxError, _header_kind, _Line, round_trip_digits
 
 # Table 8.2: one joint's command from the angle to the next joint, the tip's angle and its
 # radius in the joint's normalised polar frame (Fig 8.3; target at unit distance, angle 0).
@@ -171,84 +171,8 @@ class FuzzyRule:
 
 
 # --------------------------------------------------------------------------- the parser
-_TOKEN = re.compile(
-    r"(?P<number>(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)"
-    r"|(?P<name>[A-Za-z_]\w*)"
-    r"|(?P<symbol>\+-|±|[(),:*+\-=])"
-    r"|(?P<space>\s+)"
-    r"|(?P<bad>.)"
-)
-
-
-class _Line:
-    """The tokens of one line with their columns, for error messages."""
-
-    def __init__(self, line: str, line_no: int) -> None:
-        self.line, self.line_no = line, line_no
-        self.tokens: list[tuple[str, str, int]] = []
-        for match in _TOKEN.finditer(line):
-            kind = match.lastgroup
-            if kind == "bad":
-                raise RuleSyntaxError("unexpected character", line_no, match.start(), line)
-            if kind != "space":
-                self.tokens.append((kind, match.group(), match.start()))
-        self.pos = 0
-
-    def error(self, message: str, column: int | None = None) -> RuleSyntaxError:
-        if column is None:
-            column = self.tokens[self.pos][2] if self.pos < len(self.tokens) else len(self.line)
-        return RuleSyntaxError(message, self.line_no, column, self.line)
-
-    def peek(self, ahead: int = 0) -> str | None:
-        at = self.pos + ahead
-        return self.tokens[at][1] if at < len(self.tokens) else None
-
-    def peek_kind(self, ahead: int = 0) -> str | None:
-        at = self.pos + ahead
-        return self.tokens[at][0] if at < len(self.tokens) else None
-
-    def at(self, keyword: str) -> bool:
-        token = self.peek()
-        return token is not None and token.upper() == keyword.upper()
-
-    def column(self) -> int:
-        return self.tokens[self.pos][2] if self.pos < len(self.tokens) else len(self.line)
-
-    def take(self, what: str) -> str:
-        token = self.peek()
-        if token is None:
-            raise self.error(f"expected {what}")
-        self.pos += 1
-        return token
-
-    def expect(self, keyword: str) -> None:
-        if not self.at(keyword):
-            raise self.error(f"expected {keyword}")
-        self.pos += 1
-
-    def name(self, what: str, known: list[str] | set[str] | None = None) -> str:
-        if self.peek_kind() != "name":
-            raise self.error(f"expected {what}")
-        token = self.peek()
-        if known is not None and token not in known:
-            raise self.error(f"unknown {what}; known: {', '.join(sorted(known))}")
-        self.pos += 1
-        return token
-
-    def number(self, what: str) -> float:
-        """An optionally signed number, ``inf`` or ``nan``."""
-        column, sign = self.column(), 1.0
-        if self.peek() in ("-", "+"):
-            sign = -1.0 if self.take("sign") == "-" else 1.0
-        kind, token = self.peek_kind(), self.peek()
-        if kind == "number" or (kind == "name" and token.lower() in ("inf", "nan")):
-            self.pos += 1
-            return sign * float(token)
-        raise self.error(f"expected a number for {what}", column)
-
-    def end(self, what: str = "the line") -> None:
-        if self.peek() is not None:
-            raise self.error(f"unexpected text after {what}")
+# the tokens are the library's one rule language (torchfuzzy.rules); the grammar here adds
+# what a hand-written rule base needs: TERM and RANGE lines, OR, hedges, parentheses
 
 
 def parse_fis_text(
@@ -738,7 +662,29 @@ class FIS(Function):
 
     @classmethod
     def from_text(cls, text: str, device=None, dtype=None, trainable: bool = False) -> FIS:
+        """A system from rule text: a ``# torchfuzzy FIS`` rule base, or the rule text of a
+        model that is a Sugeno system (``GaussianFFN``, ``ANFIS``: read with
+        :func:`~torchfuzzy.from_rules_text` and turned into one with its ``to_fis()``)."""
+        kind = _header_kind(text)
+        if kind is not None and kind != "FIS":
+            from torchfuzzy.rules import from_rules_text, parse_rules_text
+
+            model = from_rules_text(text, device=device, dtype=dtype)
+            if not hasattr(model, "to_fis"):
+                raise ValueError(
+                    f"a {kind} rule base is not a fuzzy inference system; FIS reads its own "
+                    "rule text and that of GaussianFFN and ANFIS"
+                )
+            header = parse_rules_text(text).settings
+            names = [header[k].split(",") if k in header else None for k in ("inputs", "outputs")]
+            fis = model.to_fis(*names)
+            return cls.from_text(fis.to_text(), device, dtype, trainable) if trainable else fis
         return cls(*parse_fis_text(text), device=device, dtype=dtype, trainable=trainable)
+
+    def rules_text(self) -> str:
+        """The rule base as text (:meth:`to_text`); :func:`~torchfuzzy.from_rules_text`
+        reads it back, as it reads every model's."""
+        return self.to_text()
 
     @classmethod
     def from_fll(cls, text: str, device=None, dtype=None, trainable: bool = False) -> FIS:

@@ -1,4 +1,4 @@
-"""Rules a person can read, and back.
+"""Rules a person can read, and back: the library's one rule language.
 
 Interpretable modules turn their parameters into :class:`Rule` objects and print them as::
 
@@ -6,11 +6,21 @@ Interpretable modules turn their parameters into :class:`Rule` objects and print
     R1: IF q1 is about 0.42 (±0.13) AND q2 is about -1.2 (±0.5) THEN dq1 = 0.031, dq2 = -0.004
 
 The first line names the model kind and the settings needed to rebuild it; :func:`from_rules_text`
-parses the text back into an equivalent module.  An antecedent term is either ``about C (±W)``
-(a Gaussian-type term whose exact form the model kind defines) or an explicit membership
-function such as ``bell(a=0.18, b=2.05, c=0.48)``; either may carry a linguistic label
-(``q1 is low about 0.42 (±0.13)``).  By default numbers are printed with enough digits to
-round-trip the module's dtype exactly; ``precision=k`` prints ``k`` decimals for reading.
+parses the text back into an equivalent module (of torch's default dtype unless ``dtype=``
+says otherwise).  An antecedent term is either ``about C (±W)`` (``+-`` reads the same; a
+Gaussian-type term whose exact form the model kind defines) or an explicit membership function
+such as ``bell(a=0.18, b=2.05, c=0.48)``; either may carry a linguistic label (``q1 is low
+about 0.42 (±0.13)``).  Where rules share their terms (ANFIS's grid) each term is written once,
+``TERM x1 low: bell(a=…, b=…, c=…)``, and the rules name it: ``IF x1 is low AND …``.  By
+default numbers are printed with enough digits to round-trip the module's dtype exactly;
+``precision=k`` prints ``k`` decimals for reading.
+
+The same tokens and keywords (``IF``, ``IS``, ``AND``, ``THEN``, ``TERM``, in either case;
+``#`` comments) are the grammar of a hand-written :class:`~torchfuzzy.FIS`
+(:mod:`torchfuzzy.fis`), which adds ``OR``, hedges, parentheses and ``RANGE`` lines:
+:func:`from_rules_text` reads a ``# torchfuzzy FIS`` rule base too, and
+:meth:`FIS.from_text <torchfuzzy.FIS.from_text>` reads the text of the models that are Sugeno
+systems (GaussianFFN, ANFIS).
 """
 
 from __future__ import annotations
@@ -80,25 +90,53 @@ def format_rules(
     extra: dict[str, dict[str, float]] | None = None,
     digits: int | None = None,
     precision: int | None = None,
+    define_terms: bool = False,
 ) -> str:
     """Print rules under a ``# torchfuzzy <kind> key=value …`` header.
 
-    ``extra`` adds named lines such as ``BIAS: y = 0.1`` after the rules.
+    ``extra`` adds named lines such as ``BIAS: y = 0.1`` after the rules.  With
+    ``define_terms`` each distinct term is written once, on a ``TERM <input> <label>: …``
+    line, and the rules name it by its label (for rule bases whose rules share terms, like
+    ANFIS's grid); otherwise each rule gives its terms in place (one term per rule and input,
+    like a GaussianFFN's).
     """
     num = lambda v: _fmt(v, digits, precision)  # noqa: E731
+
+    def term_text(a: Antecedent) -> str:
+        if a.mf == "about":
+            return f"about {num(a.params['c'])} (±{num(a.params['w'])})"
+        return f"{a.mf}(" + ", ".join(f"{k}={num(v)}" for k, v in a.params.items()) + ")"
+
     head = " ".join(
         f"{k}={','.join(v) if isinstance(v, (list, tuple)) else v}" for k, v in settings.items()
     )
     lines = [f"# torchfuzzy {kind} {head}".rstrip()]
+    labels: dict[tuple[str, str], str] = {}  # (input, term text) → its TERM label
+    if define_terms:
+        for rule in rules:
+            for a in rule.antecedents:
+                key = (a.input, term_text(a))
+                if key in labels:
+                    continue
+                taken = {label for (i, _), label in labels.items() if i == a.input}
+                label = a.label or f"t{len(taken) + 1}"
+                base, n = label, 1
+                while label in taken:  # two terms of one name: the second gets a suffix
+                    n += 1
+                    label = f"{base}_{n}"
+                labels[key] = label
+        inputs = [i for i, _ in labels]
+        order = {name: inputs.index(name) for name in dict.fromkeys(inputs)}
+        for (name, text), label in sorted(labels.items(), key=lambda kv: order[kv[0][0]]):
+            lines.append(f"TERM {name} {label}: {text}")  # input by input
     for rule in rules:
         terms = []
         for a in rule.antecedents:
-            label = f"{a.label} " if a.label else ""
-            if a.mf == "about":
-                term = f"about {num(a.params['c'])} (±{num(a.params['w'])})"
+            if define_terms:
+                terms.append(f"{a.input} is {labels[(a.input, term_text(a))]}")
             else:
-                term = f"{a.mf}(" + ", ".join(f"{k}={num(v)}" for k, v in a.params.items()) + ")"
-            terms.append(f"{a.input} is {label}{term}")
+                label = f"{a.label} " if a.label else ""
+                terms.append(f"{a.input} is {label}{term_text(a)}")
         outs = []
         for name, const in rule.consequents.items():
             parts = [f"{num(c)}*{i}" for i, c in rule.coefficients.get(name, {}).items()]
@@ -138,147 +176,307 @@ class ParsedRules:
 
 
 _NUM = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?|[-+]?inf|nan"
-_NAME = r"[A-Za-z_][\w.()\-\[\]]*?"
-_ABOUT = re.compile(rf"about\s+(?P<c>{_NUM})\s*\((?:±|\+-)\s*(?P<w>{_NUM})\)$")  # ± or +-
-_MF = re.compile(r"(?P<mf>[A-Za-z_]\w*)\((?P<args>[^)]*)\)$")
-_CLAUSE = re.compile(
-    r"(?P<input>\S+)\s+is\s+(?:(?!about\s)(?P<label>[A-Za-z_]\w*)\s+)?(?P<term>.+)$"
+
+# ----------------------------------------------------------------- the one tokenizer
+# Every rule text of the library — a model's (``rules_text``) and a hand-written FIS
+# (:mod:`torchfuzzy.fis`) — is read through these tokens: one set of keywords (``IF``, ``IS``,
+# ``AND``, ``THEN``, ``TERM`` …, case-insensitive), numbers, names, ``±`` or ``+-``, and
+# ``#`` comments to the end of a line.
+_TOKEN = re.compile(
+    r"(?P<number>(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)"
+    r"|(?P<name>[A-Za-z_][\w.]*)"
+    r"|(?P<symbol>\+-|±|[(),:*+\-=])"
+    r"|(?P<space>\s+)"
+    r"|(?P<bad>.)"
 )
-_ATTR = re.compile(rf"\s*\((?P<key>[A-Za-z_]\w*)(?:\s+(?P<value>{_NUM}))?\)\s*$")
+NAME = re.compile(r"[A-Za-z_][\w.]*")
 
 
-def _number(text: str, line_no: int, column: int, line: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise RuleSyntaxError("expected a number", line_no, column, line) from None
-    if not math.isfinite(value):
-        raise RuleSyntaxError("expected a finite number", line_no, column, line)
-    return value
+class _Line:
+    """The tokens of one line with their columns, for error messages."""
+
+    def __init__(self, line: str, line_no: int, names: Sequence[str] = ()) -> None:
+        """``names``: variable names from the header that are not plain identifiers (Jang's
+        ``x(t-18)``): each is one name token wherever it stands whole."""
+        self.line, self.line_no = line, line_no
+        self.tokens: list[tuple[str, str, int]] = []
+        special = sorted((n for n in names if n and not NAME.fullmatch(n)), key=len, reverse=True)
+        pos = 0
+        while pos < len(line):
+            ends = ("", " ", "\t", ",", "*", "=", ":")
+            whole = next(
+                (
+                    n
+                    for n in special
+                    if line.startswith(n, pos) and line[pos + len(n) :][:1] in ends
+                ),
+                None,
+            )
+            if whole is not None:
+                self.tokens.append(("name", whole, pos))
+                pos += len(whole)
+                continue
+            match = _TOKEN.match(line, pos)
+            kind = match.lastgroup
+            if kind == "bad":
+                raise RuleSyntaxError("unexpected character", line_no, match.start(), line)
+            if kind != "space":
+                self.tokens.append((kind, match.group(), match.start()))
+            pos = match.end()
+        self.pos = 0
+
+    def error(self, message: str, column: int | None = None) -> RuleSyntaxError:
+        if column is None:
+            column = self.column()
+        return RuleSyntaxError(message, self.line_no, column, self.line)
+
+    def peek(self, ahead: int = 0) -> str | None:
+        at = self.pos + ahead
+        return self.tokens[at][1] if at < len(self.tokens) else None
+
+    def peek_kind(self, ahead: int = 0) -> str | None:
+        at = self.pos + ahead
+        return self.tokens[at][0] if at < len(self.tokens) else None
+
+    def at(self, keyword: str) -> bool:
+        token = self.peek()
+        return token is not None and token.upper() == keyword.upper()
+
+    def has(self, keyword: str) -> bool:
+        """``keyword`` anywhere on the line."""
+        return any(t[1].upper() == keyword.upper() for t in self.tokens)
+
+    def column(self) -> int:
+        return self.tokens[self.pos][2] if self.pos < len(self.tokens) else len(self.line)
+
+    def take(self, what: str) -> str:
+        token = self.peek()
+        if token is None:
+            raise self.error(f"expected {what}")
+        self.pos += 1
+        return token
+
+    def expect(self, keyword: str, message: str | None = None, column: int | None = None):
+        if not self.at(keyword):
+            raise self.error(message or f"expected {keyword}", column)
+        self.pos += 1
+
+    def name(self, what: str, known: Sequence[str] | set[str] | None = None) -> str:
+        if self.peek_kind() != "name":
+            raise self.error(f"expected {what}")
+        token = self.peek()
+        if known is not None and token not in known:
+            raise self.error(f"unknown {what}; known: {', '.join(sorted(known))}")
+        self.pos += 1
+        return token
+
+    def number(self, what: str, finite: bool = False) -> float:
+        """An optionally signed number, ``inf`` or ``nan`` (refused with ``finite``)."""
+        column, sign = self.column(), 1.0
+        if self.peek() in ("-", "+"):
+            sign = -1.0 if self.take("sign") == "-" else 1.0
+        kind, token = self.peek_kind(), self.peek()
+        if kind == "number" or (kind == "name" and token.lower() in ("inf", "nan")):
+            self.pos += 1
+            value = sign * float(token)
+            if finite and not math.isfinite(value):
+                raise self.error("expected a finite number", column)
+            return value
+        raise self.error(f"expected a number for {what}" if what else "expected a number", column)
+
+    def end(self, what: str = "the line") -> None:
+        if self.peek() is not None:
+            raise self.error(f"unexpected text after {what}")
 
 
-def _parse_linear(
-    text: str, offset: int, line_no: int, line: str
-) -> tuple[float, dict[str, float]]:
-    """``c1*x1 + c2*x2 + c0`` (or a single constant) → constant and coefficients."""
+def _parse_term(line: _Line, label: str | None) -> tuple[str, dict[str, float]]:
+    """``about C (±W)`` (or ``+-``) or ``mf(param=value, …)`` → its kind and parameters."""
+    column = line.column()
+    if line.at("about"):
+        line.take("about")
+        center = line.number("", finite=True)
+        if line.peek() != "(" or line.peek(1) not in ("±", "+-"):
+            raise line.error("expected '(±W)'")
+        line.take("(")
+        line.take("±")
+        width = line.number("", finite=True)
+        if line.peek() != ")":
+            raise line.error("expected ')'")
+        line.take(")")
+        return "about", {"c": center, "w": width}
+    if line.peek_kind() == "name" and line.peek(1) == "(":
+        mf = line.take("membership function")
+        line.take("(")
+        params: dict[str, float] = {}
+        while line.peek() != ")":
+            if params:
+                if line.peek() != ",":
+                    raise line.error("expected ',' between parameters")
+                line.take(",")
+            arg_col = line.column()
+            if line.peek_kind() != "name" or line.peek(1) != "=":
+                raise line.error("expected param=value", arg_col)
+            key = line.take("parameter")
+            line.take("=")
+            params[key] = line.number("", finite=True)
+        line.take(")")
+        if mf in MEMBERSHIPS:  # models whose terms are 'about' refuse it later
+            wanted = MEMBERSHIPS[mf].params
+            if sorted(params) != sorted(wanted):
+                raise line.error(f"{mf} takes parameters {', '.join(wanted)}", column)
+            try:
+                check_params(mf, params)
+            except ValueError as error:
+                raise line.error(str(error), column) from None
+        return mf, params
+    raise line.error("expected 'about C (±W)' or 'mf(param=value, …)'", column)
+
+
+def _is_term_start(line: _Line) -> bool:
+    return line.at("about") or (line.peek_kind() == "name" and line.peek(1) == "(")
+
+
+def _parse_linear(line: _Line) -> tuple[float, dict[str, float]]:
+    """``c1*x1 + c2*x2 + c0`` (or a single constant; ``-`` for ``+ -``) → constant and
+    coefficients."""
     const, coefficients = 0.0, {}
-    pos = offset
-    for raw in re.split(r"\s\+\s", text):
-        col = line.find(raw, pos)
-        pos = col + len(raw)
-        token = raw.strip()
-        if "*" in token:
-            coef, _, name = token.partition("*")
-            coefficients[name.strip()] = _number(coef, line_no, col, line)
+    first = True
+    while True:
+        sign = 1.0
+        if not first:
+            operator = line.take("'+' or '-'")
+            if operator not in ("+", "-", "+-"):
+                line.pos -= 1
+                raise line.error("expected '+' or '-'")
+            sign = -1.0 if operator in ("-", "+-") else 1.0
+        value = sign * line.number("", finite=True)
+        if line.peek() == "*":
+            line.take("*")
+            variable = line.name("input")
+            coefficients[variable] = coefficients.get(variable, 0.0) + value
         else:
-            const += _number(token, line_no, col, line)
-    return const, coefficients
+            const += value
+        first = False
+        if line.peek() not in ("+", "-", "+-"):
+            return const, coefficients
 
 
 def parse_rules_text(text: str) -> ParsedRules:
-    """Parse text written by :func:`format_rules` (or by hand in the same syntax)."""
+    """Parse text written by :func:`format_rules` (or by hand in the same syntax).
+
+    A term is given in the rule (``q1 is [label] about 0.42 (±0.13)``, ``x is low
+    bell(a=…, b=…, c=…)``) or once per variable on a ``TERM`` line (``TERM x1 low: bell(…)``)
+    that rules name by its label (``IF x1 is low AND …``).  Keywords are case-insensitive
+    (``is``/``IS``); ``#`` starts a comment."""
     if not isinstance(text, str):
         raise TypeError(f"text must be a str, got {type(text).__name__}")
     kind, settings, rules, extra = None, {}, [], {}
-    for line_no, line in enumerate(text.splitlines(), start=1):
-        body = line.split("  #", 1)[0].rstrip()
-        if not body.strip():
-            continue
-        if body.lstrip().startswith("#"):
-            words = body.lstrip("# ").split()
+    defined: dict[tuple[str, str], Antecedent] = {}
+    for line_no, raw in enumerate(text.splitlines(), start=1):
+        stripped = raw.lstrip()
+        if stripped.startswith("#"):
+            words = stripped[1:].split("#", 1)[0].split()
             if kind is None and len(words) >= 2 and words[0] == "torchfuzzy":
                 kind = words[1]
                 for word in words[2:]:
                     key, eq, value = word.partition("=")
                     if not eq:
-                        col = line.find(word)
-                        raise RuleSyntaxError("expected key=value", line_no, col, line)
+                        col = raw.find(word)
+                        raise RuleSyntaxError("expected key=value", line_no, col, raw)
                     settings[key] = value
             continue
-        name, colon, rest = body.partition(":")
-        if not colon:
-            raise RuleSyntaxError("expected 'NAME: IF …'", line_no, 0, line)
-        start = len(name) + 1
-        if not rest.strip().startswith("IF"):
-            values = {}
-            pos = start
-            for item in rest.split(","):
-                col = line.find(item, pos)
-                pos = col + len(item)
-                out, eq, value = item.partition("=")
-                if not eq:
-                    raise RuleSyntaxError("expected 'name = value'", line_no, col, line)
-                values[out.strip()] = _number(value, line_no, col + len(out) + 1, line)
-            extra[name.strip()] = values
+        body = raw.split("#", 1)[0].rstrip()
+        if not body.strip():
             continue
-        if_col = line.index("IF", start)
-        then_col = line.find(" THEN ", if_col)
-        if then_col < 0:
-            raise RuleSyntaxError("missing THEN", line_no, len(body), line)
+        declared = [*settings.get("inputs", "").split(","), *settings.get("outputs", "").split(",")]
+        line = _Line(body, line_no, declared)
+        if line.at("TERM"):
+            line.take("TERM")
+            variable = line.name("input")
+            label = line.name("label")
+            if line.peek() != ":":
+                raise line.error("expected ':' after the label")
+            line.take(":")
+            if (variable, label) in defined:
+                raise line.error(f"term {label!r} of {variable} defined twice", 0)
+            mf, params = _parse_term(line, label)
+            line.end("the term")
+            defined[(variable, label)] = Antecedent(variable, mf, params, label)
+            continue
+        if line.peek_kind() != "name" or line.peek(1) != ":":
+            raise line.error("expected 'NAME: IF …'", 0)
+        name = line.take("rule name")
+        line.take(":")
+        if not line.at("IF"):  # a named line of values, e.g. ``BIAS: y = 0.1``
+            values = {}
+            while True:
+                out = line.name("name")
+                if line.peek() != "=":
+                    raise line.error("expected 'name = value'")
+                line.take("=")
+                values[out] = line.number("", finite=True)
+                if line.peek() != ",":
+                    break
+                line.take(",")
+            line.end("the values")
+            extra[name] = values
+            continue
+        line.take("IF")
+        if not line.has("THEN"):
+            raise line.error("missing THEN", len(body))
         antecedents = []
-        pos = if_col + 2
-        for clause in line[if_col + 2 : then_col].split(" AND "):
-            col = line.find(clause.strip(), pos)
-            pos = col + len(clause.strip())
-            match = _CLAUSE.match(clause.strip())
-            if not match:
-                raise RuleSyntaxError("expected 'input is [label] term'", line_no, col, line)
-            term = match["term"].strip()
-            term_col = col + match.start("term")
-            if about := _ABOUT.match(term):
-                params = {
-                    name: _number(about[name], line_no, term_col + about.start(name), line)
-                    for name in ("c", "w")
-                }
-                mf = "about"
-            elif call := _MF.match(term):
-                mf, params = call["mf"], {}
-                for arg in filter(None, (a.strip() for a in call["args"].split(","))):
-                    key, eq, value = arg.partition("=")
-                    arg_col = line.find(arg, term_col)
-                    if not eq:
-                        raise RuleSyntaxError("expected param=value", line_no, arg_col, line)
-                    params[key.strip()] = _number(value, line_no, arg_col + len(key) + 1, line)
-                if mf in MEMBERSHIPS:  # models whose terms are 'about' refuse it later
-                    wanted = MEMBERSHIPS[mf].params
-                    if sorted(params) != sorted(wanted):
-                        message = f"{mf} takes parameters {', '.join(wanted)}"
-                        raise RuleSyntaxError(message, line_no, term_col, line)
-                    try:
-                        check_params(mf, params)
-                    except ValueError as error:
-                        raise RuleSyntaxError(str(error), line_no, term_col, line) from None
-            elif term.startswith("about "):
-                rest = term[len("about ") :].lstrip()
-                rest_col = term_col + len(term) - len(rest)
-                center = rest.split(" ")[0]
-                if not re.fullmatch(_NUM, center):
-                    raise RuleSyntaxError("expected a number", line_no, rest_col, line)
-                raise RuleSyntaxError("expected '(±W)'", line_no, rest_col + len(center) + 1, line)
-            else:
-                raise RuleSyntaxError(
-                    "expected 'about C (±W)' or 'mf(param=value, …)'", line_no, term_col, line
-                )
-            antecedents.append(Antecedent(match["input"], mf, params, match["label"]))
-        consequent_text = body[then_col + len(" THEN ") :]
-        attributes: dict[str, float | bool] = {}
-        while attr := _ATTR.search(consequent_text):
-            value = attr["value"]
-            attributes = {attr["key"]: True if value is None else float(value), **attributes}
-            consequent_text = consequent_text[: attr.start()]
+        while True:
+            column = line.column()
+            variable = line.name("input")
+            line.expect("IS", "expected 'input is [label] term'", column)
+            label = None
+            if not _is_term_start(line):
+                label = line.name("a label or a term")
+                if not _is_term_start(line):
+                    if (variable, label) not in defined:
+                        if line.at("AND") or line.at("THEN"):
+                            known = sorted(t for v, t in defined if v == variable) or ["none"]
+                            line.pos -= 1
+                            raise line.error(
+                                f"{variable} has no TERM {label!r}; known: {', '.join(known)}"
+                            )
+                        raise line.error("expected 'about C (±W)' or 'mf(param=value, …)'")
+                    term = defined[(variable, label)]
+                    antecedents.append(Antecedent(variable, term.mf, dict(term.params), label))
+                    if not line.at("AND"):
+                        break
+                    line.take("AND")
+                    continue
+            mf, params = _parse_term(line, label)
+            antecedents.append(Antecedent(variable, mf, params, label))
+            if not line.at("AND"):
+                break
+            line.take("AND")
+        line.expect("THEN")
         consequents, coefficients = {}, {}
-        pos = then_col + len(" THEN ")
-        for item in consequent_text.split(","):
-            col = line.find(item.strip(), pos)
-            pos = col + len(item.strip())
-            out, eq, expr = item.partition("=")
-            if not eq:
-                raise RuleSyntaxError("expected 'output = value'", line_no, col, line)
-            const, coefs = _parse_linear(expr, col + len(out) + 1, line_no, line)
-            consequents[out.strip()] = const
+        while True:
+            out = line.name("output")
+            if line.peek() != "=":
+                raise line.error("expected 'output = value'")
+            line.take("=")
+            const, coefs = _parse_linear(line)
+            consequents[out] = const
             if coefs:
-                coefficients[out.strip()] = coefs
-        rules.append(Rule(name.strip(), antecedents, consequents, coefficients, attributes))
+                coefficients[out] = coefs
+            if line.peek() != ",":
+                break
+            line.take(",")
+        attributes: dict[str, float | bool] = {}
+        while line.peek() == "(":  # ``(count 5)``, ``(fixed)``
+            line.take("(")
+            key = line.name("an attribute")
+            value = True if line.peek() == ")" else line.number("", finite=True)
+            if line.peek() != ")":
+                raise line.error("expected ')'")
+            line.take(")")
+            attributes[key] = value
+        line.end("the rule")
+        rules.append(Rule(name, antecedents, consequents, coefficients, attributes))
     if kind is None:
         raise ValueError("rule text has no '# torchfuzzy <Kind> …' header line")
     return ParsedRules(kind, settings, rules, extra)
@@ -292,6 +490,8 @@ class RuleText:
     rules); its ``rules()`` docstring says what a term means for that model."""
 
     rule_kind: str  # set by @register_rule_model
+    #: write each term once on a TERM line (rules that share terms) instead of in every rule
+    define_terms: bool = False
 
     def rule_settings(self) -> dict[str, object]:
         return {}
@@ -326,6 +526,7 @@ class RuleText:
             self.rule_extra(outputs),
             digits=round_trip_digits(self.dtype),
             precision=precision,
+            define_terms=self.define_terms,
         )
 
 
@@ -344,13 +545,32 @@ def register_rule_model(kind: str):
 
 
 def from_rules_text(text: str, device=None, dtype=None) -> torch.nn.Module:
-    """Rebuild the module whose :meth:`rules_text` produced ``text``."""
+    """Rebuild the module whose :meth:`rules_text` produced ``text`` — or, for a
+    ``# torchfuzzy FIS`` header, the :class:`~torchfuzzy.FIS` (``from_rules_text(
+    JOINT_CONTROL_RULES)``).  The module has ``dtype`` (default: torch's default dtype, so that
+    it takes the inputs a freshly built module would)."""
+    dtype = dtype or torch.get_default_dtype()
+    if _header_kind(text) == "FIS":
+        from torchfuzzy.fis import FIS
+
+        return FIS.from_text(text, device=device, dtype=dtype)
     parsed = parse_rules_text(text)
     if parsed.kind not in RULE_MODELS:
-        valid = ", ".join(sorted(RULE_MODELS))
+        valid = ", ".join(sorted([*RULE_MODELS, "FIS"]))
         raise ValueError(f"unknown model kind {parsed.kind!r} in the header; valid: {valid}")
     module = RULE_MODELS[parsed.kind](parsed)
-    return module.to(device=device, dtype=dtype) if (device or dtype) else module
+    return module.to(device=device, dtype=dtype)
+
+
+def _header_kind(text: str) -> str | None:
+    """The ``<Kind>`` of the first ``# torchfuzzy <Kind> …`` line."""
+    if not isinstance(text, str):
+        raise TypeError(f"text must be a str, got {type(text).__name__}")
+    for raw in text.splitlines():
+        words = raw.strip()[1:].split() if raw.strip().startswith("#") else []
+        if len(words) >= 2 and words[0] == "torchfuzzy":
+            return words[1]
+    return None
 
 
 def names(given: Sequence[str] | None, count: int, stem: str, argument: str) -> list[str]:

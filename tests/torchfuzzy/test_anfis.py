@@ -44,7 +44,9 @@ def _reference(model, x):
 
 
 def test_published_model_reproduces_jangs_errors():
-    model = from_rules_text(published_model_rules_text(DATA / "published_model.json"))
+    text = published_model_rules_text(DATA / "published_model.json")
+    model = from_rules_text(text, dtype=torch.float64)
+    assert from_rules_text(text).dtype == torch.get_default_dtype()  # without dtype=
     assert isinstance(model, ANFIS) and model.n_rules == 16 and model.partition == "grid"
     assert model.term_names == [["SMALL", "LARGE"]] * 4
     (x_trn, y_trn), (x_chk, y_chk) = _mg()
@@ -239,8 +241,10 @@ def test_rules_read_well_and_prune():
     x = torch.cartesian_prod(axis, axis)
     model.initialize(x, x[:, :1])
     text = model.rules_text(labels=["low", "high"], precision=2)
-    assert "R1: IF x1 is low bell(a=1.00, b=2.00, c=-1.00) AND x2 is low bell(" in text
-    assert "THEN y1 = " in text and "*x1 + " in text
+    # each term once, input by input, and the rules name them
+    assert "\nTERM x1 low: bell(a=1.00, b=2.00, c=-1.00)\nTERM x1 high: bell(" in text
+    assert text.count("TERM ") == 4
+    assert "R1: IF x1 is low AND x2 is low THEN y1 = " in text and "*x1 + " in text
     far = torch.full((20, 2), 0.9)
     kept = model.rules(x=far, min_firing=0.2)
     assert [r.name for r in kept] == ["R4"]

@@ -79,7 +79,7 @@ def test_hand_written_rules_parse():
     # a comment
     R2: IF b is about 0 (±1) AND a is high about 1 (±0.5) THEN y = -3
     """
-    ffn = from_rules_text(text)
+    ffn = from_rules_text(text, dtype=torch.float64)
     assert ffn.n_rules == 2
     out = ffn(torch.tensor([[-1.0, 0.2], [1.0, 0.0]], dtype=torch.float64))
     assert out[0].item() > 2.9 and out[1].item() < -2.9
@@ -126,3 +126,51 @@ def test_plus_minus_is_written_either_way():
     unicode, ascii = (from_rules_text(text.format(pm=pm)) for pm in ("±", "+-"))
     x = torch.linspace(-1, 3, 9, dtype=unicode.dtype)[:, None]
     torch.testing.assert_close(unicode(x), ascii(x), rtol=0, atol=0)
+
+
+def test_one_rule_language_for_models_and_fis():
+    from torchfuzzy import ANFIS, FIS
+    from torchfuzzy.fis import JOINT_CONTROL_RULES
+
+    # a FIS rule base is rule text too
+    fis = from_rules_text(JOINT_CONTROL_RULES)
+    assert isinstance(fis, FIS) and fis.rules_text() == FIS.from_text(JOINT_CONTROL_RULES).to_text()
+    # a model's terms may be defined once, on TERM lines, and named by their labels; the
+    # keywords read in either case
+    inline = """# torchfuzzy GaussianFFN inputs=a,b outputs=y
+R1: IF a is low about -1 (±0.5) AND b is about 0.2 (±1) THEN y = 3
+R2: IF a is high about 1 (±0.5) AND b is about 0.2 (±1) THEN y = -3
+"""
+    defined = """# torchfuzzy GaussianFFN inputs=a,b outputs=y
+TERM a low: about -1 (+-0.5)
+TERM a high: about 1 (±0.5)
+TERM b mid: about 0.2 (±1)
+R1: IF a IS low AND b IS mid THEN y = 3
+R2: IF a is high AND b is mid THEN y = -3  # the same rules
+"""
+    x = torch.rand(30, 2, generator=torch.Generator().manual_seed(0)) * 4 - 2
+    torch.testing.assert_close(from_rules_text(defined)(x), from_rules_text(inline)(x))
+    with pytest.raises(RuleSyntaxError, match="a has no TERM 'mid'; known: high, low"):
+        from_rules_text(defined.replace("IF a is high", "IF a is mid"))
+    # ANFIS shares its grid's terms: each is written once
+    g = torch.Generator().manual_seed(1)
+    data = torch.rand(200, 2, generator=g, dtype=torch.float64)
+    anfis = ANFIS(2, 3, 1, dtype=torch.float64).initialize(data, data.sum(1, keepdim=True))
+    text = anfis.rules_text()
+    assert text.count("TERM ") == 6 and text.count("bell(") == 6
+    # the FIS reads the models that are Sugeno systems, to the same outputs
+    for model in (anfis, GaussianFFN(2, 5, 1, dtype=torch.float64).initialize(data, data[:, :1])):
+        as_fis = FIS.from_text(model.rules_text(), dtype=torch.float64)
+        assert float((as_fis(data) - model(data)).abs().max()) <= 1e-9
+    nnc = NNC(2, 1, radius=0.3, sigma=0.3).fit(data.float(), data[:, :1].float())
+    with pytest.raises(ValueError, match="a NNC rule base is not a fuzzy inference system"):
+        FIS.from_text(nnc.rules_text())
+
+
+def test_a_rebuilt_module_has_the_default_dtype():
+    module = _models(torch.float64)["ffn"]
+    rebuilt = from_rules_text(module.rules_text())
+    assert rebuilt.dtype == torch.get_default_dtype() == torch.float32
+    x, _ = _data(20, torch.float32)
+    torch.testing.assert_close(rebuilt(x), module(x.double()).float(), rtol=1e-4, atol=1e-5)
+    assert from_rules_text(module.rules_text(), dtype=torch.float64).dtype == torch.float64
