@@ -70,8 +70,14 @@ from torch import Tensor, nn
 
 from torchfuzzy._validation import choose
 from torchfuzzy.function import Function
-from torchfuzzy.membership import HEDGES, MEMBERSHIPS, S_PAIRS, T_PAIRS, check_params, fold
-from torchfuzzy.rules import RuleSyntaxError, _header_kind, _Line, round_trip_digits
+from torchfuzzy.membership import HEDGES, MEMBERSHIPS, S_PAIRS, T_PAIRS, fold
+from torchfuzzy.rules import (
+    RuleSyntaxError,
+    _header_kind,
+    _Line,
+    parse_membership,
+    round_trip_digits,
+)
 
 # Table 8.2: one joint's command from the angle to the next joint, the tip's angle and its
 # radius in the joint's normalised polar frame (Fig 8.3; target at unit distance, angle 0).
@@ -277,43 +283,9 @@ def _parse_header(raw: str, line_no: int, words: list[str]) -> dict[str, str]:
 def _parse_term(line: _Line, variable: str, name: str, is_output: bool, inputs) -> Term:
     column = line.column()
     if line.peek_kind() == "name" and line.peek(1) == "(":
-        mf = line.take("membership function")
-        if mf not in MEMBERSHIPS:
-            raise line.error(
-                f"unknown membership function; valid: {', '.join(MEMBERSHIPS)}", column
-            )
-        wanted = MEMBERSHIPS[mf].params
-        line.take("(")
-        params: dict[str, float] = {}
-        positional = 0  # parameters given in order, before any given by name
-        while line.peek() != ")":
-            if line.peek() is None:
-                raise line.error("expected ')'")
-            if params:
-                if line.take("','") != ",":
-                    line.pos -= 1
-                    raise line.error("expected ',' between parameters")
-            arg_col = line.column()
-            if line.peek_kind() == "name" and line.peek(1) == "=":
-                key = line.take("parameter")
-                line.take("=")
-                if key not in wanted or key in params:
-                    raise line.error(f"{mf} takes parameters {', '.join(wanted)}", arg_col)
-                params[key] = line.number(key)
-            else:
-                if positional >= len(wanted) or len(params) > positional:
-                    raise line.error(f"{mf} takes parameters {', '.join(wanted)}", arg_col)
-                params[wanted[positional]] = line.number(wanted[positional])
-                positional += 1
-        line.take(")")
+        mf, params = parse_membership(line, finite=False, known_only=True)
         line.end("the term")
-        if sorted(params) != sorted(wanted):
-            raise line.error(f"{mf} takes parameters {', '.join(wanted)}", column)
-        try:
-            check_params(mf, params)
-        except ValueError as error:
-            raise line.error(str(error), column) from None
-        return Term(variable, name, mf, {p: params[p] for p in wanted})
+        return Term(variable, name, mf, params)
     if not is_output:
         raise line.error("expected 'mf(param=value, …)'", column)
     constant, coefficients = _parse_linear(line, inputs)

@@ -305,31 +305,57 @@ def _parse_term(line: _Line, label: str | None) -> tuple[str, dict[str, float]]:
         line.take(")")
         return "about", {"c": center, "w": width}
     if line.peek_kind() == "name" and line.peek(1) == "(":
-        mf = line.take("membership function")
-        line.take("(")
-        params: dict[str, float] = {}
-        while line.peek() != ")":
-            if params:
-                if line.peek() != ",":
-                    raise line.error("expected ',' between parameters")
-                line.take(",")
-            arg_col = line.column()
-            if line.peek_kind() != "name" or line.peek(1) != "=":
-                raise line.error("expected param=value", arg_col)
+        return parse_membership(line, finite=True, known_only=False)
+    raise line.error("expected 'about C (±W)' or 'mf(param=value, …)'", column)
+
+
+def parse_membership(line: _Line, finite: bool, known_only: bool) -> tuple[str, dict[str, float]]:
+    """``mf(param=value, …)`` or ``mf(value, …)`` (the parameters in order) at the line's
+    position → the function's name and its parameters, checked
+    (:func:`~torchfuzzy.membership.check_params`: order, widths, NaN).  ``finite``: refuse
+    ``inf`` (a model's terms); otherwise a triangle's or trapezoid's feet may be infinite.
+    ``known_only``: refuse a name that is not in
+    :data:`~torchfuzzy.membership.MEMBERSHIPS` (a model whose terms are ``about`` refuses
+    any explicit one itself)."""
+    column = line.column()
+    mf = line.take("membership function")
+    if known_only and mf not in MEMBERSHIPS:
+        raise line.error(f"unknown membership function; valid: {', '.join(MEMBERSHIPS)}", column)
+    wanted = MEMBERSHIPS[mf].params if mf in MEMBERSHIPS else ()
+    line.take("(")
+    params: dict[str, float] = {}
+    positional = 0  # parameters given in order, before any given by name
+    while line.peek() != ")":
+        if line.peek() is None:
+            raise line.error("expected ')'")
+        if params:
+            if line.peek() != ",":
+                raise line.error("expected ',' between parameters")
+            line.take(",")
+        arg_col = line.column()
+        if line.peek_kind() == "name" and line.peek(1) == "=":
             key = line.take("parameter")
             line.take("=")
-            params[key] = line.number("", finite=True)
-        line.take(")")
-        if mf in MEMBERSHIPS:  # models whose terms are 'about' refuse it later
-            wanted = MEMBERSHIPS[mf].params
-            if sorted(params) != sorted(wanted):
-                raise line.error(f"{mf} takes parameters {', '.join(wanted)}", column)
-            try:
-                check_params(mf, params)
-            except ValueError as error:
-                raise line.error(str(error), column) from None
-        return mf, params
-    raise line.error("expected 'about C (±W)' or 'mf(param=value, …)'", column)
+            if key in params or (wanted and key not in wanted):
+                raise line.error(f"{mf} takes parameters {', '.join(wanted)}", arg_col)
+            params[key] = line.number(key, finite=finite)
+        else:
+            if not wanted:
+                raise line.error("expected param=value", arg_col)
+            if positional >= len(wanted) or len(params) > positional:
+                raise line.error(f"{mf} takes parameters {', '.join(wanted)}", arg_col)
+            params[wanted[positional]] = line.number(wanted[positional], finite=finite)
+            positional += 1
+    line.take(")")
+    if wanted:
+        if sorted(params) != sorted(wanted):
+            raise line.error(f"{mf} takes parameters {', '.join(wanted)}", column)
+        try:
+            check_params(mf, params)
+        except ValueError as error:
+            raise line.error(str(error), column) from None
+        params = {p: params[p] for p in wanted}
+    return mf, params
 
 
 def _is_term_start(line: _Line) -> bool:
