@@ -68,7 +68,7 @@ from dataclasses import dataclass, field
 import torch
 from torch import Tensor, nn
 
-from torchfuzzy._validation import choose
+from torchfuzzy._validation import check_finite, choose, is_traced
 from torchfuzzy.function import Function
 from torchfuzzy.membership import HEDGES, MEMBERSHIPS, S_PAIRS, T_PAIRS, fold
 from torchfuzzy.rules import (
@@ -780,6 +780,8 @@ class FIS(Function):
         return result
 
     def forward_flat(self, x: Tensor) -> Tensor:
+        if not is_traced(x):  # a NaN input would fire every rule to NaN, silently
+            check_finite(x, "x")
         w = self._firing(x)  # (N, R)
         if self.type == "sugeno":
             out = self._sugeno(x, w)

@@ -276,3 +276,9 @@ def test_a_trainable_fis_learns_and_prints_what_it_learnt():
     assert "TERM y up: 1\n" not in printed  # the consequents moved and print as they are now
     torch.testing.assert_close(FIS.from_text(printed, dtype=F64)(x), fis(x), rtol=0, atol=0)
     assert float(torch.nn.functional.mse_loss(frozen(x), target)) == pytest.approx(first)
+
+
+def test_a_nan_input_is_refused_not_passed_on():
+    fis = _sugeno("IF a IS hi THEN u IS one")
+    with pytest.raises(ValueError, match="x contains NaN or Inf"):
+        fis(torch.tensor([[0.5, math.nan, 0.0]], dtype=F64))
