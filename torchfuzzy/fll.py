@@ -282,16 +282,18 @@ def _variable_line(key, value, variable, section, line_no, raw, terms, ranges, p
             low, high = (float(p) for p in parts)
         except ValueError:
             raise FllError("range needs two numbers", line_no, raw) from None
-        if not low < high:
-            raise FllError("range needs low < high", line_no, raw)
-        if math.isfinite(low) or math.isfinite(high):
+        if low > high:
+            raise FllError("range needs low <= high", line_no, raw)
+        # an empty range (pyfuzzylite's examples give Sugeno outputs 'range: 0 0') or an
+        # unbounded one bounds nothing
+        if low < high and (math.isfinite(low) or math.isfinite(high)):
             ranges[variable] = Range(low, high, ranges.get(variable, Range(0, 1)).clip)
     elif key == "lock-range":
         if value not in ("true", "false"):
             raise FllError("lock-range is true or false", line_no, raw)
         if value == "true":
             if variable not in ranges:
-                raise FllError("lock-range needs a finite range before it", line_no, raw)
+                raise FllError("lock-range needs a range with low < high before it", line_no, raw)
             ranges[variable].clip = True
     elif key == "term":
         terms.append(_parse_term(value, variable, section, line_no, raw))
@@ -365,7 +367,8 @@ def _settings(inputs, outputs, per_output, blocks) -> dict[str, str]:
     }
     if method in _INTEGRAL:
         settings["type"] = "mamdani"
-        settings["resolution"] = resolution.split()[0] if resolution else "100"
+        # pyfuzzylite's integral defuzzifiers default to 1000 intervals
+        settings["resolution"] = resolution.split()[0] if resolution else "1000"
         settings["integration"] = "midpoint"
         aggregation = one([per_output[o].get("aggregation", "Maximum") for o in outputs],
                           "aggregation")  # fmt: skip

@@ -1,9 +1,12 @@
 """FLL export and import, checked against pyfuzzylite itself (a dev dependency)."""
 
+import glob
 import math
+import os
 import re
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import fuzzylite as fl
@@ -236,3 +239,38 @@ def test_the_readme_tipping_example_prints_what_the_readme_says():
     assert run.stdout == shown.group(1)
     ours, theirs = (float(v) for v in re.findall(r"= ([0-9.]+)", run.stdout)[:2])
     assert math.isclose(ours, theirs, rel_tol=0, abs_tol=1e-9)
+
+
+def test_pyfuzzylites_own_examples_read_to_its_numbers_or_are_refused_by_name():
+    """Every example engine pyfuzzylite ships: what a FIS can hold evaluates to pyfuzzylite's
+    numbers on random inputs within each variable's range; the rest (other term types,
+    lock-previous, hedged consequents, …) is refused with a message naming the line."""
+    folder = os.path.join(os.path.dirname(fl.__file__), "examples")
+    files = sorted(glob.glob(os.path.join(folder, "**", "*.fll"), recursive=True))
+    assert len(files) > 50
+    read = 0
+    for path in files:
+        text = Path(path).read_text()
+        try:
+            fis = FIS.from_fll(text, dtype=F64)
+        except ValueError as error:
+            assert str(error).startswith("FLL"), (path, str(error))
+            continue
+        engine = fl.FllImporter().from_string(text)
+        g = torch.Generator().manual_seed(0)
+        spans = [
+            (v.minimum, v.maximum) if np.isfinite([v.minimum, v.maximum]).all() else (-1, 1)
+            for v in engine.input_variables
+        ]
+        x = torch.stack(
+            [torch.rand(100, generator=g, dtype=F64) * (hi - lo) + lo for lo, hi in spans], 1
+        )
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # some examples leave inputs no rule reaches
+            ours = fis(x)
+        theirs = _pyfuzzylite(text, x)
+        both_nan = ours.isnan() & theirs.isnan()
+        gap = (ours - theirs).abs().where(~both_nan, 0.0).nan_to_num(nan=math.inf)
+        assert float(gap.max()) <= 1e-9, path
+        read += 1
+    assert read >= 30  # of the 61 examples of pyfuzzylite 8.0.6, 32 read
