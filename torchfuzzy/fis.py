@@ -75,6 +75,7 @@ from torchfuzzy.rules import (
     RuleSyntaxError,
     _header_kind,
     _Line,
+    parse_linear,
     parse_membership,
     round_trip_digits,
 )
@@ -288,51 +289,11 @@ def _parse_term(line: _Line, variable: str, name: str, is_output: bool, inputs) 
         return Term(variable, name, mf, params)
     if not is_output:
         raise line.error("expected 'mf(param=value, …)'", column)
-    constant, coefficients = _parse_linear(line, inputs)
+    expected = "expected 'mf(…)', a number or a linear equation such as '0.5*x - 0.25*y + 1'"
+    constant, coefficients = parse_linear(line, inputs, expected)
+    if line.peek() is not None:
+        raise line.error("expected '+' or '-' between the terms of a linear output")
     return Term(variable, name, None, {}, constant, coefficients)
-
-
-def _parse_linear(line: _Line, inputs: list[str]) -> tuple[float, dict[str, float]]:
-    """``0.5*x - 0.25*y + 1``, ``2*x+1``, ``x + 1``, ``-x``, ``3``: signed terms, each a
-    number, an input, or a number times an input."""
-    constant, coefficients = 0.0, {}
-    first = True
-    while True:
-        column = line.column()
-        sign = 1.0
-        if line.peek() in ("+", "-"):
-            sign = -1.0 if line.take("sign") == "-" else 1.0
-        elif not first:
-            raise line.error("expected '+' or '-' between the terms of a linear output")
-        if not first and line.peek() in ("+", "-"):  # a signed term: ``x + -0.25*y``
-            sign *= -1.0 if line.take("sign") == "-" else 1.0
-        if line.peek_kind() == "number" or (line.peek() or "").lower() in ("inf", "nan"):
-            value = line.number("a coefficient")
-            if line.peek() == "*":
-                line.take("*")
-                variable = line.name("input", inputs)
-                coefficients[variable] = coefficients.get(variable, 0.0) + sign * value
-            else:
-                constant += sign * value
-        elif line.peek_kind() == "name":
-            variable = line.name("input", inputs)
-            value = 1.0
-            if line.peek() == "*":
-                line.take("*")
-                value = line.number("a coefficient")
-            coefficients[variable] = coefficients.get(variable, 0.0) + sign * value
-        else:
-            raise line.error(
-                "expected 'mf(…)', a number or a linear equation such as '0.5*x - 0.25*y + 1'",
-                column,
-            )
-        first = False
-        if line.peek() is None:
-            break
-    for value in [constant, *coefficients.values()]:
-        if not math.isfinite(value):
-            raise line.error("a linear output's coefficients must be finite", 0)
-    return constant, coefficients
 
 
 def _parse_rule(

@@ -362,29 +362,44 @@ def _is_term_start(line: _Line) -> bool:
     return line.at("about") or (line.peek_kind() == "name" and line.peek(1) == "(")
 
 
-def _parse_linear(line: _Line) -> tuple[float, dict[str, float]]:
-    """``c1*x1 + c2*x2 + c0`` (or a single constant; ``-`` for ``+ -``) → constant and
-    coefficients."""
-    const, coefficients = 0.0, {}
+def parse_linear(
+    line: _Line, inputs: Sequence[str] | None = None, expected: str = "expected a number"
+) -> tuple[float, dict[str, float]]:
+    """A linear expression of the inputs at the line's position — ``0.5*x - 0.25*y + 1``,
+    ``2*x+1``, ``x + 1``, ``-x``, ``x + -0.25*y``, ``3`` — → its constant and coefficients.
+    Each term is a number, an input, or a number times an input (either way round); numbers
+    are finite.  It stops before the first token that continues neither the expression nor a
+    term (the caller says what may follow); ``expected`` is the error where a term should
+    start.  ``inputs``: the names an input may have (``None``: any name)."""
+    constant, coefficients = 0.0, {}
     first = True
     while True:
+        column = line.column()
         sign = 1.0
-        if not first:
-            operator = line.take("'+' or '-'")
-            if operator not in ("+", "-", "+-"):
-                line.pos -= 1
-                raise line.error("expected '+' or '-'")
-            sign = -1.0 if operator in ("-", "+-") else 1.0
-        value = sign * line.number("", finite=True)
-        if line.peek() == "*":
-            line.take("*")
-            variable = line.name("input")
+        if line.peek() in ("+", "-", "+-"):
+            sign = -1.0 if line.take("sign") in ("-", "+-") else 1.0
+            if not first and line.peek() in ("+", "-"):  # a signed term: ``x + -0.25*y``
+                sign *= -1.0 if line.take("sign") == "-" else 1.0
+        elif not first:
+            return constant, coefficients
+        if line.peek_kind() == "number" or (line.peek() or "").lower() in ("inf", "nan"):
+            value = sign * line.number("", finite=True)
+            if line.peek() == "*":
+                line.take("*")
+                variable = line.name("input", inputs)
+                coefficients[variable] = coefficients.get(variable, 0.0) + value
+            else:
+                constant += value
+        elif line.peek_kind() == "name" and (inputs is None or line.peek() in inputs):
+            variable = line.take("input")
+            value = sign
+            if line.peek() == "*":
+                line.take("*")
+                value = sign * line.number("", finite=True)
             coefficients[variable] = coefficients.get(variable, 0.0) + value
         else:
-            const += value
+            raise line.error(expected, column)
         first = False
-        if line.peek() not in ("+", "-", "+-"):
-            return const, coefficients
 
 
 def parse_rules_text(text: str) -> ParsedRules:
@@ -414,7 +429,8 @@ def parse_rules_text(text: str) -> ParsedRules:
         body = raw.split("#", 1)[0].rstrip()
         if not body.strip():
             continue
-        declared = [*settings.get("inputs", "").split(","), *settings.get("outputs", "").split(",")]
+        inputs = settings["inputs"].split(",") if "inputs" in settings else None
+        declared = [*(inputs or []), *settings.get("outputs", "").split(",")]
         line = _Line(body, line_no, declared)
         if line.at("TERM"):
             line.take("TERM")
@@ -485,7 +501,7 @@ def parse_rules_text(text: str) -> ParsedRules:
             if line.peek() != "=":
                 raise line.error("expected 'output = value'")
             line.take("=")
-            const, coefs = _parse_linear(line)
+            const, coefs = parse_linear(line, inputs)
             consequents[out] = const
             if coefs:
                 coefficients[out] = coefs
