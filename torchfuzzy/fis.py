@@ -75,6 +75,7 @@ from torchfuzzy.rules import (
     RuleSyntaxError,
     _header_kind,
     _Line,
+    header_settings,
     parse_linear,
     parse_membership,
     round_trip_digits,
@@ -196,9 +197,8 @@ def parse_fis_text(
     outputs: list[str] = []
     for line_no, raw in enumerate(text.splitlines(), start=1):
         if raw.lstrip().startswith("#"):
-            words = raw.lstrip()[1:].split("#", 1)[0].split()  # a later '#' is a comment
-            if settings is None and words[:2] == ["torchfuzzy", "FIS"]:
-                settings = _parse_header(raw, line_no, words[2:])
+            if settings is None and (header := header_settings(raw, line_no, "FIS")):
+                settings = _check_header(raw, line_no, header[1])
                 inputs, outputs = settings["inputs"].split(","), settings["outputs"].split(",")
             continue
         body = raw.split("#", 1)[0].rstrip()
@@ -250,20 +250,16 @@ def parse_fis_text(
     return settings, terms, ranges, rules
 
 
-def _parse_header(raw: str, line_no: int, words: list[str]) -> dict[str, str]:
-    settings = {}
-    for word in words:
-        key, eq, value = word.partition("=")
-        if not eq:
-            raise RuleSyntaxError("expected key=value", line_no, raw.find(word), raw)
+def _check_header(raw: str, line_no: int, settings: dict[str, str]) -> dict[str, str]:
+    """A FIS header's settings: known keys, inputs and outputs named as identifiers."""
+    for key, value in settings.items():
         if key not in SETTINGS:
             raise RuleSyntaxError(
                 f"unknown setting {key!r}; known: {', '.join(SETTINGS)}",
                 line_no,
-                raw.find(word),
+                raw.find(f"{key}={value}"),
                 raw,
             )
-        settings[key] = value
     for key in ("inputs", "outputs"):
         if key not in settings:
             raise RuleSyntaxError(f"header must give {key}=…", line_no, 0, raw)

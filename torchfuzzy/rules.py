@@ -414,17 +414,9 @@ def parse_rules_text(text: str) -> ParsedRules:
     kind, settings, rules, extra = None, {}, [], {}
     defined: dict[tuple[str, str], Antecedent] = {}
     for line_no, raw in enumerate(text.splitlines(), start=1):
-        stripped = raw.lstrip()
-        if stripped.startswith("#"):
-            words = stripped[1:].split("#", 1)[0].split()
-            if kind is None and len(words) >= 2 and words[0] == "torchfuzzy":
-                kind = words[1]
-                for word in words[2:]:
-                    key, eq, value = word.partition("=")
-                    if not eq:
-                        col = raw.find(word)
-                        raise RuleSyntaxError("expected key=value", line_no, col, raw)
-                    settings[key] = value
+        if raw.lstrip().startswith("#"):
+            if kind is None and (header := header_settings(raw, line_no)) is not None:
+                kind, settings = header
             continue
         body = raw.split("#", 1)[0].rstrip()
         if not body.strip():
@@ -604,13 +596,39 @@ def from_rules_text(text: str, device=None, dtype=None) -> torch.nn.Module:
     return module.to(device=device, dtype=dtype)
 
 
+def _header_words(raw: str) -> list[str] | None:
+    """The words of a ``# torchfuzzy <Kind> key=value …`` line (a later ``#`` starts a
+    comment), ``None`` for any other line."""
+    stripped = raw.lstrip()
+    if not stripped.startswith("#"):
+        return None
+    words = stripped[1:].split("#", 1)[0].split()
+    return words if len(words) >= 2 and words[0] == "torchfuzzy" else None
+
+
+def header_settings(
+    raw: str, line_no: int, kind: str | None = None
+) -> tuple[str, dict[str, str]] | None:
+    """A header line → its kind and ``key=value`` settings (``None`` for any other line, or
+    for a header of another kind than ``kind``)."""
+    words = _header_words(raw)
+    if words is None or (kind is not None and words[1] != kind):
+        return None
+    settings = {}
+    for word in words[2:]:
+        key, eq, value = word.partition("=")
+        if not eq:
+            raise RuleSyntaxError("expected key=value", line_no, raw.find(word), raw)
+        settings[key] = value
+    return words[1], settings
+
+
 def _header_kind(text: str) -> str | None:
     """The ``<Kind>`` of the first ``# torchfuzzy <Kind> …`` line."""
     if not isinstance(text, str):
         raise TypeError(f"text must be a str, got {type(text).__name__}")
     for raw in text.splitlines():
-        words = raw.strip()[1:].split() if raw.strip().startswith("#") else []
-        if len(words) >= 2 and words[0] == "torchfuzzy":
+        if (words := _header_words(raw)) is not None:
             return words[1]
     return None
 
