@@ -365,17 +365,23 @@ def _parse_rule(
 
 
 # --------------------------------------------------------------------------- writing
-def _format_number(value: float, digits: int | None) -> str:
+def _format_number(value: float, digits: int | None = None) -> str:
+    """``value`` with ``digits`` significant digits (``None``: Python's round-trip ``repr``);
+    ``inf``, ``-inf`` and ``nan`` by name."""
     if math.isinf(value):
         return "inf" if value > 0 else "-inf"
     return f"{value:.{digits}g}" if digits else repr(float(value))
 
 
-def format_expression(node: Clause | Connective, nested: bool = False) -> str:
-    """An antecedent as rule text; nested connectives are parenthesised."""
+def format_expression(node: Clause | Connective, nested: bool = False, lower: bool = False) -> str:
+    """An antecedent as rule text; nested connectives are parenthesised; ``lower``: the
+    keywords in lower case (FLL's)."""
+    keyword = str.lower if lower else str.upper
     if isinstance(node, Clause):
-        return f"{node.variable} IS {' '.join([*node.hedges, node.term])}"
-    inner = f" {node.operator} ".join(format_expression(o, nested=True) for o in node.operands)
+        return f"{node.variable} {keyword('IS')} {' '.join([*node.hedges, node.term])}"
+    inner = f" {keyword(node.operator)} ".join(
+        format_expression(o, nested=True, lower=lower) for o in node.operands
+    )
     return f"({inner})" if nested else inner
 
 
@@ -470,7 +476,7 @@ class FIS(Function):
             ) from None
         self._warned = False
         self.trainable = bool(trainable)
-        self.settings, self.ranges, self.rule_list = dict(settings), dict(ranges), list(rules)
+        self.ranges, self.rule_list = dict(ranges), list(rules)
         kw = {"device": device, "dtype": dtype or torch.get_default_dtype()}
         for variable in ranges:
             if variable not in self.input_names + self.output_names:

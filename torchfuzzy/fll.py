@@ -52,6 +52,7 @@ from torchfuzzy.fis import (
     FIS,
     Range,
     Term,
+    _format_number,
     _Line,
     _parse_rule,
     format_expression,
@@ -99,14 +100,6 @@ TERM_NAMES = {
 _INTEGRAL = ("centroid", "bisector", "mom", "som", "lom")
 
 
-def _num(value: float) -> str:
-    if math.isnan(value):
-        return "nan"
-    if math.isinf(value):
-        return "inf" if value > 0 else "-inf"
-    return repr(float(value))
-
-
 def format_fll(fis: FIS, name: str = "torchfuzzy") -> str:
     """``fis`` as FLL text (numbers written to round-trip float64 exactly)."""
     if fis.type == "mamdani" and fis.integration != "midpoint":
@@ -139,7 +132,7 @@ def format_fll(fis: FIS, name: str = "torchfuzzy") -> str:
         lines += [
             f"  aggregation: {aggregation}",
             f"  defuzzifier: {defuzzifier}",
-            f"  default: {_num(fis.default)}",
+            f"  default: {_format_number(fis.default)}",
             "  lock-previous: false",
         ]
         lines += [_term(t, fis.input_names) for t in outputs if t.variable == variable]
@@ -153,16 +146,11 @@ def format_fll(fis: FIS, name: str = "torchfuzzy") -> str:
         "  activation: General",
     ]
     for rule in fis.rule_list:
-        consequents = " and ".join(_lower(format_expression(c)) for c in rule.consequents)
-        weight = f" with {_num(rule.weight)}" if rule.weight != 1 else ""
-        lines.append(f"  rule: if {_lower(format_expression(rule.antecedent))} then "
-                     f"{consequents}{weight}")  # fmt: skip
+        consequents = " and ".join(format_expression(c, lower=True) for c in rule.consequents)
+        weight = f" with {_format_number(rule.weight)}" if rule.weight != 1 else ""
+        antecedent = format_expression(rule.antecedent, lower=True)
+        lines.append(f"  rule: if {antecedent} then {consequents}{weight}")
     return "\n".join(lines) + "\n"
-
-
-def _lower(text: str) -> str:
-    """FLL's keywords are lower case."""
-    return text.replace(" IS ", " is ").replace(" AND ", " and ").replace(" OR ", " or ")
 
 
 def _variable(kind: str, name: str, span: Range | None) -> list[str]:
@@ -171,7 +159,7 @@ def _variable(kind: str, name: str, span: Range | None) -> list[str]:
     return [
         f"{kind}: {name}",
         "  enabled: true",
-        f"  range: {_num(low)} {_num(high)}",
+        f"  range: {_format_number(low)} {_format_number(high)}",
         f"  lock-range: {lock}",
     ]
 
@@ -179,11 +167,11 @@ def _variable(kind: str, name: str, span: Range | None) -> list[str]:
 def _term(term: Term, inputs: list[str]) -> str:
     if term.mf is None:
         if not term.coefficients:
-            return f"  term: {term.name} Constant {_num(term.constant)}"
+            return f"  term: {term.name} Constant {_format_number(term.constant)}"
         values = [term.coefficients.get(i, 0.0) for i in inputs] + [term.constant]
-        return f"  term: {term.name} Linear " + " ".join(_num(v) for v in values)
+        return f"  term: {term.name} Linear " + " ".join(_format_number(v) for v in values)
     kind, order = TERM_NAMES[term.mf]
-    return f"  term: {term.name} {kind} " + " ".join(_num(term.params[p]) for p in order)
+    return f"  term: {term.name} {kind} " + " ".join(_format_number(term.params[p]) for p in order)
 
 
 class FllError(ValueError):
