@@ -60,9 +60,11 @@ and the offending token.  :meth:`FIS.to_text` writes a system back in this synta
 
 from __future__ import annotations
 
+import functools
 import math
 import re
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import torch
@@ -321,19 +323,16 @@ def _parse_rule(
             raise line.error(f"{variable} has no term {term!r}; known: {known}")
         return Clause(variable, term, tuple(hedges))
 
-    def expression() -> Clause | Connective:  # OR of ANDs
-        operands = [conjunction()]
-        while line.at("OR"):
-            line.take("OR")
-            operands.append(conjunction())
-        return operands[0] if len(operands) == 1 else Connective("OR", operands)
+    def joined(operator: str, operand: Callable[[], Clause | Connective]):
+        """``operand (operator operand)*``: one operand, or their Connective."""
+        operands = [operand()]
+        while line.at(operator):
+            line.take(operator)
+            operands.append(operand())
+        return operands[0] if len(operands) == 1 else Connective(operator, operands)
 
-    def conjunction() -> Clause | Connective:
-        operands = [atom()]
-        while line.at("AND"):
-            line.take("AND")
-            operands.append(atom())
-        return operands[0] if len(operands) == 1 else Connective("AND", operands)
+    def expression() -> Clause | Connective:  # an OR of ANDs: AND binds tighter
+        return joined("OR", lambda: joined("AND", atom))
 
     def atom() -> Clause | Connective:
         if line.peek() == "(":
@@ -724,11 +723,12 @@ class FIS(Function):
     def firing_strengths(self, x: Tensor) -> Tensor:
         """``(*, D)`` → ``(*, R)`` weighted firing strength of every rule."""
         x = self.check_input(x)
-        flat = self._firing(x.reshape(-1, self.in_features))
+        flat = self._firing(self._within_ranges(x.reshape(-1, self.in_features)))
         return flat.reshape(*x.shape[:-1], len(self.rule_list))
 
     def _firing(self, x: Tensor) -> Tensor:
-        mu = self.memberships(x)  # (N, K)
+        """Firing strengths of inputs already within their ranges' policy."""
+        mu = self._memberships("in", self._kinds, x, batched=True)  # (N, K)
         strengths = [self._degree(rule.antecedent, mu) for rule in self.rule_list]
         return torch.stack(strengths, -1) * self.weights  # (N, R)
 
@@ -736,15 +736,12 @@ class FIS(Function):
         if isinstance(node, Clause):
             return _hedged(mu[:, self._in_id[(node.variable, node.term)]], node.hedges)
         pair = T_PAIRS[self.and_name] if node.operator == "AND" else S_PAIRS[self.or_name]
-        values = [self._degree(operand, mu) for operand in node.operands]
-        result = values[0]
-        for value in values[1:]:
-            result = pair(result, value)
-        return result
+        return functools.reduce(pair, [self._degree(operand, mu) for operand in node.operands])
 
     def forward_flat(self, x: Tensor) -> Tensor:
         if not is_traced(x):  # a NaN input would fire every rule to NaN, silently
             check_finite(x, "x")
+        x = self._within_ranges(x)  # once: the memberships and linear outputs both see it
         w = self._firing(x)  # (N, R)
         if self.type == "sugeno":
             out = self._sugeno(x, w)
@@ -766,7 +763,6 @@ class FIS(Function):
         return out
 
     def _sugeno(self, x: Tensor, w: Tensor) -> Tensor:
-        x = self._within_ranges(x)
         augmented = torch.cat([x, torch.ones_like(x[:, :1])], 1)  # (N, D+1)
         values = augmented @ self.output_linear.T  # (N, K_out)
         outputs = []

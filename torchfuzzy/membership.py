@@ -24,6 +24,7 @@ order does not matter).
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -224,11 +225,7 @@ def fold(pair: Callable[[Tensor, Tensor], Tensor]) -> Callable[..., Tensor]:
     pyfuzzylite computes, so results agree to the last bit)."""
 
     def reduce(mu: Tensor, dim: int = -1) -> Tensor:
-        operands = mu.unbind(dim)
-        result = operands[0]
-        for operand in operands[1:]:
-            result = pair(result, operand)
-        return result
+        return functools.reduce(pair, mu.unbind(dim))
 
     return reduce
 
