@@ -199,6 +199,11 @@ def value_error(
     }
 
 
+def _slice_index(plan: Plan, last_joint: float) -> int:
+    """The grid index of the later joints nearest ``last_joint``."""
+    return int(round(last_joint / plan.resolution)) % plan.points_per_joint
+
+
 def value_slice(
     plan: Plan, value: Callable[[Tensor], Tensor], last_joint: float = 0.0
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -207,7 +212,7 @@ def value_slice(
     increasing angle, NaN where the state collides, and the ``m`` angles of either axis."""
     sim = plan.sim
     m = plan.points_per_joint
-    fixed = int(round(last_joint / plan.resolution)) % m
+    fixed = _slice_index(plan, last_joint)
     i, j = torch.meshgrid(torch.arange(m), torch.arange(m), indexing="ij")
     index = torch.stack([i, j] + [torch.full_like(i, fixed)] * (sim.n_joints - 2), -1)
     index = index.reshape(-1, sim.n_joints).to(sim.device)
@@ -238,8 +243,7 @@ def value_slice_image(
     guess, exact, angles = value_slice(plan, value, last_joint)
     half = plan.resolution / 2
     extent = (angles[0] - half, angles[-1] + half, angles[0] - half, angles[-1] + half)
-    fixed = int(round(last_joint / plan.resolution)) % plan.points_per_joint
-    shown = float(plan.grid_state(torch.tensor([fixed]))[0])
+    shown = float(plan.grid_state(torch.tensor([_slice_index(plan, last_joint)]))[0])
     title = f"value over (q1, q2), the later joints at {shown:.2f} rad"
     maps = {"critic": guess, "exact (planner)": exact}
     return value_maps_chart(maps, extent, goal_value, "q1 (rad)", "q2 (rad)", title)
