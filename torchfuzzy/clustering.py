@@ -36,6 +36,14 @@ def _check_data(x: Tensor, name: str = "x") -> Tensor:
     return check_finite(x, name)
 
 
+def _check_count(count: int, name: str, x: Tensor) -> int:
+    """A cluster count: a positive int, at most the samples of ``x``."""
+    check_size(count, name)
+    if count > x.shape[0]:
+        raise ValueError(f"{name} ({count}) must not exceed the {x.shape[0]} samples")
+    return count
+
+
 def _seed(generator: torch.Generator | None) -> int:
     if generator is None:
         return int(torch.randint(0, 2**31 - 1, ()).item())
@@ -49,9 +57,7 @@ def kmeans(
     from sklearn.cluster import KMeans
 
     x = _check_data(x)
-    check_size(n_clusters, "n_clusters")
-    if n_clusters > x.shape[0]:
-        raise ValueError(f"n_clusters ({n_clusters}) must not exceed the {x.shape[0]} samples")
+    _check_count(n_clusters, "n_clusters", x)
     data = x.detach().cpu().double().numpy()
     km = KMeans(n_clusters=n_clusters, n_init=4, random_state=_seed(generator)).fit(data)
     centers = torch.as_tensor(km.cluster_centers_, dtype=x.dtype, device=x.device)
@@ -120,10 +126,7 @@ class FuzzyCMeans:
 
     def fit(self, x: Tensor) -> FuzzyCMeans:
         x = _check_data(x)
-        if self.n_clusters > x.shape[0]:
-            raise ValueError(
-                f"n_clusters ({self.n_clusters}) must not exceed the {x.shape[0]} samples"
-            )
+        _check_count(self.n_clusters, "n_clusters", x)
         if isinstance(self.init, str):
             u = torch.rand(x.shape[0], self.n_clusters, generator=self.generator, dtype=x.dtype).to(
                 x.device
@@ -145,13 +148,14 @@ class FuzzyCMeans:
             um = u**self.m  # (N, K)
             centers = (um.T @ x) / um.sum(0)[:, None]  # (K, D)
             new_u, d2 = self._memberships(x, centers)
-            history.append(float((new_u**self.m * d2).sum()))
+            history.append((new_u**self.m * d2).sum())
             shift = float((new_u - u).abs().max())
             u = new_u
             if shift < self.tol:
                 break
         self.cluster_centers_, self.memberships_ = centers + offset, u
-        self.objective_history_, self.n_iter_ = history, len(history)
+        self.objective_history_ = torch.stack(history).tolist()  # one transfer, not one a step
+        self.n_iter_ = len(history)
         self.partition_coefficient_ = float(u.square().sum() / x.shape[0])
         return self
 
@@ -203,9 +207,7 @@ def subtractive_clustering(
     x = _check_data(x)
     radius = check_positive(radius, "radius")
     if n_centers is not None:
-        check_size(n_centers, "n_centers")
-        if n_centers > x.shape[0]:
-            raise ValueError(f"n_centers ({n_centers}) must not exceed the {x.shape[0]} samples")
+        _check_count(n_centers, "n_centers", x)
     low, high = x.amin(0), x.amax(0)
     scaled = (x - low) / torch.where(high > low, high - low, torch.ones_like(high))
     alpha = 4.0 / radius**2
