@@ -252,7 +252,7 @@ def log_hparams(writer, logdir: Path, summary: dict[str, Any]) -> None:
         if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
     }
     hparams = _hparams(logdir)
-    if hparams and metrics and hasattr(writer, "add_hparams"):
+    if hparams and metrics:
         writer.add_hparams(hparams, metrics, run_name=".")
 
 
