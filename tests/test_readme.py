@@ -11,11 +11,16 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _example() -> str:
+def readme_block(marker: str, language: str = "python") -> str:
+    """The fenced block that follows ``<!-- marker -->`` in the README."""
     text = (ROOT / "README.md").read_text()
-    match = re.search(r"<!-- library-example -->\n```python\n(.*?)```", text, re.S)
-    assert match, "the README's library example is missing"
+    match = re.search(rf"<!-- {marker} -->\n```{language}\n(.*?)```", text, re.S)
+    assert match, f"the README's {marker} block is missing"
     return match.group(1)
+
+
+def _example() -> str:
+    return readme_block("library-example")
 
 
 def test_the_readme_library_example_is_short():

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import torch
 
+from tests.test_readme import readme_block
 from torchfuzzy import ANFIS, FIS, GaussianFFN
 from torchfuzzy.fis import JOINT_CONTROL_RULES
 from torchfuzzy.fll import FllError
@@ -221,22 +222,11 @@ def test_a_trapezoid_rule_system_warns_on_export():
     assert 1e-9 < gap < 1e-3  # the quadrature error, no more
 
 
-def _readme_example() -> str:
-    text = (ROOT / "README.md").read_text()
-    match = re.search(r"<!-- tipping-example -->\n```python\n(.*?)```", text, re.S)
-    assert match, "the README's tipping example is missing"
-    return match.group(1)
-
-
 def test_the_readme_tipping_example_prints_what_the_readme_says():
-    run = subprocess.run(
-        [sys.executable, "-c", _readme_example()], capture_output=True, text=True, cwd=ROOT
-    )
+    example = readme_block("tipping-example")
+    run = subprocess.run([sys.executable, "-c", example], capture_output=True, text=True, cwd=ROOT)
     assert run.returncode == 0, run.stderr[-2000:]
-    text = (ROOT / "README.md").read_text()
-    shown = re.search(r"<!-- tipping-output -->\n```\n(.*?)```", text, re.S)
-    assert shown, "the README's tipping output is missing"
-    assert run.stdout == shown.group(1)
+    assert run.stdout == readme_block("tipping-output", language="")
     ours, theirs = (float(v) for v in re.findall(r"= ([0-9.]+)", run.stdout)[:2])
     assert math.isclose(ours, theirs, rel_tol=0, abs_tol=1e-9)
 
