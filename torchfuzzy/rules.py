@@ -289,7 +289,28 @@ class _Line:
             raise self.error(f"unexpected text after {what}")
 
 
-def _parse_term(line: _Line, label: str | None) -> tuple[str, dict[str, float]]:
+def _parse_clause(line: _Line, defined: dict[tuple[str, str], Antecedent]) -> Antecedent:
+    """``input is [label] term`` (the term in place) or ``input is label`` (a TERM line's)."""
+    column = line.column()
+    variable = line.name("input")
+    line.expect("IS", "expected 'input is [label] term'", column)
+    label = None
+    if not _is_term_start(line):
+        label = line.name("a label or a term")
+        if not _is_term_start(line):  # a TERM line's label
+            if (variable, label) in defined:
+                term = defined[(variable, label)]
+                return Antecedent(variable, term.mf, dict(term.params), label)
+            if line.at("AND") or line.at("THEN"):
+                known = sorted(t for v, t in defined if v == variable) or ["none"]
+                line.pos -= 1
+                raise line.error(f"{variable} has no TERM {label!r}; known: {', '.join(known)}")
+            raise line.error("expected 'about C (±W)' or 'mf(param=value, …)'")
+    mf, params = _parse_term(line)
+    return Antecedent(variable, mf, params, label)
+
+
+def _parse_term(line: _Line) -> tuple[str, dict[str, float]]:
     """``about C (±W)`` (or ``+-``) or ``mf(param=value, …)`` → its kind and parameters."""
     column = line.column()
     if line.at("about"):
@@ -433,7 +454,7 @@ def parse_rules_text(text: str) -> ParsedRules:
             line.take(":")
             if (variable, label) in defined:
                 raise line.error(f"term {label!r} of {variable} defined twice", 0)
-            mf, params = _parse_term(line, label)
+            mf, params = _parse_term(line)
             line.end("the term")
             defined[(variable, label)] = Antecedent(variable, mf, params, label)
             continue
@@ -458,34 +479,10 @@ def parse_rules_text(text: str) -> ParsedRules:
         line.take("IF")
         if not line.has("THEN"):
             raise line.error("missing THEN", len(body))
-        antecedents = []
-        while True:
-            column = line.column()
-            variable = line.name("input")
-            line.expect("IS", "expected 'input is [label] term'", column)
-            label = None
-            if not _is_term_start(line):
-                label = line.name("a label or a term")
-                if not _is_term_start(line):
-                    if (variable, label) not in defined:
-                        if line.at("AND") or line.at("THEN"):
-                            known = sorted(t for v, t in defined if v == variable) or ["none"]
-                            line.pos -= 1
-                            raise line.error(
-                                f"{variable} has no TERM {label!r}; known: {', '.join(known)}"
-                            )
-                        raise line.error("expected 'about C (±W)' or 'mf(param=value, …)'")
-                    term = defined[(variable, label)]
-                    antecedents.append(Antecedent(variable, term.mf, dict(term.params), label))
-                    if not line.at("AND"):
-                        break
-                    line.take("AND")
-                    continue
-            mf, params = _parse_term(line, label)
-            antecedents.append(Antecedent(variable, mf, params, label))
-            if not line.at("AND"):
-                break
+        antecedents = [_parse_clause(line, defined)]
+        while line.at("AND"):
             line.take("AND")
+            antecedents.append(_parse_clause(line, defined))
         line.expect("THEN")
         consequents, coefficients = {}, {}
         while True:
