@@ -5,7 +5,8 @@ What is the arm's own stays here, behind small adapters: its features ``(sin q, 
 (:func:`arm_features`), the wall nodes at random collision states (:func:`wall_sampler`),
 free start states outside the goal (:func:`free_starts`), the search's collision check
 and angle wrap (:func:`arm_search`), the planner's exact value (:class:`ExactValue`), and
-the GA paths in the plant's state form (:func:`arm_paths`).
+the GA paths in the plant's state form (:func:`arm_paths`), the clear moves between an Ant-Q
+critic's nodes (:func:`node_moves`).
 
 :data:`CRITICS` names every critic; :func:`learn_critic` learns one from a fractured
 exploration under an :class:`ArmCriticConfig`, and :func:`arm_controller` puts it into an
@@ -57,7 +58,7 @@ from torchfuzzy.function import Function
 CRITICS: dict[str, str] = {
     "nnc": "single-pass value assignment learnt by an NNC (§8.3.3, Table 8.9)",
     "nnc-biased": "the same with biased activation: the value falls to 0 off the data",
-    "nnc-antq": "biased, Ant-Q maximum values (§8.3.4)",
+    "nnc-antq": "biased, Ant-Q maximum values (§8.3.4), continued between nodes a move apart",
     "nnc-antq-walls": "Ant-Q and zero-value wall nodes at random collision states (§8.3.5)",
     "td-mlp": "TD(λ) over an MLP, offline on the GA paths, then online on its dreams",
     "td-rbf": "TD(λ) over an RBF network",
@@ -74,7 +75,7 @@ STUCK_STEPS = 5
 @dataclass(frozen=True)
 class ArmCriticConfig:
     """A critic of :data:`CRITICS` and the search that controls with it; lengths in control
-    steps.  The defaults are the main job's.
+    steps.  The defaults are the main job's but for ``dream`` (it dreams five rounds).
 
     Attributes:
         critic: a name of :data:`CRITICS`.
@@ -82,6 +83,9 @@ class ArmCriticConfig:
         end_rule: the value where a GA path ends short (:data:`arm_env.value.END_RULES`).
         radius, sigma, bias: the NNC's radius, σ and biased activation.
         walls, wall_sigma: wall nodes (``nnc-antq-walls``) and their σ (trap nodes too).
+        reach: Ant-Q critics: node values continued over the clear moves of at most this
+            many control steps between nodes (:func:`node_moves`,
+            :func:`~torchfuzzy.control.graph_continuation`); 0: the thesis's Ant-Q alone.
         dream, dream_arms: rounds of dreaming (NNC critics) and arms per round.
         steps: control steps per dream and online rollout.
         box, candidates, rounds, check: the search box's half-width, candidates per
@@ -107,6 +111,7 @@ class ArmCriticConfig:
     bias: float = 0.01
     walls: int = 100
     wall_sigma: float = 0.5
+    reach: float = 2.0
     dream: int = 0
     dream_arms: int = 500
     steps: int = 50
@@ -137,6 +142,7 @@ class ArmCriticConfig:
         check_interval(self.gamma, "(0, 1]", "gamma")
         check_size(self.dream, "dream", minimum=0)
         check_positive(self.box, "box")
+        check_positive(self.reach, "reach", allow_zero=True)
 
 
 class ExactValue(nn.Module):
@@ -185,6 +191,40 @@ def arm_paths(sim: ArmSim, fractured: Fractured) -> Paths:
     the form every critic learns and judges."""
     goal = lambda q: with_map_goal(sim, q.to(device=sim.device, dtype=sim.dtype))  # noqa: E731
     return Paths(fractured.transitions, fractured.path).map_states(goal)
+
+
+def node_moves(sim: ArmSim, reach: float) -> Callable[[Tensor], tuple[Tensor, Tensor, Tensor]]:
+    """Node states ``(M, n + 2)`` → the straight joint-space moves between nodes at most
+    ``reach`` control steps apart (the largest joint's wrapped angle over ``max_step``) that
+    the arm can make without a contact (the simulator's continuous collision, as the
+    search checks its candidates): ``(source, target, steps)``, ``steps`` fractional."""
+    check_positive(reach, "reach")
+    n, step = sim.n_joints, sim.max_step
+
+    def moves(states: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        q = states[:, :n]
+        m = q.shape[0]
+        block = max(1, (1 << 22) // max(m, 1))  # rows per block: about 4M distances at once
+        source, target, steps = [], [], []
+        for begin in range(0, m, block):
+            rows = q[begin : begin + block]
+            far = wrap_angle(q[None, :, 0] - rows[:, None, 0]).abs()
+            for j in range(1, n):
+                far = torch.maximum(far, wrap_angle(q[None, :, j] - rows[:, None, j]).abs())
+            far = far / step
+            i, k = ((far <= reach) & (far > 0)).nonzero(as_tuple=True)
+            source.append(i + begin)
+            target.append(k)
+            steps.append(far[i, k])
+        source, target, steps = torch.cat(source), torch.cat(target), torch.cat(steps)
+        clear = torch.ones_like(source, dtype=torch.bool)
+        chunk = 1 << 16
+        for begin in range(0, source.shape[0], chunk):
+            a, b = q[source[begin : begin + chunk]], q[target[begin : begin + chunk]]
+            clear[begin : begin + chunk] = ~sim.advance(a, wrap_angle(b - a))[1]
+        return source[clear], target[clear], steps[clear]
+
+    return moves
 
 
 def free_starts(sim: ArmSim, generator: torch.Generator | None) -> Callable[[int], Tensor]:
@@ -254,6 +294,7 @@ def single_pass_config(sim: ArmSim, config: ArmCriticConfig) -> SinglePassConfig
         gamma=config.gamma,
         walls=config.walls if config.critic == "nnc-antq-walls" else 0,
         wall_sigma=config.wall_sigma * step,
+        graph=config.reach > 0 and SINGLE_PASS[config.critic] == "antq",
     )
 
 
@@ -307,9 +348,9 @@ def learn_critic(
     paths = arm_paths(sim, fractured)
     features = arm_features(sim)
     if config.critic in SINGLE_PASS:
-        critic = SinglePassCritic(
-            2 * sim.n_joints, single_pass_config(sim, config), features, wall_sampler(sim)
-        )
+        single = single_pass_config(sim, config)
+        moves = node_moves(sim, config.reach) if single.graph else None
+        critic = SinglePassCritic(2 * sim.n_joints, single, features, wall_sampler(sim), moves)
         end = end_values(sim, fractured, config.gamma, rule=config.end_rule)
         info = critic.fit(paths, end, generator=generator)
         if config.dream:

@@ -31,7 +31,7 @@ def test_the_readme_library_example_is_short():
 def test_the_readme_library_example_reproduces_the_main_job(tmp_path):
     main = subprocess.run(
         [sys.executable, str(ROOT / "train/evaluator_control.py"), "--map", "wall",
-         "--critic", "nnc-antq-walls", "--dream", "2", "--trials", "500",
+         "--critic", "nnc-antq-walls", "--dream", "5", "--trials", "500",
          "--logdir", "runs/main", "--summary-json", "main.json"],
         cwd=tmp_path, capture_output=True, text=True,
     )  # fmt: skip

@@ -57,11 +57,15 @@ CONTROLLERS: dict[str, tuple[str, tuple[str, ...]]] = {
     "global-rbf": ("global_control.py", ("--model", "rbf")),
     "global-nnc": ("global_control.py", ("--model", "nnc")),
     "global-nnc-wta": ("global_control.py", ("--model", "nnc-wta")),
-    **{f"evaluator-{critic}": ("evaluator_control.py", ("--critic", critic)) for critic in CRITICS},
-    # the main job's critic: the single pass, then two rounds of dreaming
+    # each critic as the thesis (or TD(λ)) has it: Ant-Q without the graph continuation
+    **{
+        f"evaluator-{critic}": ("evaluator_control.py", ("--critic", critic, "--reach", "0"))
+        for critic in CRITICS
+    },
+    # the main job's critic: the single pass continued over moves, then five rounds of dreaming
     "evaluator-nnc-antq-walls-dream": (
         "evaluator_control.py",
-        ("--critic", "nnc-antq-walls", "--dream", "2"),
+        ("--critic", "nnc-antq-walls", "--dream", "5"),
     ),
     "adhdp-stable": ("adhdp.py", ("--form", "stable")),
     "adhdp-paper": ("adhdp.py", ("--form", "paper")),

@@ -4,16 +4,18 @@ with action deduction) — a configuration of the controller architecture (searc
 judged by the evaluator) evaluated by the harness.
 
     python train/evaluator_control.py [--critic nnc-antq-walls] [--map wall] [--dataset PATH]
-        [--dream 2] [--trials 100] [--horizon 50] [--save-trajectories PATH] [--quick]
+        [--dream 5] [--trials 100] [--horizon 50] [--save-trajectories PATH] [--quick]
         [--seed 0] [--device cpu] [--logdir DIR] [--summary-json PATH]
 
 The pipeline is the library's (``arm_env.critics``, ``torchfuzzy.control.critics``); this
 script is its configuration.  Critics (``--critic``, ``arm_env.critics.CRITICS``), all
 learning ``V = 100 · γ^k`` (``k`` control steps to the goal) on ``(sin q, cos q)``: ``nnc``,
 ``nnc-biased``, ``nnc-antq``, ``nnc-antq-walls`` (single-pass value assignment, §8.3.3–8.3.5;
-``--dream N``: N rounds of its own dreamt paths learnt too), ``td-mlp``, ``td-rbf``,
-``td-ffn``, ``td-anfis`` (TD(λ), offline on the fractured GA paths, then online on its own
-exploring dreams) and ``exact`` (the planner's value: the upper bound).
+the Ant-Q ones continue their node values over the clear moves of up to ``--reach`` control
+steps between nodes, ``--reach 0``: the thesis's Ant-Q alone; ``--dream N``: N rounds of its
+own dreamt paths learnt too), ``td-mlp``, ``td-rbf``, ``td-ffn``, ``td-anfis`` (TD(λ),
+offline on the fractured GA paths, then online on its own exploring dreams) and ``exact``
+(the planner's value: the upper bound).
 
 The single-pass critics value the states of a GA path that ends short of the goal at 0
 (``--end-rule zero``); ``--end-rule distance`` is the thesis's rule (``arm_env.value.end_values``).
@@ -72,6 +74,11 @@ class Args(ControlArgs, ExplorationArgs):
     bias: float = option(0.01, "biased activation (nnc-biased on)", interval=SHARE)
     walls: int = option(100, "wall nodes (nnc-antq-walls)", interval="[0, inf)")
     wall_sigma: float = option(0.5, "wall nodes' σ, in control steps", interval=POSITIVE)
+    reach: float = option(
+        2.0,
+        "Ant-Q: values continued between nodes this many steps apart (0: off)",
+        interval="[0, inf)",
+    )
     box: float = option(2.0, "search box half-width, control steps", interval=POSITIVE)
     candidates: int = option(64, "search candidates per round", interval="[1, inf)")
     rounds: int = option(3, "search rounds (>1: cross-entropy)", interval="[1, inf)")

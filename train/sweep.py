@@ -3,7 +3,7 @@ the critic, evaluator-based control, the harness) on many maps, one line each in
 table (markdown, JSON, TensorBoard).
 
     python train/sweep.py --maps wall,open,path/to/map.txt [--maps-dir DIR]
-        [--critic nnc-antq-walls] [--dream 2] [--trials 100] [--horizon 50] [--starts 400]
+        [--critic nnc-antq-walls] [--dream 5] [--trials 100] [--horizon 50] [--starts 400]
         [--quick] [--seed 0] [--device cpu] [--logdir DIR] [--summary-json PATH] [--resume RUN_DIR]
     torchrun --nproc-per-node N train/sweep.py …   (the maps shared among N processes)
 
@@ -52,7 +52,7 @@ class Args(ArmRunArgs):
     maps_dir: str = option("", "a folder: every *.txt map in it too")
     # the main job's critic (scripts/demo.sh)
     critic: str = option("nnc-antq-walls", "evaluator_control.py --critic", choices=CRITICS)
-    dream: int = option(2, "evaluator_control.py --dream (NNC)", interval="[0, inf)")
+    dream: int = option(5, "evaluator_control.py --dream (NNC)", interval="[0, inf)")
     starts: int = option(400, "starts explored per map", interval="[1, inf)")
     resume: str = option("", "run folder of a killed run to finish")
     jobs: int = option(0, "rows at a time (0: one per core/rank)", interval="[0, inf)")

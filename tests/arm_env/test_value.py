@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from arm_env import ArmSim, wrap_angle
+from arm_env.critics import node_moves
 from arm_env.evaluate import evaluate
 from arm_env.explore import fracture
 from arm_env.planner import plan
@@ -97,6 +98,29 @@ def test_straight_move_clear_is_the_simulators_continuous_collision(solved):
     expected = ~sim.advance(q[:, None].expand(32, 8, 3), target - q[:, None])[1]
     assert torch.equal(ok, expected)
     assert 0 < int(ok.sum()) < ok.numel()  # both kinds occur
+
+
+def test_node_moves_are_the_clear_straight_moves_within_reach(solved):
+    sim, _ = solved
+    g = torch.Generator().manual_seed(5)
+    near = sim.sample_free(40, g)
+    q = torch.cat([near, wrap_angle(near[:20] + (torch.rand(20, 3, generator=g) - 0.5).double())])
+    m = q.shape[0]
+    state = torch.cat([q, torch.zeros(m, 2, dtype=q.dtype)], -1)
+    source, target, steps = node_moves(sim, reach=2.0)(state)
+    # every ordered pair, one by one: within reach, not itself, the straight move clear
+    i, j = torch.cartesian_prod(torch.arange(m), torch.arange(m)).unbind(1)
+    delta = wrap_angle(q[j] - q[i])
+    far = delta.abs().amax(1) / sim.max_step
+    within = (far <= 2.0) & (i != j)
+    clear = torch.stack([~sim.advance(q[a : a + 1], delta[k : k + 1])[1][0]
+                         for k, a in enumerate(i.tolist())])  # fmt: skip
+    expected = (within & clear).nonzero().squeeze(1)
+    assert torch.equal(source * m + target, (i * m + j)[expected])
+    torch.testing.assert_close(steps, far[expected], rtol=1e-12, atol=0)
+    assert 0 < expected.shape[0] < int(within.sum())  # some moves within reach collide
+    with pytest.raises(ValueError, match="reach"):
+        node_moves(sim, reach=-1.0)
 
 
 def test_value_error_is_zero_for_the_exact_value_and_the_rms_for_zero(solved):

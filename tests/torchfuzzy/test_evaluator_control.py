@@ -18,6 +18,7 @@ from torchfuzzy.control import (
     TDConfig,
     TDCritic,
     dream,
+    graph_continuation,
     learn_by_dreaming,
     rollout,
     train_td,
@@ -84,6 +85,58 @@ def test_ant_q_continues_a_path_from_the_better_node_it_meets():
     x = torch.tensor([[0.0]], dtype=torch.float64)
     assert float(antq(x)) > float(plain(x)) + 5  # the short path's start learnt its way on
     assert info["antq_sweeps"] >= 1 and info["antq_raised"] > 0
+
+
+def test_graph_continuation_reaches_the_fixed_point_of_the_moves():
+    # 0 → 1 → 2 (worth 100) and a cycle 3 ↔ 4 joined to 1; node 5 has no move
+    values = torch.tensor([0.0, 0.0, 100.0, 0.0, 0.0, 7.0], dtype=torch.float64)
+    source = torch.tensor([0, 1, 3, 4, 3])
+    target = torch.tensor([1, 2, 4, 3, 1])
+    steps = torch.tensor([0.5, 1.0, 1.0, 1.0, 2.0], dtype=torch.float64)
+    out, sweeps = graph_continuation(values, source, target, steps, gamma=G)
+    expected = torch.tensor([100 * G**1.5, 100 * G, 100, 100 * G**3, 100 * G**4, 7.0],
+                            dtype=torch.float64)  # fmt: skip
+    torch.testing.assert_close(out, expected, rtol=1e-15, atol=0)
+    assert sweeps == 4  # three sweeps raise (the longest chain, 4 → 3 → 1 → 2), one settles
+    none, sweeps = graph_continuation(values, source[:0], target[:0], steps[:0], gamma=G)
+    assert torch.equal(none, values) and sweeps == 1
+    with pytest.raises(ValueError, match="positive"):
+        graph_continuation(values, source, target, torch.zeros(5, dtype=torch.float64))
+    with pytest.raises(ValueError, match="join nodes 0"):
+        graph_continuation(values, source + 2, target, steps)
+    with pytest.raises(ValueError, match="shape"):
+        graph_continuation(values, source, target, steps[:3])
+    with pytest.raises(ValueError, match="steps contains NaN"):
+        graph_continuation(values, source, target, steps.clone().fill_(math.nan))
+
+
+def _line_moves(states):
+    """The line's moves between node states at most one step apart, in fractional steps."""
+    x = states[:, 0]
+    far = (x[None, :] - x[:, None]).abs() / STEP
+    source, target = ((far > 0) & (far <= 1)).nonzero(as_tuple=True)
+    return source, target, far[source, target]
+
+
+def test_graph_continuation_values_a_slow_path_by_its_length_not_its_steps():
+    # a path walked at half speed: its step counts are twice the steps a state needs
+    state = torch.tensor([[0.0]], dtype=torch.float64)
+    slow = Paths.from_rollout(rollout(lambda s: torch.full_like(s, STEP / 2), Line(), state, 20))
+    config = SinglePassConfig(variant="antq", radius=0.01, sigma=0.01, bias=0.0, gamma=G)
+    antq = SinglePassCritic(1, config)
+    graph = SinglePassCritic(1, replace(config, graph=True), node_moves=_line_moves)
+    antq.fit(slow)
+    info = graph.fit(slow)
+    states = slow.transitions.state
+    walked = 100 * G ** (2 * (GOAL - states[:, 0]) / STEP)  # half steps to the goal
+    torch.testing.assert_close(antq(states), walked, rtol=1e-12, atol=0)
+    length = 100 * G ** ((GOAL - states[:, 0]) / STEP)  # the path's length in whole steps
+    torch.testing.assert_close(graph(states), length, rtol=1e-12, atol=0)
+    assert info["graph_moves"] > 0 and info["graph_sweeps"] > 1 and info["graph_raised"] > 0.5
+    with pytest.raises(ValueError, match="node_moves"):
+        SinglePassCritic(1, replace(config, graph=True))
+    with pytest.raises(ValueError, match="Ant-Q"):
+        SinglePassConfig(variant="biased", graph=True)
 
 
 def test_wall_and_trap_nodes_pull_the_value_down_and_walls_are_drawn_afresh_each_fit():

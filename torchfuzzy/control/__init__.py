@@ -31,7 +31,12 @@ from torchfuzzy.control.paths import Paths
 from torchfuzzy.control.replay import ReplayBuffer
 from torchfuzzy.control.targets import polyak_update, td_target
 from torchfuzzy.control.td import TDCritic, lambda_returns
-from torchfuzzy.control.values import ant_q_values, path_values, value_samples
+from torchfuzzy.control.values import (
+    ant_q_values,
+    graph_continuation,
+    path_values,
+    value_samples,
+)
 
 __all__ = [
     "ADHDP",
@@ -60,6 +65,7 @@ __all__ = [
     "ant_q_values",
     "dream",
     "exploring",
+    "graph_continuation",
     "lambda_returns",
     "learn_by_dreaming",
     "path_values",

@@ -5,7 +5,8 @@ headline pipeline for any plant.
   :class:`~torchfuzzy.nnc.NNC` — plain, biased (the value falls to 0 away from the data),
   Ant-Q (§8.3.4: a path that meets a node of higher value continues from it), with
   zero-value *wall nodes* at states the plant forbids (§8.3.5) and *trap nodes* where the
-  controller got stuck.
+  controller got stuck; optionally continued between nodes a move apart
+  (:func:`~torchfuzzy.control.graph_continuation`).
 - :func:`train_td`: a :class:`~torchfuzzy.control.TDCritic` over any Function, offline on
   paths, then online on its own exploring dreams.
 - :class:`EvaluatorControl`: critic + search + plant (and model): the controller that
@@ -40,7 +41,12 @@ from torchfuzzy.control.blocks import BoxSearch, Plant, Rewarder, StateSearch
 from torchfuzzy.control.mocca import Mocca, Transitions
 from torchfuzzy.control.paths import Paths
 from torchfuzzy.control.td import TDCritic
-from torchfuzzy.control.values import ant_q_values, path_values, value_samples
+from torchfuzzy.control.values import (
+    ant_q_values,
+    graph_continuation,
+    path_values,
+    value_samples,
+)
 from torchfuzzy.distributed import World
 from torchfuzzy.nnc import NNC
 
@@ -52,6 +58,9 @@ VARIANTS = {
 }
 
 Sampler = Callable[[int, "torch.Generator | None"], Tensor]  # (count, generator) → states
+#: node states ``(M, S)`` → the moves between them the plant can make: ``(source, target,
+#: steps)``, each ``(E,)``, ``steps`` the move's control steps (fractional)
+NodeMoves = Callable[[Tensor], tuple[Tensor, Tensor, Tensor]]
 
 
 @dataclass(frozen=True)
@@ -67,6 +76,9 @@ class SinglePassConfig:
         goal_value: a terminal state's value.
         walls: wall nodes drawn at every fit (0: none).
         wall_sigma: the wall and trap nodes' width.
+        graph: ``antq`` only: after the Ant-Q continuation along the paths, continue the
+            node values over the moves between nodes
+            (:func:`~torchfuzzy.control.graph_continuation`, the critic's ``node_moves``).
     """
 
     variant: str = "antq"
@@ -77,9 +89,15 @@ class SinglePassConfig:
     goal_value: float = 100.0
     walls: int = 0
     wall_sigma: float = 0.5
+    graph: bool = False
 
     def __post_init__(self) -> None:
         choose(self.variant, VARIANTS, "single-pass variant")
+        if self.graph and self.variant != "antq":
+            raise ValueError(
+                f"graph continuation continues Ant-Q's maximum node values; variant "
+                f"{self.variant!r} keeps mean values (use variant='antq' or graph=False)"
+            )
         for name in ("radius", "sigma", "wall_sigma"):
             check_positive(getattr(self, name), name)
         check_interval(self.gamma, "(0, 1]", "gamma")
@@ -92,8 +110,10 @@ class SinglePassCritic(nn.Module):
     walked from its end to its start, its states valued ``goal_value · γ^k`` (``k`` steps
     to the goal, or to the path's end valued ``end_value``), and an NNC learns the samples;
     the Ant-Q variant then raises each sample to the best value of its node continued along
-    its path and learns those.  Wall nodes (zero value, ``wall_sigma`` wide) are drawn
-    afresh by ``wall_states`` at every fit; trap nodes (zero value) stay once added.
+    its path and learns those, and with ``config.graph`` continues the node values over the
+    moves ``node_moves`` finds between the nodes' states.  Wall nodes (zero value,
+    ``wall_sigma`` wide) are drawn afresh by ``wall_states`` at every fit; trap nodes (zero
+    value) stay once added.
 
     Call it like an evaluator: ``critic(state) → (B,)`` values.  :meth:`learn` adds more
     paths (and traps) and refits on everything learnt so far.
@@ -104,6 +124,8 @@ class SinglePassCritic(nn.Module):
         features: ``state → features`` (default: the state itself).
         wall_states: ``(count, generator) → states`` the plant forbids (needed when
             ``config.walls > 0``).
+        node_moves: node states ``(M, S)`` → the moves the plant can make between them,
+            ``(source, target, steps)`` (needed when ``config.graph``).
     """
 
     def __init__(
@@ -112,12 +134,15 @@ class SinglePassCritic(nn.Module):
         config: SinglePassConfig,
         features: Callable[[Tensor], Tensor] | None = None,
         wall_states: Sampler | None = None,
+        node_moves: NodeMoves | None = None,
     ) -> None:
         super().__init__()
         if config.walls and wall_states is None:
             raise ValueError(f"config.walls = {config.walls} needs a wall_states sampler")
+        if config.graph and node_moves is None:
+            raise ValueError("config.graph needs node_moves (the moves between node states)")
         self.in_features, self.config = int(in_features), config
-        self.features, self.wall_states = features, wall_states
+        self.features, self.wall_states, self.node_moves = features, wall_states, node_moves
         self.function: NNC | None = None
         self._samples: tuple[Tensor, Tensor, Tensor] | None = None  # states, values, path
         self._traps: Tensor | None = None
@@ -206,6 +231,8 @@ class SinglePassCritic(nn.Module):
             continued, sweeps = ant_q_values(values, node, path, cfg.gamma)
             nnc.fit(x, continued[:, None])
             info.update(antq_sweeps=sweeps, antq_raised=float((continued > values).double().mean()))
+            if cfg.graph:
+                info.update(self._continue_over_moves(nnc, states, x))
         if cfg.walls:
             walls = self.wall_states(cfg.walls, generator)
             nnc.add_nodes(self._x(walls), walls.new_zeros(walls.shape[0], 1), cfg.wall_sigma)
@@ -216,6 +243,24 @@ class SinglePassCritic(nn.Module):
             info["trap_nodes"] = int(traps.shape[0])
         self.function = nnc
         return info
+
+    def _continue_over_moves(self, nnc: NNC, states: Tensor, x: Tensor) -> dict[str, Any]:
+        """:func:`graph_continuation` of the fitted (learnt, not yet wall) nodes over the
+        moves between their states — a node's state is its leader's, the sample that made
+        it, whose features are the node's centre."""
+        node = nnc.nearest(x)
+        leader = (x - nnc.centers[node]).square().sum(1) == 0
+        index = torch.arange(x.shape[0], device=x.device)
+        first = torch.full((nnc.n_nodes,), x.shape[0], dtype=torch.long, device=x.device)
+        first = first.scatter_reduce(0, node[leader], index[leader], "amin")
+        if bool((first == x.shape[0]).any()):  # a node's centre is a sample: cannot happen
+            raise RuntimeError("a node without its leading sample")
+        source, target, steps = self.node_moves(states[first])
+        before = nnc.values[:, 0]
+        after, sweeps = graph_continuation(before, source, target, steps, self.config.gamma)
+        raised = float((after > before).double().mean())
+        nnc.values = after[:, None].to(nnc.values)
+        return {"graph_moves": int(source.shape[0]), "graph_sweeps": sweeps, "graph_raised": raised}
 
 
 class EvaluatorControl(Mocca):

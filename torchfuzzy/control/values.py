@@ -14,6 +14,9 @@ when the path ends short (truncated): its final state is worth the caller's ``en
   states included — what an :class:`~torchfuzzy.nnc.NNC` learns in one pass.
 - :func:`ant_q_values`: the Ant-Q continuation (§8.3.4): a path that meets a node of
   higher value continues from that value.
+- :func:`graph_continuation`: the same continuation between nodes rather than along paths:
+  a node a move away from a node of higher value continues from it, the move counted in
+  its (fractional) control steps.
 """
 
 from __future__ import annotations
@@ -197,3 +200,59 @@ def ant_q_values(
             return values, sweep
         values = new
     raise RuntimeError(f"the Ant-Q continuation did not settle in {max_sweeps} sweeps")
+
+
+def graph_continuation(
+    values: Tensor, source: Tensor, target: Tensor, steps: Tensor, gamma: float = 0.97
+) -> tuple[Tensor, int]:
+    """Node values continued over the moves between nodes, to their fixed point:
+    ``v_i = max(v_i, γ^{s_ij} v_j)`` for every move ``i → j`` of ``s_ij`` control steps.
+
+    The Ant-Q continuation (:func:`ant_q_values`, §8.3.4) lets a path continue from a node
+    of higher value only where the path passes *through* that node; the nodes' values
+    then keep the whole-step counts of the paths that made them, and two paths a step apart
+    never learn from each other.  Here a node continues from every node the plant can move
+    it to, the move counted in fractional control steps (its length over the step bound),
+    so that the values approach ``γ`` to the length of the shortest chain of moves — the
+    single-pass values' slope inside what would be a flat node.  Values only grow; with
+    ``γ ≤ 1`` and positive steps no cycle gains, so the sweeps (each over every move, as in
+    Bellman–Ford) end within one per node.
+
+    Args:
+        values: ``(M,)`` node values (Ant-Q's).
+        source, target: ``(E,)`` long, the moves ``source → target`` between nodes.
+        steps: ``(E,)`` each move's control steps, positive (fractional allowed).
+        gamma: discount per control step.
+
+    Returns:
+        the continued values ``(M,)`` and the number of sweeps taken.
+    """
+    gamma = _check_gamma(gamma)
+    m = values.shape[0]
+    if values.dim() != 1:
+        raise ValueError(f"values must have shape (M,), got {tuple(values.shape)}")
+    e = steps.shape[0] if steps.dim() == 1 else -1
+    if not (source.shape == target.shape == steps.shape == (e,)):
+        raise ValueError(
+            f"source, target and steps must all have shape (E,), got {tuple(source.shape)}, "
+            f"{tuple(target.shape)} and {tuple(steps.shape)}"
+        )
+    if source.dtype.is_floating_point or target.dtype.is_floating_point:
+        raise ValueError("source and target must be integer node indices")
+    check_finite(values, "values")
+    check_finite(steps, "steps")
+    if e and bool((steps <= 0).any()):
+        raise ValueError("every move must take a positive number of steps")
+    if e and (
+        int(source.min()) < 0
+        or int(target.min()) < 0
+        or max(int(source.max()), int(target.max())) >= m
+    ):
+        raise ValueError(f"moves must join nodes 0 … {m - 1}")
+    discount = gamma ** steps.to(values)
+    for sweep in range(1, m + 2):
+        new = values.scatter_reduce(0, source, discount * values[target], "amax")
+        if torch.equal(new, values):
+            return values, sweep
+        values = new
+    raise RuntimeError("graph_continuation did not settle: a cycle gains value")  # unreachable
