@@ -9,18 +9,33 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 TORCHRUN = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node=2"]
 
 
-def _run(*argv, torchrun=False, check=True):
+def _run(*argv, torchrun=False, check=True, timeout=200):
+    """The script, in a session of its own; past ``timeout`` (under pytest-timeout's 240 s)
+    every process of it is made to print where it hangs (faulthandler on SIGABRT), and the
+    test fails with those tracebacks."""
     launcher = TORCHRUN if torchrun else [sys.executable]
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    done = subprocess.run(
-        [*launcher, *argv], cwd=ROOT, capture_output=True, text=True, timeout=600, env=env
-    )
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONFAULTHANDLER": "1"}
+    process = subprocess.Popen(
+        [*launcher, *argv], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        text=True, env=env, start_new_session=True,
+    )  # fmt: skip
+    try:
+        stdout, stderr = process.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(process.pid, signal.SIGABRT)
+        try:
+            stdout, stderr = process.communicate(timeout=20)
+        finally:
+            os.killpg(process.pid, signal.SIGKILL)
+        pytest.fail(f"{argv[0]} hung for {timeout} s; its processes' stacks:\n{stderr[-6000:]}")
+    done = subprocess.CompletedProcess(process.args, process.returncode, stdout, stderr)
     if check:
         assert done.returncode == 0, done.stderr[-3000:]
     return done

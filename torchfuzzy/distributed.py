@@ -150,7 +150,11 @@ class World:
             dist.barrier()
 
     def close(self) -> None:
+        """Tear the process group down, on every rank (collective: the ranks first wait for
+        one another, so that none destroys the group while another still talks to it — a
+        rank that left early, its share done, could otherwise hang the teardown)."""
         if self.distributed and dist.is_initialized():
+            dist.barrier()
             dist.destroy_process_group()
 
 
