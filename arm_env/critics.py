@@ -200,6 +200,7 @@ def node_moves(sim: ArmSim, reach: float) -> Callable[[Tensor], tuple[Tensor, Te
     search checks its candidates): ``(source, target, steps)``, ``steps`` fractional."""
     check_positive(reach, "reach")
     n, step = sim.n_joints, sim.max_step
+    move_clear = straight_move_clear(sim)  # the search's own check of a candidate's move
 
     def moves(states: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         q = states[:, :n]
@@ -221,7 +222,7 @@ def node_moves(sim: ArmSim, reach: float) -> Callable[[Tensor], tuple[Tensor, Te
         chunk = 1 << 16
         for begin in range(0, source.shape[0], chunk):
             a, b = q[source[begin : begin + chunk]], q[target[begin : begin + chunk]]
-            clear[begin : begin + chunk] = ~sim.advance(a, wrap_angle(b - a))[1]
+            clear[begin : begin + chunk] = move_clear(a, b[:, None])[:, 0]
         return source[clear], target[clear], steps[clear]
 
     return moves

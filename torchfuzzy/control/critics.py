@@ -229,10 +229,10 @@ class SinglePassCritic(nn.Module):
         if mode == "max":  # Ant-Q: continue from the higher node values, then learn those
             node = nnc.nearest(x)
             continued, sweeps = ant_q_values(values, node, path, cfg.gamma)
-            nnc.fit(x, continued[:, None])
+            nnc.fit(x, continued[:, None])  # the same nodes (they depend on x alone)
             info.update(antq_sweeps=sweeps, antq_raised=float((continued > values).double().mean()))
             if cfg.graph:
-                info.update(self._continue_over_moves(nnc, states, x))
+                info.update(self._continue_over_moves(nnc, states, x, node))
         if cfg.walls:
             walls = self.wall_states(cfg.walls, generator)
             nnc.add_nodes(self._x(walls), walls.new_zeros(walls.shape[0], 1), cfg.wall_sigma)
@@ -244,11 +244,12 @@ class SinglePassCritic(nn.Module):
         self.function = nnc
         return info
 
-    def _continue_over_moves(self, nnc: NNC, states: Tensor, x: Tensor) -> dict[str, Any]:
+    def _continue_over_moves(
+        self, nnc: NNC, states: Tensor, x: Tensor, node: Tensor
+    ) -> dict[str, Any]:
         """:func:`graph_continuation` of the fitted (learnt, not yet wall) nodes over the
         moves between their states — a node's state is its leader's, the sample that made
-        it, whose features are the node's centre."""
-        node = nnc.nearest(x)
+        it, whose features are the node's centre (``node``: each sample's nearest node)."""
         leader = (x - nnc.centers[node]).square().sum(1) == 0
         index = torch.arange(x.shape[0], device=x.device)
         first = torch.full((nnc.n_nodes,), x.shape[0], dtype=torch.long, device=x.device)
