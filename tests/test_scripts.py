@@ -51,6 +51,21 @@ def test_benchmarks_print_the_json_convention():
             assert result["blocked_agreement"] == 1.0 and result["reference_agreement"] == 1.0
 
 
+def test_the_tabular_benchmark_prints_every_model_on_every_table():
+    last = _run("benchmarks/tabular.py", "--quick").strip().splitlines()[-1]
+    result = json.loads(last)
+    assert result["benchmark"] == "tabular" and set(result["results"]) == {"diabetes", "wine"}
+    for cells in result["results"].values():
+        for model in ("tsk", "anfis", "gradient_boosting", "mlp"):
+            assert cells[model]["fit_seconds"] > 0 and cells[model]["mean"] > 0
+    # the fuzzy models on one seed, against the linear models of the same split
+    assert (
+        result["results"]["diabetes"]["tsk"]["mean"]
+        < 1.1 * result["results"]["diabetes"]["ridge"]["mean"]
+    )
+    assert result["results"]["wine"]["tsk"]["mean"] >= 0.9
+
+
 def test_anfis_mackey_glass_reaches_jangs_checking_error(tmp_path):
     """The full 500-epoch run (a few seconds): Jang's initial terms, his data files."""
     out = _run(

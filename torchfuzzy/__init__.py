@@ -2,7 +2,9 @@
 
 Every model is a :class:`Function` (an ``nn.Module`` mapping ``(*, in_features)`` to
 ``(*, out_features)``); interpretable ones print their rules with ``rules_text()`` and
-:func:`from_rules_text` rebuilds them.
+:func:`from_rules_text` rebuilds them.  ``torchfuzzy.sklearn`` wraps TSK and ANFIS as
+scikit-learn estimators (imported on its own, so that the layers do not load scikit-learn's
+estimator machinery).
 """
 
 from torchfuzzy import clustering, datasets, membership
@@ -16,6 +18,7 @@ from torchfuzzy.mlp import MLP
 from torchfuzzy.nnc import NNC, NNC_MODES
 from torchfuzzy.rbf import RBF
 from torchfuzzy.rules import Antecedent, Rule, RuleSyntaxError, from_rules_text
+from torchfuzzy.tsk import TSK, fit_minibatch
 
 __version__ = "0.1.0"
 
@@ -34,9 +37,11 @@ __all__ = [
     "RBF",
     "Rule",
     "RuleSyntaxError",
+    "TSK",
     "__version__",
     "clustering",
     "datasets",
+    "fit_minibatch",
     "from_rules_text",
     "membership",
 ]

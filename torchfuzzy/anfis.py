@@ -17,7 +17,9 @@ the log firing strengths stay finite and the normalisation becomes a softmax.
 
 from __future__ import annotations
 
+import copy
 import math
+import warnings
 from collections.abc import Callable, Sequence
 
 import torch
@@ -46,6 +48,15 @@ LOG_T_NORMS: dict[str, Callable[[Tensor], Tensor]] = {
     "min": lambda log_mu: log_mu.amin(-1),
 }
 HALF_WIDTH = math.sqrt(2.0 * math.log(2.0))  # a Gaussian falls to 1/2 at c ± HALF_WIDTH·σ
+# The largest grid partition built by default.  A grid has prod(n_terms) rules and a forward
+# pass holds (batch, rules, inputs) log memberships: 4096 rules on 12 inputs is about 100 MB
+# for 512 samples in float32, while 4 terms on 10 inputs (1,048,576 rules) would need about
+# 14 GB for their rule table and first-order consequents alone.
+MAX_GRID_RULES = 4096
+# fit undoes an epoch whose error is not finite or exceeds this multiple of the best so far
+EXPLODED = 100.0
+# ... and stops (with a warning) after this many undone epochs in a row
+MAX_UNDONE = 10
 
 
 def _terms_per_input(n_terms: int | Sequence[int], in_features: int) -> list[int]:
@@ -57,6 +68,30 @@ def _terms_per_input(n_terms: int | Sequence[int], in_features: int) -> list[int
             f"n_terms must be an int or {in_features} (in_features) counts, got {counts}"
         )
     return [check_size(t, "n_terms entries") for t in counts]
+
+
+def _check_grid_size(counts: list[int], out_features: int, order: int, limit: int) -> None:
+    """Refuse a grid partition of more than ``limit`` rules before anything is allocated."""
+    n_rules = math.prod(counts)
+    if n_rules <= limit:
+        return
+    d = len(counts)
+    # the rule table (int64 term indices) and the consequents, in float32
+    gigabytes = n_rules * (8 * d + 4 * out_features * (d + 1 if order == 1 else 1)) / 1e9
+    same = len(set(counts)) == 1
+    terms = (
+        f"{counts[0]} terms on each of {d} inputs ({counts[0]}^{d})"
+        if same
+        else (f"terms {counts} on {d} inputs")
+    )
+    raise ValueError(
+        f"a grid partition with {terms} makes {n_rules:,} rules, more than max_grid_rules="
+        f"{limit:,}: its rule table and consequents alone would take {gigabytes:.3g} GB, and "
+        f"every forward pass a (batch, {n_rules:,}, {d}) tensor. Use clustered rules instead, "
+        f"rules='scatter' with n_rules=… (a few dozen, placed by k-means in initialize), or "
+        f"torchfuzzy.sklearn.ANFISRegressor / TSKRegressor; raise max_grid_rules to build the "
+        f"grid anyway"
+    )
 
 
 class MembershipLayer(nn.Module):
@@ -250,7 +285,10 @@ class NormalisationLayer(nn.Module):
         return torch.where(total > 0, w / torch.where(total > 0, total, 1.0), uniform)
 
     def from_log(self, log_w: Tensor) -> Tensor:
-        return log_w.softmax(-1)
+        # a sample that fires no rule at all (every log strength -inf: spike-like terms far
+        # away) gets equal weights, as forward gives them, instead of the softmax's 0 / 0
+        silent = torch.isneginf(log_w).all(-1, keepdim=True)
+        return torch.where(silent, 0.0, log_w).softmax(-1)
 
 
 class TSKConsequent(nn.Module):
@@ -361,6 +399,8 @@ class ANFIS(RuleText, Function):
             ``"scatter"`` (``n_rules`` rules with a term each on every input, placed by
             clustering in :meth:`initialize`) or an explicit ``(R, D)`` term-index tensor.
         n_rules: rule count for ``rules="scatter"``.
+        max_grid_rules: a grid of more rules is refused up front (its size, the memory it would
+            take and the clustered alternative in the message), default ``MAX_GRID_RULES``.
         t_norm: ``"product"`` or ``"min"``.
         order: consequent order, 0 or 1.
 
@@ -386,11 +426,13 @@ class ANFIS(RuleText, Function):
         n_rules: int | None = None,
         t_norm: str = "product",
         order: int = 1,
+        max_grid_rules: int = MAX_GRID_RULES,
         device=None,
         dtype=None,
     ) -> None:
         super().__init__(in_features, out_features)
         get_membership(membership)
+        check_size(max_grid_rules, "max_grid_rules")
         choose(t_norm, LOG_T_NORMS, "T-norm")
         if isinstance(rules, Tensor):
             term_index = rules
@@ -407,6 +449,7 @@ class ANFIS(RuleText, Function):
             if n_rules is not None:
                 raise ValueError("n_rules is set by n_terms for grid rules; leave it None")
             counts = _terms_per_input(n_terms, in_features)
+            _check_grid_size(counts, out_features, order, max_grid_rules)
             term_index = RuleLayer.grid(counts, device)
             self.partition = "grid"
         elif rules == "scatter":
@@ -491,13 +534,38 @@ class ANFIS(RuleText, Function):
         return self
 
     @torch.no_grad()
-    def fit_consequents(self, x: Tensor, y: Tensor, ridge: float = 0.0) -> ANFIS:
+    def fit_consequents(
+        self, x: Tensor, y: Tensor, ridge: float = 0.0, sample_weight: Tensor | None = None
+    ) -> ANFIS:
         """Jang's forward pass: premises fixed, consequents by least squares on the whole
-        batch (float64, on the data's device, optional ridge)."""
+        batch (float64, on the data's device, optional ridge and per-sample weights)."""
         x, y = check_samples(x, y, self.in_features, self.out_features, self.dtype, self.device)
         design = self.consequent.design_matrix(x, self._normalised(x))
-        self.consequent.set_theta(least_squares(design, y, ridge))
+        self.consequent.set_theta(least_squares(design, y, ridge, sample_weight))
         return self
+
+    @torch.no_grad()
+    def set_linear(self, coefficients: Tensor, constants: Tensor) -> ANFIS:
+        """Give every rule the same linear consequent ``coefficients`` ``(O, D)``,
+        ``constants`` ``(O,)``: the normalised firing sums to 1, so the model then computes
+        exactly that linear function, whatever its premises (a warm start from a linear fit;
+        for a TSK, without layer normalisation)."""
+        if self.order != 1:
+            raise ValueError("set_linear needs a first-order model (order=1)")
+        shape = (self.out_features, self.in_features)
+        if tuple(coefficients.shape) != shape or tuple(constants.shape) != shape[:1]:
+            raise ValueError(
+                f"coefficients must have shape {shape} and constants ({shape[0]},), got "
+                f"{tuple(coefficients.shape)} and {tuple(constants.shape)}"
+            )
+        self.consequent.coefficients.copy_(coefficients.to(self.consequent.coefficients))
+        self.consequent.constants.copy_(constants.to(self.consequent.constants))
+        return self
+
+    def _term_params(self) -> list[Tensor]:
+        """The membership parameters ``(D, T)`` each, in call order, as a product-T-norm rule
+        base reads them (what :meth:`rules` and :meth:`to_fis` write)."""
+        return self.membership.stacked()
 
     def fit(
         self,
@@ -511,6 +579,9 @@ class ANFIS(RuleText, Function):
         x_check: Tensor | None = None,
         y_check: Tensor | None = None,
         callback: Callable[[int, dict[str, float]], None] | None = None,
+        sample_weight: Tensor | None = None,
+        restore_best: bool = False,
+        patience: int | None = None,
     ) -> ANFIS:
         """Train for ``epochs`` passes over the full batch.
 
@@ -520,49 +591,108 @@ class ANFIS(RuleText, Function):
         by gradient.  The step is ``optimizer``'s (any torch optimiser over the parameters
         being trained) or, by default, :class:`JangStepRule` with initial ``step_size``.
 
+        Guarded: an epoch whose error is not finite, or above ``EXPLODED`` times the best
+        error so far, is undone — the parameters return to the last good epoch's and every
+        step size is halved — and after ``MAX_UNDONE`` undone epochs in a row the fit stops
+        there with a warning (``history_["undone"]`` counts them).  ``restore_best`` ends on
+        the epoch with the lowest check error (the training error without check data), as
+        Jang chose his final models; ``patience`` stops the fit after that many epochs
+        without a lower one (early stopping).  Least squares with more consequents than
+        samples and no ``ridge`` interpolates the data, and says so in a warning.
+
         Per-epoch figures (``train_rmse``, ``check_rmse`` with check data, ``step_size``)
-        go to ``callback(epoch, figures)`` and to ``self.history_``.
+        go to ``callback(epoch, figures)`` and to ``self.history_``; ``sample_weight``
+        ``(N,)`` weighs each sample's squared error (in the least squares too).
         """
         choose(method, {"hybrid": 0, "backprop": 0}, "training method")
         check_size(epochs, "epochs", minimum=0)
+        if patience is not None:
+            check_size(patience, "patience")
         x, y = check_samples(x, y, self.in_features, self.out_features, self.dtype, self.device)
+        weight = _check_weight(sample_weight, x)
         if (x_check is None) != (y_check is None):
             raise ValueError("give both x_check and y_check, or neither")
         if x_check is not None:
             x_check, y_check = check_samples(
                 x_check, y_check, self.in_features, self.out_features, self.dtype, self.device
             )
+        unknowns = self.n_rules * (self.in_features + 1 if self.order == 1 else 1)
+        if method == "hybrid" and ridge == 0 and unknowns > x.shape[0]:
+            warnings.warn(
+                f"ANFIS has {unknowns} consequents per output for {x.shape[0]} samples: least "
+                f"squares interpolates the training data and will not generalise; use fewer "
+                f"rules (rules='scatter', n_rules=…), ridge > 0, or "
+                f"torchfuzzy.sklearn.ANFISRegressor",
+                stacklevel=2,
+            )
         trained = self.premise_parameters() if method == "hybrid" else list(self.parameters())
         optimizer = optimizer or JangStepRule(trained, step_size=step_size)
-        self.history_: dict[str, list[float]] = {"train_rmse": [], "step_size": []}
+        self.history_: dict[str, list[float]] = {"train_rmse": [], "step_size": [], "undone": []}
         if x_check is not None:
             self.history_["check_rmse"] = []
 
-        def record(epoch: int) -> None:
-            figures = {"train_rmse": rmse(self.forward_flat(x), y)}
+        def weighted_mse(prediction: Tensor, target: Tensor) -> Tensor:
+            w = weight.to(prediction.dtype)
+            return ((prediction - target).square().mean(-1) * w).sum() / w.sum()
+
+        def record(epoch: int) -> dict[str, float]:
+            train_mse = weighted_mse(self.forward_flat(x).double(), y.double())
+            figures = {"train_rmse": float(train_mse.sqrt())}
             if x_check is not None:
                 figures["check_rmse"] = rmse(self.forward_flat(x_check), y_check)
             figures["step_size"] = float(optimizer.param_groups[0]["lr"])
             for key, value in figures.items():
                 self.history_[key].append(value)
+            self.history_["undone"].append(undone)
             if callback is not None:
                 callback(epoch, figures)
+            return figures
 
+        undone, in_a_row, lowest = 0, 0, math.inf
+        good = copy.deepcopy(self.state_dict())  # the last state whose error was finite
+        best = (math.inf, good, 0)  # (selection error, state, epoch): restore_best, patience
         for epoch in range(epochs):
-            if method == "hybrid":
-                self.fit_consequents(x, y, ridge)
+            finite = all(bool(torch.isfinite(p).all()) for p in self.parameters())
+            if finite and method == "hybrid":
+                self.fit_consequents(x, y, ridge, weight)
             optimizer.zero_grad()
-            loss = (self.forward_flat(x) - y).square().mean()
+            loss = weighted_mse(self.forward_flat(x), y)
+            error = float(loss.detach()) if finite else math.nan
+            if not math.isfinite(error) or error > EXPLODED * lowest:
+                self.load_state_dict(good)  # undo the step that led here
+                for group in optimizer.param_groups:
+                    group["lr"] *= 0.5
+                undone, in_a_row = undone + 1, in_a_row + 1
+                if in_a_row >= MAX_UNDONE:
+                    warnings.warn(
+                        f"ANFIS.fit stopped at epoch {epoch}: {in_a_row} steps in a row made the "
+                        f"error non-finite or exploding and were undone",
+                        stacklevel=2,
+                    )
+                    break
+                continue
+            in_a_row, lowest = 0, min(lowest, error)
             loss.backward()
             with torch.no_grad():
-                record(epoch)
+                figures = record(epoch)
+            good = copy.deepcopy(self.state_dict())
+            chosen = figures.get("check_rmse", figures["train_rmse"])
+            if chosen < best[0]:
+                best = (chosen, good if restore_best else None, epoch)
+            elif patience is not None and epoch - best[2] >= patience:
+                break
             if isinstance(optimizer, JangStepRule):
-                optimizer.observe(float(loss.detach()))
+                optimizer.observe(error)
             optimizer.step()
         if method == "hybrid":
-            self.fit_consequents(x, y, ridge)
+            self.fit_consequents(x, y, ridge, weight)
         with torch.no_grad():
-            record(epochs)
+            figures = record(epochs)
+            chosen = figures.get("check_rmse", figures["train_rmse"])
+            if not math.isfinite(chosen):
+                self.load_state_dict(good)
+            elif restore_best and best[0] < chosen:
+                self.load_state_dict(best[1])
         return self
 
     # ----------------------------------------------------------------- rules
@@ -595,7 +725,7 @@ class ANFIS(RuleText, Function):
         """
         inputs, outputs = io_names(self, input_names, output_names)
         names = self._term_labels(labels)
-        params = [p.detach().double().cpu() for p in self.membership.stacked()]
+        params = [p.detach().double().cpu() for p in self._term_params()]
         theta_c = self.consequent.constants.detach().double().cpu()
         theta_k = (
             self.consequent.coefficients.detach().double().cpu()
@@ -646,7 +776,7 @@ class ANFIS(RuleText, Function):
 
         inputs, outputs = io_names(self, input_names, output_names)
         layer = self.membership
-        values = [p.detach().double().cpu() for p in layer.stacked()]
+        values = [p.detach().double().cpu() for p in self._term_params()]
         input_terms = []
         for d, count in enumerate(layer.n_terms):
             names = self.term_names[d] if self.term_names else [f"t{k + 1}" for k in range(count)]
@@ -751,6 +881,22 @@ class ANFIS(RuleText, Function):
             f"in_features={self.in_features}, n_rules={self.n_rules}, "
             f"out_features={self.out_features}, partition={self.partition!r}, order={self.order}"
         )
+
+
+def _check_weight(sample_weight: Tensor | None, x: Tensor) -> Tensor:
+    """Per-sample weights ``(N,)`` (ones when none are given), finite and not negative."""
+    if sample_weight is None:
+        return x.new_ones(x.shape[0])
+    weight = check_tensor(sample_weight, "sample_weight").to(x)
+    if weight.shape != (x.shape[0],):
+        raise ValueError(
+            f"sample_weight must have shape ({x.shape[0]},), got {tuple(weight.shape)}"
+        )
+    if not bool(torch.isfinite(weight).all()) or bool((weight < 0).any()):
+        raise ValueError("sample_weight must be finite and >= 0")
+    if not bool(weight.sum() > 0):
+        raise ValueError("sample_weight must not all be 0")
+    return weight
 
 
 def rmse(prediction: Tensor, target: Tensor) -> float:

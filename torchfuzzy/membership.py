@@ -90,7 +90,9 @@ def _tiny(x: Tensor) -> float:
 
 
 def log_gaussian(x: Tensor, c: Tensor, sigma: Tensor) -> Tensor:
-    return -0.5 * ((x - c) / sigma) ** 2
+    """``-(x - c)^2 / (2 sigma^2)`` with ``|sigma|`` floored at the dtype's smallest normal: a
+    width trained through zero gives a spike (``-inf`` away from ``c``), never ``0 / 0``."""
+    return -0.5 * ((x - c) / sigma.abs().clamp_min(_tiny(sigma))) ** 2
 
 
 def log_bell(x: Tensor, a: Tensor, b: Tensor, c: Tensor) -> Tensor:

@@ -23,15 +23,26 @@ from torchfuzzy.rules import (
 )
 
 
-def least_squares(features: Tensor, targets: Tensor, ridge: float = 0.0) -> Tensor:
-    """Solve ``min ||features @ W - targets||^2 + ridge ||W||^2`` in float64 on the data's
-    device; returns ``W`` with ``features``' dtype.
+def least_squares(
+    features: Tensor, targets: Tensor, ridge: float = 0.0, sample_weight: Tensor | None = None
+) -> Tensor:
+    """Solve ``min Σ_n w_n ||features_n @ W - targets_n||^2 + ridge ||W||^2`` in float64 on
+    the data's device; returns ``W`` with ``features``' dtype.
 
     Columns are scaled to unit norm before the solve (and the solution scaled back), so
     features of very different magnitudes (inputs in metres next to inputs in millimetres)
-    do not ruin the conditioning.
+    do not ruin the conditioning.  A design holding NaN or Inf (premises trained into
+    nonsense) is refused by name: LAPACK would only fail an internal assertion on it.
     """
     a, b = features.double(), targets.double()
+    if not bool(torch.isfinite(a).all()):
+        raise ValueError(
+            "the least-squares design matrix contains NaN or Inf (the premises that build it "
+            "are no longer finite)"
+        )
+    if sample_weight is not None:
+        root = sample_weight.double().clamp_min(0.0).sqrt()[:, None]  # (N, 1)
+        a, b = a * root, b * root
     scale = a.norm(dim=0).clamp_min(torch.finfo(a.dtype).tiny)  # (K,)
     if ridge > 0:
         # the penalty is on W itself: ridge ||W||^2 = ridge ||diag(1/scale) (scale W)||^2
@@ -40,10 +51,17 @@ def least_squares(features: Tensor, targets: Tensor, ridge: float = 0.0) -> Tens
         b = torch.cat([b, b.new_zeros(a.shape[1], b.shape[1])])
     else:
         a_scaled = a / scale
-    # gelsd (SVD) handles rank-deficient designs but exists on the CPU only
+    # gelsd (SVD) handles rank-deficient designs but exists on the CPU only; its SVD can
+    # fail to converge on a nearly degenerate design, where the QR with pivoting of gelsy
+    # still solves it
     driver = "gelsd" if a.device.type == "cpu" else None
-    solution = torch.linalg.lstsq(a_scaled, b, driver=driver).solution / scale[:, None]
-    return solution.to(features.dtype)
+    try:
+        solution = torch.linalg.lstsq(a_scaled, b, driver=driver).solution
+    except torch.linalg.LinAlgError:
+        if driver != "gelsd":
+            raise
+        solution = torch.linalg.lstsq(a_scaled, b, driver="gelsy").solution
+    return (solution / scale[:, None]).to(features.dtype)
 
 
 @register_rule_model("RBF")

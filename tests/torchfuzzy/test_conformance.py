@@ -2,7 +2,7 @@ import pytest
 import torch
 
 from tests.torchfuzzy.conformance import check_function
-from torchfuzzy import ANFIS, FIS, MLP, NNC, RBF, GaussianFFN
+from torchfuzzy import ANFIS, FIS, MLP, NNC, RBF, TSK, GaussianFFN
 
 
 def _data(n=24, d=3, seed=0):
@@ -62,6 +62,18 @@ def make_anfis(membership, n_terms=2, rules="grid", n_rules=None, order=1, t_nor
     return make
 
 
+def make_tsk(firing, layer_norm=False):
+    def make(dtype):
+        torch.manual_seed(0)
+        x, y = _data(80, seed=5)
+        model = TSK(3, 6, 2, firing=firing, layer_norm=layer_norm, dtype=dtype)
+        return model.initialize(
+            x.to(dtype), y.to(dtype), generator=torch.Generator().manual_seed(2)
+        )
+
+    return make
+
+
 FIS_TEXT = """# torchfuzzy FIS type={type} inputs=a,b,c outputs=u,v and={and_}
 TERM a low: gaussian(c=-0.5, sigma=0.6)
 TERM a high: bell(a=0.7, b=2, c=0.5)
@@ -113,6 +125,10 @@ CASES = {
     # piecewise-linear terms and the min T-norm have kinks: no gradcheck
     "anfis-triangular-min": (make_anfis("triangular", (3, 2, 2), t_norm="min"), False),
     "anfis-trapezoidal": (make_anfis("trapezoidal", 3), False),
+    "tsk-htsk": (make_tsk("htsk"), True),
+    "tsk-product": (make_tsk("product"), True),
+    # the ReLU after the layer norm has a kink
+    "tsk-layer-norm": (make_tsk("htsk", layer_norm=True), False),
     "fis-sugeno": (make_fis("sugeno"), True),
     # Mamdani: min implication and max aggregation are piecewise
     "fis-mamdani": (make_fis("mamdani"), False),

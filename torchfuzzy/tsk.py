@@ -1,0 +1,386 @@
+"""First-order TSK fuzzy systems for tables of many inputs, and their mini-batch training.
+
+:class:`TSK` is an :class:`~torchfuzzy.ANFIS` with clustered Gaussian rules (each rule its
+own term on every input) and three additions from the TSK literature:
+
+- **HTSK firing** (Cui, Wu & Xu, "Curse of dimensionality for TSK fuzzy neural networks",
+  IJCNN 2021): a rule's log firing strength is the *mean* of its inputs' log memberships, not
+  their sum.  The log-domain softmax of ANFIS already keeps the normalised firing from
+  underflowing to ``0 / 0``; the mean keeps it from *saturating*: with the sum, the log
+  strengths of 1000 inputs differ between rules by hundreds and the softmax sends every
+  sample to one rule, whose gradient is then zero for the others.  For Gaussian terms the
+  mean is exactly the product of memberships with widths ``σ√D``, so an HTSK model is an
+  ordinary product-T-norm rule base: its rules print, export and read back as one.
+- **Layer normalisation** of the normalised firing levels followed by a ReLU (Cui, Wu & Xu,
+  "Layer normalization for TSK fuzzy system optimization in regression problems", IEEE TFS
+  2022), optional; the result is no longer a rule base, so such a model prints no rules.
+- **DropRule** (Wu, Yuan, Huang & Tan, "Optimize TSK fuzzy systems for regression problems:
+  MBGD-RDA", IEEE TFS 2020): while training, each rule is left out of each sample's
+  normalisation with probability ``drop_rule`` (at least one rule is always kept).
+
+:func:`fit_minibatch` trains any ANFIS-shaped model (:class:`TSK`, :class:`ANFIS`) by
+mini-batch AdamW on squared error or cross-entropy, with the uniform regularisation of rule
+usage (Cui, Wu & Huang, IEEE TFS 2020), early stopping on validation data and the guard of
+:meth:`ANFIS.fit`: a non-finite loss is undone, never returned.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import warnings
+from collections.abc import Callable, Sequence
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from torchfuzzy._validation import check_interval, check_positive, check_samples, check_size
+from torchfuzzy.anfis import ANFIS, MAX_UNDONE, _check_weight
+from torchfuzzy.clustering import place_rules
+from torchfuzzy.rules import ParsedRules, Rule, register_rule_model
+
+FIRINGS = ("htsk", "product")
+LOSSES = ("mse", "cross_entropy")
+
+
+@register_rule_model("TSK")
+class TSK(ANFIS):
+    r"""First- or zero-order TSK system with clustered Gaussian rules:
+
+    .. math::
+        f(x) = \sum_r \bar w_r(x)\,(C_r x + c_r), \quad
+        \bar w = \operatorname{softmax}_r \Big(\tfrac{1}{D} \sum_d
+        -\frac{(x_d - m_{rd})^2}{2 \sigma_{rd}^2}\Big)
+
+    (``firing="htsk"``; ``"product"`` drops the ``1/D``: Jang's product T-norm).
+
+    Args:
+        in_features: inputs ``D``.
+        n_rules: rules ``R``.
+        out_features: outputs ``O`` (regression targets, or one logit per class).
+        order: consequent order, 1 (linear, the default) or 0 (constant).
+        firing: ``"htsk"`` (mean of log memberships) or ``"product"``.
+        layer_norm: layer-normalise the ``R`` normalised firing levels, then ReLU.
+        drop_rule: probability of leaving a rule out of a sample's normalisation while
+            training (``model.train()``); 0 turns DropRule off.
+
+    Shape:
+        ``(*, in_features)`` → ``(*, out_features)``
+
+    Attributes:
+        membership: the :class:`~torchfuzzy.anfis.MembershipLayer`, ``c`` and ``sigma`` each
+            ``(D, R)`` (rule ``r``'s term on input ``d`` in column ``r``); spread evenly
+            over ``[-1, 1]`` until :meth:`initialize` places them on data.
+        consequent: the :class:`~torchfuzzy.anfis.TSKConsequent`, zeros.
+        norm: the ``nn.LayerNorm(R)`` with ``layer_norm=True``, else None.
+
+    Example:
+        >>> x = torch.randn(256, 100); y = x[:, :1].sin() + 0.1 * x[:, 1:2]
+        >>> model = TSK(100, 8).initialize(x)
+        >>> history = fit_minibatch(model, x, y, max_epochs=5)
+        >>> model(x).shape
+        torch.Size([256, 1])
+    """
+
+    define_terms = False  # each rule owns its terms: they are written in place
+
+    def __init__(
+        self,
+        in_features: int,
+        n_rules: int,
+        out_features: int = 1,
+        order: int = 1,
+        firing: str = "htsk",
+        layer_norm: bool = False,
+        drop_rule: float = 0.0,
+        device=None,
+        dtype=None,
+    ) -> None:
+        check_size(n_rules, "n_rules")
+        if firing not in FIRINGS:
+            raise ValueError(f"unknown firing {firing!r}; valid: {', '.join(map(repr, FIRINGS))}")
+        super().__init__(
+            in_features,
+            out_features=out_features,
+            membership="gaussian",
+            rules="scatter",
+            n_rules=n_rules,
+            order=order,
+            device=device,
+            dtype=dtype,
+        )
+        self.firing = firing
+        self.drop_rule = check_interval(float(drop_rule), "[0, 1)", "drop_rule")
+        self.norm = nn.LayerNorm(n_rules, device=device, dtype=dtype) if layer_norm else None
+        #: the random stream DropRule draws from (None: torch's global one); set while training
+        self.drop_generator: torch.Generator | None = None
+
+    def _normalised(self, x: Tensor) -> Tensor:
+        log_w = self.rule_layer.log_firing(self.membership.log_membership(x))  # (N, R)
+        if self.firing == "htsk":
+            log_w = log_w / self.in_features
+        if self.training and self.drop_rule > 0:
+            draw = torch.rand(
+                log_w.shape, generator=self.drop_generator, device=x.device, dtype=log_w.dtype
+            )
+            kept = draw >= self.drop_rule
+            kept = kept | ~kept.any(-1, keepdim=True)  # a sample keeps at least one rule
+            log_w = log_w.masked_fill(~kept, -math.inf)
+        normalised = self.normalisation.from_log(log_w)  # (N, R)
+        if self.norm is not None:
+            normalised = F.relu(self.norm(normalised))
+        return normalised
+
+    def _term_params(self) -> list[Tensor]:
+        center, sigma = self.membership.stacked()  # (D, R) each
+        if self.firing == "htsk":  # mean of D log-Gaussians = product with widths σ√D
+            sigma = sigma * math.sqrt(self.in_features)
+        return [center, sigma.abs()]
+
+    @torch.no_grad()
+    def initialize(
+        self,
+        x: Tensor,
+        y: Tensor | None = None,
+        method: str | None = None,
+        generator: torch.Generator | None = None,
+        sigma: float | Tensor | None = None,
+    ) -> TSK:
+        """Place rule centres on the data by clustering (``method``: ``"kmeans"``, the
+        default, ``"fcm"``, ``"subtractive"`` or ``"samples"``) and give every term width
+        ``sigma`` — by default each input's standard deviation (1 on standardised inputs,
+        PyTSK's choice for HTSK); with ``y``, solve the consequents by least squares."""
+        targets = y if y is not None else x.new_zeros(x.shape[:-1] + (self.out_features,))
+        x, targets = check_samples(x, targets, self.in_features, self.out_features, self.dtype)
+        centers, _ = place_rules(x, self.n_rules, method or "kmeans", generator)  # (R, D)
+        if sigma is None:
+            width = x.std(0, unbiased=False).clamp_min(torch.finfo(x.dtype).eps)  # (D,)
+        else:
+            width = torch.as_tensor(sigma, dtype=x.dtype, device=x.device)
+        widths = width.expand(self.n_rules, self.in_features)  # (R, D)
+        if not bool((widths > 0).all()) or not bool(torch.isfinite(widths).all()):
+            raise ValueError("sigma must be finite and > 0")
+        params = self.membership.params
+        params["c"].copy_(centers.T.to(params["c"]))
+        params["sigma"].copy_(widths.T.to(params["sigma"]))
+        if y is not None:
+            self.fit_consequents(x, targets)
+        return self
+
+    def _readable(self) -> None:
+        if self.norm is not None:
+            raise ValueError(
+                "a TSK with layer_norm=True is not a rule base (its firing levels are "
+                "layer-normalised and rectified), so it has no rules to print or export; "
+                "build it with layer_norm=False to read its rules"
+            )
+
+    def rules(
+        self,
+        input_names: Sequence[str] | None = None,
+        output_names: Sequence[str] | None = None,
+        labels: int | Sequence[str] | None = None,
+        x: Tensor | None = None,
+        min_firing: float = 0.0,
+    ) -> list[Rule]:
+        """The rules as a product-T-norm rule base computes them (for HTSK firing, widths
+        ``σ√D``): ``R1: IF x1 is gaussian(c=…, sigma=…) AND … THEN y = … * x1 + … + …``."""
+        self._readable()
+        return super().rules(input_names, output_names, labels, x, min_firing)
+
+    def to_fis(
+        self, input_names: Sequence[str] | None = None, output_names: Sequence[str] | None = None
+    ):
+        """The model as a Sugeno :class:`~torchfuzzy.FIS` giving the same outputs."""
+        self._readable()
+        return super().to_fis(input_names, output_names)
+
+    @classmethod
+    def from_parsed_rules(cls, parsed: ParsedRules) -> TSK:
+        anfis = ANFIS.from_parsed_rules(parsed)  # checks the text, one term per input and rule
+        index = anfis.rule_layer.term_index.T  # (D, R)
+        center, sigma = (p.gather(1, index) for p in anfis.membership.stacked())  # (D, R)
+        model = cls(
+            anfis.in_features,
+            anfis.n_rules,
+            anfis.out_features,
+            order=anfis.order,
+            firing="product",
+            dtype=torch.float64,
+        )
+        with torch.no_grad():
+            model.membership.params["c"].copy_(center)
+            model.membership.params["sigma"].copy_(sigma)
+            model.consequent.load_state_dict(anfis.consequent.state_dict())
+        return model
+
+    def extra_repr(self) -> str:
+        return (
+            f"in_features={self.in_features}, n_rules={self.n_rules}, "
+            f"out_features={self.out_features}, order={self.order}, firing={self.firing!r}, "
+            f"layer_norm={self.norm is not None}, drop_rule={self.drop_rule}"
+        )
+
+
+def fit_minibatch(
+    model: ANFIS,
+    x: Tensor,
+    y: Tensor,
+    loss: str = "mse",
+    x_val: Tensor | None = None,
+    y_val: Tensor | None = None,
+    sample_weight: Tensor | None = None,
+    val_weight: Tensor | None = None,
+    learning_rate: float = 0.01,
+    batch_size: int = 64,
+    max_epochs: int = 300,
+    patience: int = 40,
+    weight_decay: float = 0.0,
+    uniform_reg: float = 0.0,
+    generator: torch.Generator | None = None,
+    callback: Callable[[int, dict[str, float]], None] | None = None,
+) -> dict[str, list[float]]:
+    """Train an ANFIS-shaped model by mini-batch AdamW and keep its best epoch.
+
+    Args:
+        model: a :class:`TSK` or :class:`~torchfuzzy.ANFIS` (every parameter is trained;
+            weight decay applies to the consequents and the layer norm only).
+        x, y: ``(N, D)`` inputs; ``(N, O)`` targets for ``loss="mse"``, ``(N,)`` integer
+            class indices for ``loss="cross_entropy"`` (the outputs are the logits).
+        x_val, y_val: data for early stopping; without them the training loss decides.
+        sample_weight, val_weight: ``(N,)`` weights of each sample's loss.
+        learning_rate, batch_size, weight_decay: AdamW's step on shuffled mini-batches.
+        max_epochs, patience: stop after ``patience`` epochs without a better validation
+            loss (or after ``max_epochs``); the best epoch's parameters are restored, the
+            state before any step (epoch 0) included.
+        uniform_reg: weight of ``Σ_r (mean_n w̄_nr - 1/R)²``, which keeps every rule in use.
+        generator: the random stream of the shuffles and of DropRule.
+
+    Returns:
+        the history: ``train_loss`` (mean over the epoch's batches), ``val_loss`` per epoch
+        (epoch 0 before any step), ``best_epoch`` and ``undone`` (batches whose loss was not
+        finite: their step was undone and the learning rate halved).
+    """
+    if loss not in LOSSES:
+        raise ValueError(f"unknown loss {loss!r}; valid: {', '.join(map(repr, LOSSES))}")
+    for value, name in ((batch_size, "batch_size"), (max_epochs, "max_epochs")):
+        check_size(value, name)
+    check_size(patience, "patience", minimum=0)
+    check_positive(learning_rate, "learning_rate")
+    check_positive(weight_decay, "weight_decay", allow_zero=True)
+    check_positive(uniform_reg, "uniform_reg", allow_zero=True)
+    x, y = _check_targets(model, x, y, loss, "")
+    weight = _check_weight(sample_weight, x)
+    has_val = x_val is not None
+    if has_val != (y_val is not None):
+        raise ValueError("give both x_val and y_val, or neither")
+    if has_val:
+        x_val, y_val = _check_targets(model, x_val, y_val, loss, "_val")
+        val_w = _check_weight(val_weight, x_val)
+    else:
+        x_val, y_val, val_w = x, y, weight
+
+    def objective(prediction: Tensor, target: Tensor, w: Tensor) -> Tensor:
+        if loss == "mse":
+            each = (prediction - target).square().mean(-1)
+        else:
+            each = F.cross_entropy(prediction, target, reduction="none")
+        return (each * w).sum() / w.sum()
+
+    premises = set(map(id, model.premise_parameters()))
+    groups = [
+        {"params": [p for p in model.parameters() if id(p) in premises], "weight_decay": 0.0},
+        {"params": [p for p in model.parameters() if id(p) not in premises]},
+    ]
+    optimizer = torch.optim.AdamW(groups, lr=learning_rate, weight_decay=weight_decay)
+    n = x.shape[0]
+    size = min(batch_size, n)
+    history: dict[str, list[float]] = {"train_loss": [], "val_loss": []}
+
+    def validate() -> float:
+        model.eval()
+        with torch.no_grad():
+            value = float(objective(model.forward_flat(x_val), y_val, val_w))
+        history["val_loss"].append(value)
+        return value
+
+    if isinstance(model, TSK):
+        model.drop_generator = generator
+    try:
+        best, best_epoch, undone, in_a_row = validate(), 0, 0, 0
+        if not math.isfinite(best):
+            raise ValueError("the model's loss is not finite before training (check its init)")
+        best_state = copy.deepcopy(model.state_dict())
+        for epoch in range(1, max_epochs + 1):
+            model.train()
+            order = torch.randperm(n, generator=generator).to(x.device)
+            total, batches = 0.0, 0
+            # full batches only, like a DataLoader with drop_last: a last batch of a few
+            # samples would give the step a noisy direction at full length
+            for start in range(0, n - size + 1, size):
+                batch = order[start : start + size]
+                normalised = model._normalised(x[batch])  # (B, R)
+                out = model.summation(model.consequent(x[batch], normalised))  # (B, O)
+                value = objective(out, y[batch], weight[batch])
+                if uniform_reg > 0:
+                    usage = normalised.mean(0) - 1.0 / model.n_rules  # (R,)
+                    value = value + uniform_reg * usage.square().sum()
+                if not math.isfinite(float(value.detach())):
+                    model.load_state_dict(best_state)
+                    for group in optimizer.param_groups:
+                        group["lr"] *= 0.5
+                    undone, in_a_row = undone + 1, in_a_row + 1
+                    if in_a_row >= MAX_UNDONE:
+                        break
+                    continue
+                in_a_row = 0
+                optimizer.zero_grad()
+                value.backward()
+                optimizer.step()
+                total, batches = total + float(value.detach()), batches + 1
+            history["train_loss"].append(total / max(batches, 1))
+            if in_a_row >= MAX_UNDONE:
+                warnings.warn(
+                    f"fit_minibatch stopped at epoch {epoch}: {in_a_row} batches in a row had "
+                    f"a non-finite loss; the best epoch ({best_epoch}) is kept",
+                    stacklevel=2,
+                )
+                break
+            current = validate()
+            if callback is not None:
+                callback(epoch, {"train_loss": history["train_loss"][-1], "val_loss": current})
+            if current < best:
+                best, best_epoch = current, epoch
+                best_state = copy.deepcopy(model.state_dict())
+            elif epoch - best_epoch >= patience:
+                break
+    finally:
+        if isinstance(model, TSK):
+            model.drop_generator = None  # a generator does not pickle
+    model.load_state_dict(best_state)
+    model.eval()
+    history["best_epoch"] = [best_epoch]
+    history["undone"] = [undone]
+    return history
+
+
+def _check_targets(model: ANFIS, x: Tensor, y: Tensor, loss: str, suffix: str):
+    if loss == "mse":
+        return check_samples(x, y, model.in_features, model.out_features, model.dtype)
+    labels = y
+    if not isinstance(labels, Tensor) or labels.dtype != torch.long:
+        raise TypeError(f"y{suffix} must be a torch.long tensor of class indices for cross_entropy")
+    x, _ = check_samples(
+        x,
+        x.new_zeros(labels.shape + (model.out_features,)),
+        model.in_features,
+        model.out_features,
+        model.dtype,
+    )
+    labels = labels.reshape(-1)
+    if labels.shape[0] != x.shape[0]:
+        raise ValueError(f"y{suffix} must hold {x.shape[0]} labels, got {labels.shape[0]}")
+    if bool((labels < 0).any()) or bool((labels >= model.out_features).any()):
+        raise ValueError(f"y{suffix} must hold class indices in [0, {model.out_features})")
+    return x, labels.to(x.device)
