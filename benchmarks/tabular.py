@@ -1,6 +1,7 @@
 """The fuzzy estimators on tables, against scikit-learn's and the fuzzy peers' models.
 
-python benchmarks/tabular.py [--quick] [--seeds 5] [--tables diabetes,wine,...]
+python benchmarks/tabular.py [--quick] [--seeds 5] [--tables diabetes,wine,...] [--more]
+    [--models tsk,pytsk_htsk,...]
 
 Each table is split 75/25 (stratified for classes) by seeds 0…S-1, and every model is
 fitted as a new user would: inputs standardised on the training split (``StandardScaler``),
@@ -32,7 +33,6 @@ import warnings
 
 import numpy as np
 import torch
-from sklearn.compose import TransformedTargetRegressor
 from sklearn.datasets import load_breast_cancer, load_diabetes, load_wine, make_friedman1
 from sklearn.ensemble import GradientBoostingClassifier, GradientBoostingRegressor
 from sklearn.linear_model import LogisticRegression, Ridge
@@ -52,6 +52,31 @@ def tables() -> dict[str, tuple[np.ndarray, np.ndarray, str]]:
         "sinc": (x_sinc.numpy(), y_sinc.numpy().ravel(), "regression"),
         "breast_cancer": (*load_breast_cancer(return_X_y=True), "classification"),
         "wine": (*load_wine(return_X_y=True), "classification"),
+    }
+
+
+def more_tables() -> dict[str, tuple[np.ndarray, np.ndarray, str]]:
+    """Tables the estimators' defaults were not chosen on (``--more``)."""
+    from sklearn.datasets import (
+        load_digits,
+        load_iris,
+        make_classification,
+        make_friedman2,
+        make_friedman3,
+        make_moons,
+        make_regression,
+    )
+
+    regression = make_regression(500, 20, n_informative=10, noise=10.0, random_state=0)
+    classes = make_classification(1000, 20, n_informative=8, random_state=0)
+    return {
+        "friedman2": (*make_friedman2(1000, noise=10.0, random_state=0), "regression"),
+        "friedman3": (*make_friedman3(1000, noise=0.1, random_state=0), "regression"),
+        "make_regression": (*regression, "regression"),
+        "iris": (*load_iris(return_X_y=True), "classification"),
+        "digits": (*load_digits(return_X_y=True), "classification"),
+        "make_classification": (*classes, "classification"),
+        "moons": (*make_moons(500, noise=0.3, random_state=0), "classification"),
     }
 
 
@@ -146,6 +171,23 @@ class PyTSK:
         return self.classes[p.argmax(1)]
 
 
+class StandardisedTargets:
+    """Fit ``model`` to standardised targets and predict in the original units (what
+    scikit-learn's TransformedTargetRegressor does, without cloning: xanfis's regressor
+    cannot be cloned)."""
+
+    def __init__(self, model) -> None:
+        self.model = model
+
+    def fit(self, x, y):
+        self.mean, self.std = y.mean(), y.std()
+        self.model.fit(x, (y - self.mean) / self.std)
+        return self
+
+    def predict(self, x):
+        return np.ravel(self.model.predict(x)) * self.std + self.mean
+
+
 def peers(task: str, seed: int) -> dict:
     models = {}
     try:
@@ -159,9 +201,7 @@ def peers(task: str, seed: int) -> dict:
         import xanfis
 
         if task == "regression":  # xanfis fits raw targets: standardised, as for PyTSK
-            models["xanfis"] = TransformedTargetRegressor(
-                xanfis.AnfisRegressor(seed=seed, verbose=False), transformer=StandardScaler()
-            )
+            models["xanfis"] = StandardisedTargets(xanfis.AnfisRegressor(seed=seed, verbose=False))
         else:
             models["xanfis"] = xanfis.AnfisClassifier(seed=seed, verbose=False)
     except ImportError:
@@ -180,8 +220,10 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="diabetes and wine, one seed")
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--tables", default=None, help="comma-separated table names")
+    parser.add_argument("--more", action="store_true", help="seven more tables (more_tables)")
+    parser.add_argument("--models", default=None, help="comma-separated model names")
     args = parser.parse_args()
-    chosen = tables()
+    chosen = {**tables(), **(more_tables() if args.more else {})}
     names = args.tables.split(",") if args.tables else list(chosen)
     if args.quick:
         names, args.seeds = [n for n in names if n in ("diabetes", "wine")], 1
@@ -202,6 +244,8 @@ def main() -> None:
             scaler = StandardScaler().fit(x_tr)
             x_tr, x_te = scaler.transform(x_tr), scaler.transform(x_te)
             models = {**ours(task, seed), **scikit_learn(task, seed), **peers(task, seed)}
+            if args.models:
+                models = {k: v for k, v in models.items() if k in args.models.split(",")}
             for label, model in models.items():
                 cell = cells.setdefault(label, {"metric": [], "seconds": []})
                 start = time.perf_counter()

@@ -492,7 +492,12 @@ class ANFIS(RuleText, Function):
         return self.normalisation.from_log(log_w)
 
     def forward_flat(self, x: Tensor) -> Tensor:
-        return self.summation(self.consequent(x, self._normalised(x)))
+        return self.combine(x, self._normalised(x))
+
+    def combine(self, x: Tensor, normalised: Tensor) -> Tensor:
+        """Layers 4 and 5: the output from the inputs ``(N, D)`` and the normalised firing
+        ``(N, R)``."""
+        return self.summation(self.consequent(x, normalised))
 
     def premise_parameters(self) -> list[nn.Parameter]:
         return list(self.membership.parameters())

@@ -212,23 +212,37 @@ class _FuzzyEstimator(BaseEstimator):
         with torch.no_grad():
             return self.module_(x).cpu().numpy()
 
-    def rules_text(self, precision: int | None = None, X=None, min_firing: float = 0.0) -> str:
-        """The fitted rules, named after ``feature_names_in_`` (``x1 …`` without them), in the
-        rule language :func:`~torchfuzzy.from_rules_text` reads back; with ``X``, each rule's
-        mean firing on it, and rules firing less than ``min_firing`` left out."""
+    def rules_text(
+        self,
+        input_names=None,
+        precision: int | None = None,
+        X=None,
+        min_firing: float = 0.0,
+    ) -> str:
+        """The fitted rules in the rule language :func:`~torchfuzzy.from_rules_text` reads
+        back (to the same predictions), inputs named ``input_names`` — by default
+        ``feature_names_in_``, or ``x1 …`` without them (an estimator at the end of a
+        ``Pipeline`` sees the previous step's columns: pass the table's, e.g.
+        ``pipe[-1].rules_text(X.columns)``, or ``pipe.set_output(transform="pandas")``);
+        with ``X``, each rule's mean firing on it, and rules firing less than
+        ``min_firing`` left out."""
         check_is_fitted(self, "module_")
-        names = getattr(self, "feature_names_in_", None)
+        names = input_names if input_names is not None else getattr(self, "feature_names_in_", None)
         inputs = [_identifier(n) for n in names] if names is not None else None
-        if self._task == "regression":
-            outputs = (
-                ["y"] if self.n_outputs_ == 1 else [f"y{k + 1}" for k in range(self.n_outputs_)]
+        if inputs is not None and len(inputs) != self.n_features_in_:
+            raise ValueError(
+                f"input_names must name the {self.n_features_in_} features, got {len(inputs)}"
             )
+        if self._task == "regression":
+            count = self.n_outputs_
+            outputs = ["y"] if count == 1 else [f"y{k + 1}" for k in range(count)]
         else:
             outputs = [_identifier(f"logit_{c}") for c in self.classes_]
         x = None
         if X is not None:
             X = validate_data(self, X, reset=False, dtype=np.float64)
-            x = torch.tensor(X, dtype=torch.float64)
+            device = next(self.module_.parameters()).device
+            x = torch.tensor(X, dtype=torch.float64, device=device)
         return self.module_.rules_text(
             inputs, outputs, precision=precision, x=x, min_firing=min_firing
         )

@@ -26,7 +26,6 @@ usage (Cui, Wu & Huang, IEEE TFS 2020), early stopping on validation data and th
 
 from __future__ import annotations
 
-import copy
 import math
 import warnings
 from collections.abc import Callable, Sequence
@@ -117,7 +116,9 @@ class TSK(ANFIS):
         self.drop_generator: torch.Generator | None = None
 
     def _normalised(self, x: Tensor) -> Tensor:
-        log_w = self.rule_layer.log_firing(self.membership.log_membership(x))  # (N, R)
+        # rule r holds term r of every input (scatter rules), so the rule layer's gather is
+        # the identity: the product T-norm is a sum over the inputs
+        log_w = self.membership.log_membership(x).sum(1)  # (N, D, R) -> (N, R)
         if self.firing == "htsk":
             log_w = log_w / self.in_features
         if self.training and self.drop_rule > 0:
@@ -131,6 +132,14 @@ class TSK(ANFIS):
         if self.norm is not None:
             normalised = F.relu(self.norm(normalised))
         return normalised
+
+    def combine(self, x: Tensor, normalised: Tensor) -> Tensor:
+        # Σ_r w̄_r (C_r x + c_r) in one contraction (the same sum as layers 4 and 5)
+        consequent = self.consequent
+        out = normalised @ consequent.constants  # (N, O)
+        if consequent.coefficients is not None:
+            out = out + torch.einsum("nr,rod,nd->no", normalised, consequent.coefficients, x)
+        return out
 
     def _term_params(self) -> list[Tensor]:
         center, sigma = self.membership.stacked()  # (D, R) each
@@ -293,13 +302,20 @@ def fit_minibatch(
         {"params": [p for p in model.parameters() if id(p) in premises], "weight_decay": 0.0},
         {"params": [p for p in model.parameters() if id(p) not in premises]},
     ]
-    optimizer = torch.optim.AdamW(groups, lr=learning_rate, weight_decay=weight_decay)
+    # foreach: one kernel per step for all parameters (on the CPU torch defaults to a loop)
+    optimizer = torch.optim.AdamW(groups, lr=learning_rate, weight_decay=weight_decay, foreach=True)
     n = x.shape[0]
     size = min(batch_size, n)
     history: dict[str, list[float]] = {"train_loss": [], "val_loss": []}
 
+    # train() and eval() walk the module tree each call (a tenth of a small fit); only
+    # DropRule makes the two modes differ, so without it the mode is set once
+    switch = any(getattr(m, "drop_rule", 0.0) > 0 for m in model.modules())
+    model.train()
+
     def validate() -> float:
-        model.eval()
+        if switch:
+            model.eval()
         with torch.no_grad():
             value = float(objective(model.forward_flat(x_val), y_val, val_w))
         history["val_loss"].append(value)
@@ -311,9 +327,10 @@ def fit_minibatch(
         best, best_epoch, undone, in_a_row = validate(), 0, 0, 0
         if not math.isfinite(best):
             raise ValueError("the model's loss is not finite before training (check its init)")
-        best_state = copy.deepcopy(model.state_dict())
+        best_state = _snapshot(model)
         for epoch in range(1, max_epochs + 1):
-            model.train()
+            if switch:
+                model.train()
             order = torch.randperm(n, generator=generator).to(x.device)
             total, batches = 0.0, 0
             # full batches only, like a DataLoader with drop_last: a last batch of a few
@@ -321,7 +338,7 @@ def fit_minibatch(
             for start in range(0, n - size + 1, size):
                 batch = order[start : start + size]
                 normalised = model._normalised(x[batch])  # (B, R)
-                out = model.summation(model.consequent(x[batch], normalised))  # (B, O)
+                out = model.combine(x[batch], normalised)  # (B, O)
                 value = objective(out, y[batch], weight[batch])
                 if uniform_reg > 0:
                     usage = normalised.mean(0) - 1.0 / model.n_rules  # (R,)
@@ -352,7 +369,7 @@ def fit_minibatch(
                 callback(epoch, {"train_loss": history["train_loss"][-1], "val_loss": current})
             if current < best:
                 best, best_epoch = current, epoch
-                best_state = copy.deepcopy(model.state_dict())
+                best_state = _snapshot(model)
             elif epoch - best_epoch >= patience:
                 break
     finally:
@@ -363,6 +380,11 @@ def fit_minibatch(
     history["best_epoch"] = [best_epoch]
     history["undone"] = [undone]
     return history
+
+
+def _snapshot(model: nn.Module) -> dict[str, Tensor]:
+    """A copy of the state dict (``deepcopy`` costs a tenth of a small fit)."""
+    return {key: value.detach().clone() for key, value in model.state_dict().items()}
 
 
 def _check_targets(model: ANFIS, x: Tensor, y: Tensor, loss: str, suffix: str):

@@ -193,20 +193,23 @@ def test_nearest_picks_the_most_activated_node():
     assert nnc.nearest(torch.zeros(2, 4, 1)).shape == (2, 4)
 
 
-def test_blocks_of_rows_change_no_result(monkeypatch):
-    # nearest and the dense sum work through blocks of rows that fit the cache; every row
-    # is computed alone, so any split gives the one-block result bit for bit
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_blocks_of_rows_change_no_result(monkeypatch, dtype):
+    # nearest and the dense sum work through blocks of rows that fit the cache.  The
+    # distances' cross term is a matrix product, and BLAS may pick another kernel for a
+    # block of 7 rows than for 5000 (MKL does on AMD EPYC: the last bits differ, in float32
+    # and float64), so the guarantee is the nearest node exactly and the sum to rounding
     g = torch.Generator().manual_seed(0)
-    x = torch.rand(3000, 4, generator=g)
-    nnc = NNC(4, 1, radius=0.05, sigma=0.1).fit(x, x.sum(1, keepdim=True))
-    queries = torch.rand(5000, 4, generator=g)
+    x = torch.rand(3000, 4, generator=g, dtype=dtype)
+    nnc = NNC(4, 1, radius=0.05, sigma=0.1, dtype=dtype).fit(x, x.sum(1, keepdim=True))
+    queries = torch.rand(5000, 4, generator=g, dtype=dtype)
     monkeypatch.setattr(NNC, "BLOCK_ENTRIES", 1 << 40)  # one block
     assert len(nnc._blocks(queries)) == 1
     whole = nnc.nearest(queries), nnc.forward_dense(queries)
     monkeypatch.setattr(NNC, "BLOCK_ENTRIES", 7 * nnc.n_nodes)  # blocks of 7 rows
     assert len(nnc._blocks(queries)) == 715
     assert torch.equal(nnc.nearest(queries), whole[0])
-    assert torch.equal(nnc.forward_dense(queries), whole[1])
+    torch.testing.assert_close(nnc.forward_dense(queries), whole[1])
     assert nnc.nearest(queries[:0]).shape == (0,)
 
 

@@ -203,6 +203,17 @@ def test_the_readme_recipe_for_anfis_on_a_table_is_within_ten_per_cent_of_ridge(
     assert np.mean(ratios) <= 1.10, ratios
 
 
+def test_the_readme_rules_example_prints_named_rules_that_read_back():
+    scope = {}
+    exec(readme_block("tsk-rules-example"), scope)
+    text, model, x = scope["text"], scope["model"], scope["x"]
+    assert text.splitlines()[1].startswith("R1: IF age is gaussian(c=")
+    assert "THEN y = " in text and "*bmi + " in text
+    rebuilt = scope["rebuilt"]
+    prediction = rebuilt(torch.tensor(x.to_numpy(), dtype=torch.float32))[:, 0]
+    np.testing.assert_allclose(prediction.detach().numpy(), model.predict(x), rtol=1e-5)
+
+
 def test_bad_settings_are_named():
     x, y = make_regression(50, 3, random_state=0)
     with pytest.raises(ValueError, match="validation_fraction must lie in"):
