@@ -102,7 +102,7 @@ def scikit_learn(task: str, seed: int) -> dict:
 
 class PyTSK:
     """PyTSK's gradient-descent TSK (``pytsk.gradient_descent``) as its quickstart trains
-    it, wrapped as fit/predict; standardised targets for regression."""
+    it, wrapped as fit/predict (for regression inside :class:`StandardisedTargets`)."""
 
     def __init__(self, task: str, seed: int, n_rule: int, layer_norm: bool) -> None:
         self.task, self.seed, self.n_rule, self.layer_norm = task, seed, n_rule, layer_norm
@@ -116,10 +116,7 @@ class PyTSK:
         torch.manual_seed(self.seed)
         np.random.seed(self.seed)  # noqa: NPY002 (PyTSK's k-means draws from the global stream)
         regression = self.task == "regression"
-        if regression:
-            self.mean, self.std = y.mean(), y.std()
-            y = (y - self.mean) / self.std
-        else:
+        if not regression:
             self.classes, y = np.unique(y, return_inverse=True)
         x_t, x_v, y_t, y_v = train_test_split(x, y, test_size=0.2, random_state=self.seed)
         out = 1 if regression else len(self.classes)
@@ -166,15 +163,13 @@ class PyTSK:
 
     def predict(self, x):
         p = self.wrapper.predict(x)
-        if self.task == "regression":
-            return p.ravel() * self.std + self.mean
-        return self.classes[p.argmax(1)]
+        return p.ravel() if self.task == "regression" else self.classes[p.argmax(1)]
 
 
 class StandardisedTargets:
     """Fit ``model`` to standardised targets and predict in the original units (what
-    scikit-learn's TransformedTargetRegressor does, without cloning: xanfis's regressor
-    cannot be cloned)."""
+    scikit-learn's TransformedTargetRegressor does, without cloning: neither PyTSK's wrapper
+    nor xanfis's regressor can be cloned)."""
 
     def __init__(self, model) -> None:
         self.model = model
@@ -193,8 +188,9 @@ def peers(task: str, seed: int) -> dict:
     try:
         import pytsk  # noqa: F401
 
-        models["pytsk_quickstart"] = PyTSK(task, seed, n_rule=30, layer_norm=True)
-        models["pytsk_htsk"] = PyTSK(task, seed, n_rule=10, layer_norm=False)
+        for name, n_rule, layer_norm in (("pytsk_quickstart", 30, True), ("pytsk_htsk", 10, False)):
+            model = PyTSK(task, seed, n_rule, layer_norm)
+            models[name] = StandardisedTargets(model) if task == "regression" else model
     except ImportError:
         pass
     try:

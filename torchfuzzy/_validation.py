@@ -148,3 +148,19 @@ def check_samples(
     if x.shape[0] == 0:
         raise ValueError("x must hold at least one sample, got 0")
     return check_finite(x, "x"), check_finite(y, "y")
+
+
+def check_sample_weight(sample_weight: Tensor | None, x: Tensor) -> Tensor:
+    """Per-sample weights ``(N,)`` (ones when none are given), finite and not negative."""
+    if sample_weight is None:
+        return x.new_ones(x.shape[0])
+    weight = check_tensor(sample_weight, "sample_weight").to(x)
+    if weight.shape != (x.shape[0],):
+        raise ValueError(
+            f"sample_weight must have shape ({x.shape[0]},), got {tuple(weight.shape)}"
+        )
+    if not bool(torch.isfinite(weight).all()) or bool((weight < 0).any()):
+        raise ValueError("sample_weight must be finite and >= 0")
+    if not bool(weight.sum() > 0):
+        raise ValueError("sample_weight must not all be 0")
+    return weight

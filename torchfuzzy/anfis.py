@@ -17,7 +17,6 @@ the log firing strengths stay finite and the normalisation becomes a softmax.
 
 from __future__ import annotations
 
-import copy
 import math
 import warnings
 from collections.abc import Callable, Sequence
@@ -25,7 +24,13 @@ from collections.abc import Callable, Sequence
 import torch
 from torch import Tensor, nn
 
-from torchfuzzy._validation import check_samples, check_size, check_tensor, choose
+from torchfuzzy._validation import (
+    check_sample_weight,
+    check_samples,
+    check_size,
+    check_tensor,
+    choose,
+)
 from torchfuzzy.clustering import place_rules
 from torchfuzzy.function import Function
 from torchfuzzy.membership import T_NORMS, get_membership
@@ -614,7 +619,7 @@ class ANFIS(RuleText, Function):
         if patience is not None:
             check_size(patience, "patience")
         x, y = check_samples(x, y, self.in_features, self.out_features, self.dtype, self.device)
-        weight = _check_weight(sample_weight, x)
+        weight = check_sample_weight(sample_weight, x)
         if (x_check is None) != (y_check is None):
             raise ValueError("give both x_check and y_check, or neither")
         if x_check is not None:
@@ -654,7 +659,7 @@ class ANFIS(RuleText, Function):
             return figures
 
         undone, in_a_row, lowest = 0, 0, math.inf
-        good = copy.deepcopy(self.state_dict())  # the last state whose error was finite
+        good = state_copy(self)  # the last state whose error was finite
         best = (math.inf, good, 0)  # (selection error, state, epoch): restore_best, patience
         for epoch in range(epochs):
             finite = all(bool(torch.isfinite(p).all()) for p in self.parameters())
@@ -680,7 +685,7 @@ class ANFIS(RuleText, Function):
             loss.backward()
             with torch.no_grad():
                 figures = record(epoch)
-            good = copy.deepcopy(self.state_dict())
+            good = state_copy(self)
             chosen = figures.get("check_rmse", figures["train_rmse"])
             if chosen < best[0]:
                 best = (chosen, good if restore_best else None, epoch)
@@ -888,20 +893,10 @@ class ANFIS(RuleText, Function):
         )
 
 
-def _check_weight(sample_weight: Tensor | None, x: Tensor) -> Tensor:
-    """Per-sample weights ``(N,)`` (ones when none are given), finite and not negative."""
-    if sample_weight is None:
-        return x.new_ones(x.shape[0])
-    weight = check_tensor(sample_weight, "sample_weight").to(x)
-    if weight.shape != (x.shape[0],):
-        raise ValueError(
-            f"sample_weight must have shape ({x.shape[0]},), got {tuple(weight.shape)}"
-        )
-    if not bool(torch.isfinite(weight).all()) or bool((weight < 0).any()):
-        raise ValueError("sample_weight must be finite and >= 0")
-    if not bool(weight.sum() > 0):
-        raise ValueError("sample_weight must not all be 0")
-    return weight
+def state_copy(module: nn.Module) -> dict[str, Tensor]:
+    """A copy of ``module``'s state dict to restore later (``copy.deepcopy`` of the state
+    dict costs a tenth of a small fit)."""
+    return {key: value.detach().clone() for key, value in module.state_dict().items()}
 
 
 def rmse(prediction: Tensor, target: Tensor) -> float:

@@ -42,6 +42,7 @@ from sklearn.utils import check_random_state
 from sklearn.utils.multiclass import check_classification_targets
 from sklearn.utils.validation import _check_sample_weight, check_is_fitted, validate_data
 
+from torchfuzzy._validation import check_interval
 from torchfuzzy.anfis import ANFIS
 from torchfuzzy.tsk import TSK, fit_minibatch
 
@@ -170,9 +171,7 @@ class _FuzzyEstimator(BaseEstimator):
         """Indices of the training and validation samples (None: no validation split)."""
         n = len(targets)
         every = np.arange(n)
-        fraction = self.validation_fraction
-        if not 0.0 <= fraction < 1.0:
-            raise ValueError(f"validation_fraction must lie in [0, 1), got {fraction}")
+        fraction = check_interval(self.validation_fraction, "[0, 1)", "validation_fraction")
         if fraction == 0 or n < MIN_SAMPLES_FOR_VALIDATION:
             return every, None
         stratify = None
@@ -262,7 +261,6 @@ class _RegressorPredict:
     def __sklearn_tags__(self):
         tags = super().__sklearn_tags__()
         tags.target_tags.multi_output = True
-        tags.target_tags.single_output = True
         return tags
 
 
@@ -494,7 +492,7 @@ def _final_least_squares(module: ANFIS, x: np.ndarray, y: np.ndarray, weight: np
     leave-one-out.  Measured on diabetes, friedman1 and sinc (5 seeds), it lowered the test
     RMSE of friedman1 (1.130 → 1.105) and sinc (0.106 → 0.098) and left diabetes as it was."""
     xt = torch.tensor(x, dtype=torch.float64, device=module.consequent.constants.device)
-    design = module.consequent.design_matrix(xt, module._normalised(xt)).cpu().numpy()
+    design = module.consequent.design_matrix(xt, module.normalised_firing(xt)).cpu().numpy()
     fit = RidgeCV(alphas=RIDGE_ALPHAS, fit_intercept=False).fit(design, y, sample_weight=weight)
     theta = np.asarray(fit.coef_).reshape(y.shape[1], -1).T  # (K, O)
     module.consequent.set_theta(torch.tensor(theta).to(module.consequent.constants))

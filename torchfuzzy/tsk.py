@@ -28,19 +28,27 @@ from __future__ import annotations
 
 import math
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from torchfuzzy._validation import check_interval, check_positive, check_samples, check_size
-from torchfuzzy.anfis import ANFIS, MAX_UNDONE, _check_weight
+from torchfuzzy._positive import check_positive_tensor
+from torchfuzzy._validation import (
+    check_interval,
+    check_positive,
+    check_sample_weight,
+    check_samples,
+    check_size,
+    choose,
+)
+from torchfuzzy.anfis import ANFIS, MAX_UNDONE, state_copy
 from torchfuzzy.clustering import place_rules
-from torchfuzzy.rules import ParsedRules, Rule, register_rule_model
+from torchfuzzy.rules import ParsedRules, register_rule_model
 
-FIRINGS = ("htsk", "product")
-LOSSES = ("mse", "cross_entropy")
+FIRINGS = dict.fromkeys(("htsk", "product"))
+LOSSES = dict.fromkeys(("mse", "cross_entropy"))
 
 
 @register_rule_model("TSK")
@@ -97,8 +105,7 @@ class TSK(ANFIS):
         dtype=None,
     ) -> None:
         check_size(n_rules, "n_rules")
-        if firing not in FIRINGS:
-            raise ValueError(f"unknown firing {firing!r}; valid: {', '.join(map(repr, FIRINGS))}")
+        choose(firing, FIRINGS, "firing")
         super().__init__(
             in_features,
             out_features=out_features,
@@ -142,6 +149,15 @@ class TSK(ANFIS):
         return out
 
     def _term_params(self) -> list[Tensor]:
+        """The terms as a product-T-norm rule base reads them (for HTSK firing, widths
+        ``σ√D``); :meth:`rules`, :meth:`rules_text` and :meth:`to_fis` all go through here, so
+        a layer-normalised model, which is no rule base, is refused here once."""
+        if self.norm is not None:
+            raise ValueError(
+                "a TSK with layer_norm=True is not a rule base (its firing levels are "
+                "layer-normalised and rectified), so it has no rules to print or export; "
+                "build it with layer_norm=False to read its rules"
+            )
         center, sigma = self.membership.stacked()  # (D, R) each
         if self.firing == "htsk":  # mean of D log-Gaussians = product with widths σ√D
             sigma = sigma * math.sqrt(self.in_features)
@@ -167,43 +183,13 @@ class TSK(ANFIS):
             width = x.std(0, unbiased=False).clamp_min(torch.finfo(x.dtype).eps)  # (D,)
         else:
             width = torch.as_tensor(sigma, dtype=x.dtype, device=x.device)
-        widths = width.expand(self.n_rules, self.in_features)  # (R, D)
-        if not bool((widths > 0).all()) or not bool(torch.isfinite(widths).all()):
-            raise ValueError("sigma must be finite and > 0")
+        widths = check_positive_tensor(width, "sigma", (self.n_rules, self.in_features))  # (R, D)
         params = self.membership.params
         params["c"].copy_(centers.T.to(params["c"]))
         params["sigma"].copy_(widths.T.to(params["sigma"]))
         if y is not None:
             self.fit_consequents(x, targets)
         return self
-
-    def _readable(self) -> None:
-        if self.norm is not None:
-            raise ValueError(
-                "a TSK with layer_norm=True is not a rule base (its firing levels are "
-                "layer-normalised and rectified), so it has no rules to print or export; "
-                "build it with layer_norm=False to read its rules"
-            )
-
-    def rules(
-        self,
-        input_names: Sequence[str] | None = None,
-        output_names: Sequence[str] | None = None,
-        labels: int | Sequence[str] | None = None,
-        x: Tensor | None = None,
-        min_firing: float = 0.0,
-    ) -> list[Rule]:
-        """The rules as a product-T-norm rule base computes them (for HTSK firing, widths
-        ``σ√D``): ``R1: IF x1 is gaussian(c=…, sigma=…) AND … THEN y = … * x1 + … + …``."""
-        self._readable()
-        return super().rules(input_names, output_names, labels, x, min_firing)
-
-    def to_fis(
-        self, input_names: Sequence[str] | None = None, output_names: Sequence[str] | None = None
-    ):
-        """The model as a Sugeno :class:`~torchfuzzy.FIS` giving the same outputs."""
-        self._readable()
-        return super().to_fis(input_names, output_names)
 
     @classmethod
     def from_parsed_rules(cls, parsed: ParsedRules) -> TSK:
@@ -271,8 +257,7 @@ def fit_minibatch(
         (epoch 0 before any step), ``best_epoch`` and ``undone`` (batches whose loss was not
         finite: their step was undone and the learning rate halved).
     """
-    if loss not in LOSSES:
-        raise ValueError(f"unknown loss {loss!r}; valid: {', '.join(map(repr, LOSSES))}")
+    choose(loss, LOSSES, "loss")
     for value, name in ((batch_size, "batch_size"), (max_epochs, "max_epochs")):
         check_size(value, name)
     check_size(patience, "patience", minimum=0)
@@ -280,13 +265,13 @@ def fit_minibatch(
     check_positive(weight_decay, "weight_decay", allow_zero=True)
     check_positive(uniform_reg, "uniform_reg", allow_zero=True)
     x, y = _check_targets(model, x, y, loss, "")
-    weight = _check_weight(sample_weight, x)
+    weight = check_sample_weight(sample_weight, x)
     has_val = x_val is not None
     if has_val != (y_val is not None):
         raise ValueError("give both x_val and y_val, or neither")
     if has_val:
         x_val, y_val = _check_targets(model, x_val, y_val, loss, "_val")
-        val_w = _check_weight(val_weight, x_val)
+        val_w = check_sample_weight(val_weight, x_val)
     else:
         x_val, y_val, val_w = x, y, weight
 
@@ -327,7 +312,7 @@ def fit_minibatch(
         best, best_epoch, undone, in_a_row = validate(), 0, 0, 0
         if not math.isfinite(best):
             raise ValueError("the model's loss is not finite before training (check its init)")
-        best_state = _snapshot(model)
+        best_state = state_copy(model)
         for epoch in range(1, max_epochs + 1):
             if switch:
                 model.train()
@@ -337,7 +322,7 @@ def fit_minibatch(
             # samples would give the step a noisy direction at full length
             for start in range(0, n - size + 1, size):
                 batch = order[start : start + size]
-                normalised = model._normalised(x[batch])  # (B, R)
+                normalised = model.normalised_firing(x[batch])  # (B, R)
                 out = model.combine(x[batch], normalised)  # (B, O)
                 value = objective(out, y[batch], weight[batch])
                 if uniform_reg > 0:
@@ -369,7 +354,7 @@ def fit_minibatch(
                 callback(epoch, {"train_loss": history["train_loss"][-1], "val_loss": current})
             if current < best:
                 best, best_epoch = current, epoch
-                best_state = _snapshot(model)
+                best_state = state_copy(model)
             elif epoch - best_epoch >= patience:
                 break
     finally:
@@ -380,11 +365,6 @@ def fit_minibatch(
     history["best_epoch"] = [best_epoch]
     history["undone"] = [undone]
     return history
-
-
-def _snapshot(model: nn.Module) -> dict[str, Tensor]:
-    """A copy of the state dict (``deepcopy`` costs a tenth of a small fit)."""
-    return {key: value.detach().clone() for key, value in model.state_dict().items()}
 
 
 def _check_targets(model: ANFIS, x: Tensor, y: Tensor, loss: str, suffix: str):
