@@ -1,7 +1,7 @@
 """The fuzzy estimators on tables, against scikit-learn's and the fuzzy peers' models.
 
 python benchmarks/tabular.py [--quick] [--seeds 5] [--tables diabetes,wine,...] [--more]
-    [--models tsk,pytsk_htsk,...]
+    [--models tsk,pytsk_htsk10,...]
 
 Each table is split 75/25 (stratified for classes) by seeds 0…S-1, and every model is
 fitted as a new user would: inputs standardised on the training split (``StandardScaler``),
@@ -9,17 +9,17 @@ the model's defaults, the same splits for every model.  Rows:
 
 - ours: ``TSKRegressor``/``TSKClassifier``, ``ANFISRegressor``/``ANFISClassifier``;
 - scikit-learn: Ridge / LogisticRegression, GradientBoosting, an MLP;
-- PyTSK (``scikit-pytsk``) where installed, in two settings: its quickstart's (HTSK firing,
-  layer norm and ReLU, 30 rules) and plain HTSK with 10 rules, both with AdamW at 0.01,
-  300 epochs and early stopping with patience 40 on 20 % of the training data, targets
-  standardised for regression;
+- PyTSK (``scikit-pytsk``) where installed, in three settings: its quickstart's (HTSK
+  firing, layer norm and ReLU, 30 rules) and plain HTSK with 30 and with 10 rules, all with
+  AdamW at 0.01, its full batches of 512, 300 epochs and early stopping with patience 40 on
+  20 % of the training data, targets standardised for regression;
 - xanfis's ``AnfisRegressor``/``AnfisClassifier`` where installed (defaults; targets
   standardised for regression).
 
 Prints one line per table and model, then one JSON object: every cell's test metric (RMSE
 for regression, accuracy for classes) as mean and std over the seeds and its mean fit
-seconds, and ``vs_pytsk``: for each table our TSK's metric beside the better of the two
-PyTSK settings, and our fit time over that setting's.
+seconds, and ``vs_pytsk``: for each table our TSK's metric beside the best of the three
+PyTSK settings, our fit time over that setting's, and over the fastest setting's.
 """
 
 from __future__ import annotations
@@ -183,12 +183,19 @@ class StandardisedTargets:
         return np.ravel(self.model.predict(x)) * self.std + self.mean
 
 
+PYTSK_SETTINGS = (
+    ("pytsk_quickstart", 30, True),
+    ("pytsk_htsk30", 30, False),
+    ("pytsk_htsk10", 10, False),
+)
+
+
 def peers(task: str, seed: int) -> dict:
     models = {}
     try:
         import pytsk  # noqa: F401
 
-        for name, n_rule, layer_norm in (("pytsk_quickstart", 30, True), ("pytsk_htsk", 10, False)):
+        for name, n_rule, layer_norm in PYTSK_SETTINGS:
             model = PyTSK(task, seed, n_rule, layer_norm)
             models[name] = StandardisedTargets(model) if task == "regression" else model
     except ImportError:
@@ -285,10 +292,10 @@ def main() -> None:
 
 
 def versus_pytsk(results: dict[str, dict[str, dict]]) -> dict[str, dict]:
-    """Our TSK beside the better PyTSK setting on each table."""
+    """Our TSK beside the best PyTSK setting on each table."""
     comparison = {}
     for name, cells in results.items():
-        settings = [k for k in ("pytsk_quickstart", "pytsk_htsk") if "mean" in cells.get(k, {})]
+        settings = [k for k, _, _ in PYTSK_SETTINGS if "mean" in cells.get(k, {})]
         if not settings or "mean" not in cells["tsk"]:
             continue
         regression = cells["tsk"]["task"] == "regression"
@@ -303,6 +310,8 @@ def versus_pytsk(results: dict[str, dict[str, dict]]) -> dict[str, dict]:
             if regression
             else ours_["mean"] >= theirs["mean"] - 0.01,
             "fit_time_ratio": ours_["fit_seconds"] / theirs["fit_seconds"],
+            "fit_time_ratio_fastest": ours_["fit_seconds"]
+            / min(cells[k]["fit_seconds"] for k in settings),
         }
     return comparison
 

@@ -288,7 +288,13 @@ class _TSKEstimator(_FuzzyEstimator):
         order: consequent order, 1 or 0.
         firing: ``"htsk"`` (mean of log memberships, for any number of features) or
             ``"product"``.
-        sigma: every term's initial width on the standardised inputs.
+        sigma: every term's initial width on the standardised inputs.  1.5, not PyTSK's 1:
+            wider terms start every rule nearer the shared linear model, which the noisy
+            tables asked for (diabetes RMSE 54.78 → 54.47, friedman1 1.105 → 1.082 over 5
+            seeds) at a cost on the noiseless two-input sinc (0.096 → 0.118); over the
+            twelve tables of ``benchmarks/tabular.py --more`` it scored better on six, the
+            same on one and lower on five (sinc, friedman3, and wine, iris and digits by at
+            most 0.009 of accuracy).
         layer_norm: layer-normalise the firing levels (then the model prints no rules).
         drop_rule: DropRule probability while training.
         uniform_reg: weight of the uniform regularisation of rule usage.
@@ -307,7 +313,7 @@ class _TSKEstimator(_FuzzyEstimator):
         n_rules=30,
         order=1,
         firing="htsk",
-        sigma=1.0,
+        sigma=1.5,
         layer_norm=False,
         drop_rule=0.0,
         uniform_reg=0.0,
@@ -493,9 +499,15 @@ def _final_least_squares(module: ANFIS, x: np.ndarray, y: np.ndarray, weight: np
     RMSE of friedman1 (1.130 → 1.105) and sinc (0.106 → 0.098) and left diabetes as it was."""
     xt = torch.tensor(x, dtype=torch.float64, device=module.consequent.constants.device)
     design = module.consequent.design_matrix(xt, module.normalised_firing(xt)).cpu().numpy()
-    fit = RidgeCV(alphas=RIDGE_ALPHAS, fit_intercept=False).fit(design, y, sample_weight=weight)
+    # a normalised firing sums to 1, so the design spans the intercept; a layer-normalised
+    # one does not, and its model's output_offset is the intercept
+    offset = getattr(module, "output_offset", None)
+    fit = RidgeCV(alphas=RIDGE_ALPHAS, fit_intercept=offset is not None)
+    fit.fit(design, y, sample_weight=weight)
     theta = np.asarray(fit.coef_).reshape(y.shape[1], -1).T  # (K, O)
     module.consequent.set_theta(torch.tensor(theta).to(module.consequent.constants))
+    if offset is not None:
+        offset.copy_(torch.as_tensor(np.atleast_1d(fit.intercept_)).to(offset))
 
 
 @torch.no_grad()
@@ -524,7 +536,12 @@ def _fold_scaling(module: ANFIS, x_mean, x_std, y_mean, y_std) -> None:
         ys = torch.as_tensor(y_std, dtype=ref.dtype, device=ref.device)
         if consequent.coefficients is not None:
             consequent.coefficients.mul_(ys[:, None])
-        consequent.constants.mul_(ys).add_(ym)
+        offset = getattr(module, "output_offset", None)
+        if offset is None:  # the firing sums to 1: the mean goes into every rule's constant
+            consequent.constants.mul_(ys).add_(ym)
+        else:
+            consequent.constants.mul_(ys)
+            offset.mul_(ys).add_(ym)
 
 
 def _identifier(name) -> str:

@@ -49,6 +49,9 @@ from torchfuzzy.rules import ParsedRules, register_rule_model
 
 FIRINGS = dict.fromkeys(("htsk", "product"))
 LOSSES = dict.fromkeys(("mse", "cross_entropy"))
+# below this many elements in a training step (batch × inputs × rules) fit_minibatch trains on
+# one thread (see its num_threads)
+SMALL_STEP = 2**20
 
 
 @register_rule_model("TSK")
@@ -119,15 +122,25 @@ class TSK(ANFIS):
         self.firing = firing
         self.drop_rule = check_interval(float(drop_rule), "[0, 1)", "drop_rule")
         self.norm = nn.LayerNorm(n_rules, device=device, dtype=dtype) if layer_norm else None
+        if layer_norm:
+            # layer-normalised firing levels do not sum to 1, so no consequent can shift the
+            # output by a constant: an offset added to it (0 unless set, e.g. by the
+            # estimators, which fold their target scaling into it)
+            self.register_buffer(
+                "output_offset", torch.zeros(out_features, device=device, dtype=dtype)
+            )
         #: the random stream DropRule draws from (None: torch's global one); set while training
         self.drop_generator: torch.Generator | None = None
 
     def _normalised(self, x: Tensor) -> Tensor:
         # rule r holds term r of every input (scatter rules), so the rule layer's gather is
         # the identity: the product T-norm is a sum over the inputs
-        log_w = self.membership.log_membership(x).sum(1)  # (N, D, R) -> (N, R)
-        if self.firing == "htsk":
-            log_w = log_w / self.in_features
+        scale = 1.0 / self.in_features if self.firing == "htsk" else 1.0
+        # torch.func transforms (vmap, grad) need the plain path: see _SumLogGaussian
+        if torch.is_grad_enabled() and not torch._C._are_functorch_transforms_active():
+            log_w = _SumLogGaussian.apply(x, *self.membership.stacked(), scale)  # (N, R)
+        else:
+            log_w = self.membership.log_membership(x).sum(1) * scale  # (N, D, R) -> (N, R)
         if self.training and self.drop_rule > 0:
             draw = torch.rand(
                 log_w.shape, generator=self.drop_generator, device=x.device, dtype=log_w.dtype
@@ -142,10 +155,15 @@ class TSK(ANFIS):
 
     def combine(self, x: Tensor, normalised: Tensor) -> Tensor:
         # Σ_r w̄_r (C_r x + c_r) in one contraction (the same sum as layers 4 and 5)
+        # (a batched product: torch's einsum of three operands took twice as long)
         consequent = self.consequent
         out = normalised @ consequent.constants  # (N, O)
         if consequent.coefficients is not None:
-            out = out + torch.einsum("nr,rod,nd->no", normalised, consequent.coefficients, x)
+            n, (r, o, d) = x.shape[0], consequent.coefficients.shape
+            each = (x @ consequent.coefficients.reshape(r * o, d).T).view(n, r, o)  # C_r x
+            out = out + torch.bmm(normalised[:, None, :], each).squeeze(1)
+        if self.norm is not None:
+            out = out + self.output_offset
         return out
 
     def _term_params(self) -> list[Tensor]:
@@ -218,6 +236,43 @@ class TSK(ANFIS):
         )
 
 
+class _SumLogGaussian(torch.autograd.Function):
+    r"""``scale · Σ_d -(x_d - c_dr)² / (2 σ_dr²)`` for every sample and rule, ``(N, D)`` →
+    ``(N, R)``, with :func:`~torchfuzzy.membership.log_gaussian`'s floor on ``|σ|``.
+
+    The same values and gradients as autograd through ``log_gaussian`` and a sum (tested to
+    rounding), with a backward written out: a small table's training step costs what its
+    kernel launches cost, and this one launches a third fewer (wine: 0.71 → 0.55 ms a step).
+    Where autograd through the square gives NaN (a width at the floor: ``inf · 0``), this
+    gives the rule's gradient, 0.  (No ``setup_context``: with one, ``apply`` binds its
+    arguments through ``inspect.signature``, 85 µs a call; so torch.func transforms take
+    the plain path in :meth:`TSK._normalised`.)
+    """
+
+    @staticmethod
+    def forward(ctx, x: Tensor, center: Tensor, sigma: Tensor, scale: float) -> Tensor:
+        width = sigma.abs().clamp_min(torch.finfo(sigma.dtype).tiny)
+        z = (x[:, :, None] - center) / width  # (N, D, R)
+        ctx.save_for_backward(x, center, sigma)
+        ctx.scale = scale
+        return z.square().sum(1) * (-0.5 * scale)
+
+    @staticmethod
+    def backward(ctx, grad: Tensor):
+        x, center, sigma = ctx.saved_tensors
+        tiny = torch.finfo(sigma.dtype).tiny
+        width = sigma.abs().clamp_min(tiny)
+        z = (x[:, :, None] - center) / width  # (N, D, R), recomputed rather than kept
+        # d out / d z = -scale z; then dz/dx = 1/w, dz/dc = -1/w, dz/dw = -z/w
+        per_x = z * (grad * -ctx.scale)[:, None, :] / width  # (N, D, R)
+        grad_x = per_x.sum(2) if ctx.needs_input_grad[0] else None
+        grad_center = -per_x.sum(0) if ctx.needs_input_grad[1] else None
+        grad_sigma = None
+        if ctx.needs_input_grad[2]:  # through |σ| (sign) and the floor (no gradient below it)
+            grad_sigma = -(per_x * z).sum(0) * torch.sign(sigma) * (sigma.abs() > tiny)
+        return grad_x, grad_center, grad_sigma, None
+
+
 def fit_minibatch(
     model: ANFIS,
     x: Tensor,
@@ -235,6 +290,7 @@ def fit_minibatch(
     uniform_reg: float = 0.0,
     generator: torch.Generator | None = None,
     callback: Callable[[int, dict[str, float]], None] | None = None,
+    num_threads: int | None = None,
 ) -> dict[str, list[float]]:
     """Train an ANFIS-shaped model by mini-batch AdamW and keep its best epoch.
 
@@ -251,6 +307,12 @@ def fit_minibatch(
             state before any step (epoch 0) included.
         uniform_reg: weight of ``Σ_r (mean_n w̄_nr - 1/R)²``, which keeps every rule in use.
         generator: the random stream of the shuffles and of DropRule.
+        num_threads: torch's intra-op threads while training (restored after).  By default
+            one thread for a step of fewer than ``SMALL_STEP`` elements (batch × inputs ×
+            rules), torch's setting otherwise: a step that small is a few hundred
+            microseconds of kernel launches, and waking a second thread for each of them
+            made fits on this project's 2-core machine both slower and erratic (friedman3
+            1.3–1.8 s on one thread, 1.4–6.7 s on two; wine 0.35–0.6 s against 0.6–3.0 s).
 
     Returns:
         the history: ``train_loss`` (mean over the epoch's batches), ``val_loss`` per epoch
@@ -287,8 +349,12 @@ def fit_minibatch(
         {"params": [p for p in model.parameters() if id(p) in premises], "weight_decay": 0.0},
         {"params": [p for p in model.parameters() if id(p) not in premises]},
     ]
-    # foreach: one kernel per step for all parameters (on the CPU torch defaults to a loop)
-    optimizer = torch.optim.AdamW(groups, lr=learning_rate, weight_decay=weight_decay, foreach=True)
+    # fused: one kernel per step for all parameters (on the CPU torch defaults to a loop of
+    # kernels per parameter; fused AdamW takes 0.10 ms a step where foreach takes 0.26)
+    fused = all(p.device.type in ("cpu", "cuda") for p in model.parameters())
+    optimizer = torch.optim.AdamW(
+        groups, lr=learning_rate, weight_decay=weight_decay, fused=fused, foreach=not fused
+    )
     n = x.shape[0]
     size = min(batch_size, n)
     history: dict[str, list[float]] = {"train_loss": [], "val_loss": []}
@@ -306,6 +372,12 @@ def fit_minibatch(
         history["val_loss"].append(value)
         return value
 
+    if num_threads is None:
+        step = size * model.in_features * model.n_rules
+        num_threads = 1 if step < SMALL_STEP else torch.get_num_threads()
+    check_size(num_threads, "num_threads")
+    threads_before = torch.get_num_threads()
+    torch.set_num_threads(num_threads)
     if isinstance(model, TSK):
         model.drop_generator = generator
     try:
@@ -358,6 +430,7 @@ def fit_minibatch(
             elif epoch - best_epoch >= patience:
                 break
     finally:
+        torch.set_num_threads(threads_before)
         if isinstance(model, TSK):
             model.drop_generator = None  # a generator does not pickle
     model.load_state_dict(best_state)

@@ -97,6 +97,21 @@ def test_a_layer_normalised_tsk_refuses_to_print_rules():
         model.rules_text()
 
 
+@pytest.mark.parametrize("layer_norm", [False, True])
+def test_shifted_targets_shift_the_predictions(layer_norm):
+    # the target mean is folded into module_: into every rule's constant when the firing sums
+    # to 1, into the output offset when it is layer-normalised (once added to the constants,
+    # where the rectified firing scaled it: diabetes RMSE 1229)
+    x, y = load_diabetes(return_X_y=True)
+    x = StandardScaler().fit_transform(x)
+    fits = [
+        TSKRegressor(n_rules=5, layer_norm=layer_norm, max_epochs=30, random_state=0).fit(x, t)
+        for t in (y, y + 1000.0)
+    ]
+    np.testing.assert_allclose(fits[1].predict(x) - fits[0].predict(x), 1000.0, atol=1e-3)
+    assert _rmse(fits[0].predict(x), y) < 1.1 * _rmse(Ridge().fit(x, y).predict(x), y)
+
+
 def test_multi_output_regression_and_sample_weights():
     x, y = make_regression(200, 4, n_targets=2, random_state=1)
     model = TSKRegressor(n_rules=4, max_epochs=30, random_state=0).fit(x, y)
@@ -133,6 +148,38 @@ def test_htsk_firing_does_not_saturate_where_the_product_does():
     assert firing["product"].amax(1).median() > 0.999 and firing["product"].amax(1).min() > 0.99
     # HTSK's mean keeps every sample shared between several of the 10 rules
     assert firing["htsk"].amax(1).max() < 0.5
+
+
+@pytest.mark.parametrize("firing", ["htsk", "product"])
+def test_tsk_firing_equals_the_membership_layers_autograd_path(firing):
+    # TSK's firing has its backward written out; ANFIS's path (log_gaussian per term, a sum
+    # over the inputs) is the reference, for values and for every gradient
+    generator = torch.Generator().manual_seed(3)
+    x = torch.randn(40, 7, generator=generator, dtype=torch.float64)
+    model = TSK(7, 5, 2, firing=firing, dtype=torch.float64).initialize(x, generator=generator)
+    with torch.no_grad():  # widths of both signs, and one at zero: a spike, -inf away from its
+        # centre, where autograd through the reference's square gives NaN (inf · 0) and the
+        # written-out backward gives the rule's true gradient, 0
+        sigma = model.membership.params["sigma"]
+        sigma.mul_(torch.rand(sigma.shape, generator=generator, dtype=sigma.dtype) + 0.5)
+        sigma[0, 1] = -sigma[0, 1]
+        sigma[2, 3] = 0.0
+    xg = x.clone().requires_grad_()
+    center, width = model.membership.stacked()
+    fast = model.normalised_firing(xg)
+    log_w = model.membership.log_membership(xg).sum(1)  # (N, D, R) -> (N, R)
+    reference = torch.softmax(log_w / 7 if firing == "htsk" else log_w, -1)
+    torch.testing.assert_close(fast, reference, rtol=1e-12, atol=1e-14)
+    weights = torch.randn(fast.shape, generator=generator, dtype=fast.dtype)
+    wrt = [xg, center, width]
+    for got, want in zip(
+        torch.autograd.grad((fast * weights).sum(), wrt),
+        torch.autograd.grad((reference * weights).sum(), wrt),
+        strict=True,
+    ):
+        assert torch.isfinite(got).all()
+        finite = torch.isfinite(want)
+        torch.testing.assert_close(got[finite], want[finite], rtol=1e-10, atol=1e-12)
 
 
 def test_a_grid_of_four_terms_on_ten_inputs_is_refused_by_its_rule_count():
