@@ -29,7 +29,6 @@ import torch
 from numba import njit, prange
 from torch import Tensor
 
-from arm_env.ccd import MAX_ROUNDS
 from torchfuzzy._numba import LOCK, threads, use_threads
 
 PI = math.pi
@@ -39,9 +38,6 @@ RECTANGLES, WINDOW = 0, 1
 #: the rows of a measurement's scratch: points' x, y, velocities, acceleration bounds
 #: (n + 1 points); segments' speed bounds, edge clearances and edge rooms (n)
 X, Y, VX, VY, ACC, SPEED, EDGE, PR0, PR1 = range(9)
-#: an arm that needs more measurements than this is reported as not converging (never:
-#: the eager backend's guard of MAX_ROUNDS rounds of 2 measurements)
-MAX_MEASUREMENTS = 2 * MAX_ROUNDS
 
 
 @njit(cache=True, error_model="numpy")
@@ -416,7 +412,7 @@ def _advance_arm(q, pieces, counts, ends, stops, dq, probe, buf, g):
             dq[j] = 0.0 if bad else pieces[act, j]  # a non-finite step: no motion, blocked
         left, blocked, ahead, t = counts[act] - 1.0, bad, 0.0, 0.0
         while True:  # one step from q by dq: measure its start
-            if measurements > MAX_MEASUREMENTS:
+            if measurements > g.max_measurements:
                 return False
             measurements += 1
             # the coasting room serves only a step with more steps after it
@@ -429,7 +425,7 @@ def _advance_arm(q, pieces, counts, ends, stops, dq, probe, buf, g):
                 nearest = near
                 ahead = _maximum(ahead, coast_room)
                 while not t + room >= 1.0:  # advancing (a NaN room measures on, as eager does)
-                    if measurements > MAX_MEASUREMENTS:
+                    if measurements > g.max_measurements:
                         return False
                     measurements += 1
                     t_try = t + room
@@ -641,6 +637,9 @@ class Geometry(NamedTuple):
     pad: int
     padded: np.ndarray  # the padded occupancy, flattened
     single: bool  # states are float32 (see _wrap_as)
+    # an arm that needs more measurements than this is reported as not converging (never:
+    # the eager backend's guard, ContinuousCollision.max_measurements)
+    max_measurements: int
 
 
 class CompiledCollision:
@@ -667,6 +666,7 @@ class CompiledCollision:
             pad=int(obstacles.pad),
             padded=obstacles.padded.cpu().numpy(),
             single=self.dtype == torch.float32,
+            max_measurements=int(engine.max_measurements),
         )
         # compile (or load from numba's cache) now, on one arm: a build failure surfaces
         # when the simulator is made, where auto can still fall back to eager

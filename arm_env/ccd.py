@@ -135,6 +135,10 @@ class ContinuousCollision:
             ``None`` on the eager one.
     """
 
+    #: the measurements an arm may take before it is reported as not converging (a guard
+    #: that is never reached), shared with the compiled backend
+    max_measurements = ROUND * MAX_ROUNDS
+
     def __init__(
         self,
         lengths: Tensor,

@@ -358,7 +358,7 @@ def learn_critic(
             controller = arm_controller(sim, critic, config, generator)
             info = learn_by_dreaming(
                 critic, controller, free_starts(sim, generator), config.dream,
-                config.dream_arms, config.steps, generator, writer,
+                config.dream_arms, config.steps, generator, writer, show=world.is_main,
             )  # fmt: skip
         return critic, info
     x = features(paths.transitions.state)

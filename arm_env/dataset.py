@@ -7,18 +7,15 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import torch
 
 from arm_env.fracture import Fractured
+from arm_env.records import Solutions
 from arm_env.sim import ArmSim
 from torchfuzzy._validation import InputError
 from torchfuzzy.distributed import atomic_save
 from torchfuzzy.ga import GeneticAlgorithm
-
-if TYPE_CHECKING:  # the exploration's record (arm_env.explore imports this module)
-    from arm_env.explore import Solutions
 
 #: version 2: solutions and fractured transitions saved as tensor records
 DATASET_FORMAT = "arm_env.exploration/2"

@@ -29,16 +29,14 @@ from arm_env.optimal import optimal_steps, planner_controller, planner_steps
 from arm_env.planner import Plan
 from arm_env.plant import ArmPlant, Controller, plant_state
 from arm_env.replay import TRAJECTORY_FORMAT, replay_trajectories, trajectory_settings
-from arm_env.report import distance_histogram, histogram_image, log_evaluation, trajectory_images
 from arm_env.sim import ArmSim, wrap_angle
 from torchfuzzy.control import rollout
 from torchfuzzy.distributed import World, atomic_save
 from torchfuzzy.records import TensorRecord
 
-__all__ = [  # the harness, and the names of its reference, pictures and replay
-    "HEADLINE_KEYS", "Controller", "Evaluation", "distance_histogram", "evaluate",
-    "histogram_image", "log_evaluation", "optimal_steps", "planner_controller", "planner_steps",
-    "replay_trajectories", "trajectory_images",
+__all__ = [  # the harness, and the names of its reference and replay
+    "HEADLINE_KEYS", "Controller", "Evaluation", "evaluate", "optimal_steps",
+    "planner_controller", "planner_steps", "replay_trajectories",
 ]  # fmt: skip
 
 

@@ -19,7 +19,6 @@ re-exported here.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 
 import torch
@@ -28,6 +27,7 @@ from torch import Tensor
 from arm_env.dataset import DATASET_FORMAT, Provenance, load_dataset, save_dataset
 from arm_env.fracture import Fractured, fracture
 from arm_env.motion import execute, move
+from arm_env.records import Solutions
 from arm_env.sim import ArmSim, wrap_angle
 from torchfuzzy.distributed import (
     BlockCheckpoints,
@@ -38,11 +38,10 @@ from torchfuzzy.distributed import (
     blocks,
 )
 from torchfuzzy.ga import GAResult, GeneticAlgorithm
-from torchfuzzy.records import TensorRecord
 
 __all__ = [  # the exploration's names, and those of its fracturing and datasets
     "BLOCK_SIZE", "DATASET_FORMAT", "DISTANCE_WEIGHT", "Fractured", "Provenance",
-    "Solutions", "consistency", "default_ga", "effort", "explore_and_save", "explore_block",
+    "consistency", "default_ga", "effort", "explore_and_save", "explore_block",
     "explore_global", "explore_local", "explore_sharded", "exploration_manifest",
     "fitness_value", "fracture", "load_dataset", "save_dataset",
 ]  # fmt: skip
@@ -62,37 +61,6 @@ def effort(genes: Tensor, n_joints: int) -> Tensor:
 def fitness_value(effort_value: Tensor, distance: Tensor) -> Tensor:
     """Eq 7.2: ``1 / (effort + 8 · dist²)``."""
     return 1.0 / (effort_value + DISTANCE_WEIGHT * distance.square()).clamp_min(1e-12)
-
-
-@dataclass
-class Solutions(TensorRecord):
-    """GA solutions for a batch of start states.
-
-    Attributes:
-        starts: ``(P, n)`` start states.
-        actions: ``(P, A, n)`` the best action sequence of each start.
-        fitness: ``(P,)`` its fitness (eq 7.2).
-        states: ``(P, A, n)`` the state after each action.
-        distance: ``(P,)`` distance to the goal after the sequence.
-        reached: ``(P,)`` the tip ends in the goal cell.
-        generations: ``(P,)`` GA generations spent (all trials).
-        targets: ``(P, 2)`` target points (local exploration) or None.
-        trial_actions: ``(P, trials, A, n)`` the best of every GA trial.
-
-    A :class:`~torchfuzzy.records.TensorRecord`: batches of solutions join with
-    ``Solutions.cat`` and index like one tensor.  (The GA's per-generation fitness history
-    goes to the ``callback`` of :func:`explore_global`.)
-    """
-
-    starts: Tensor
-    actions: Tensor
-    fitness: Tensor
-    states: Tensor
-    distance: Tensor
-    reached: Tensor
-    generations: Tensor
-    targets: Tensor | None = None
-    trial_actions: Tensor | None = None  # (P, trials, A, n): each trial's best, for §7.5
 
 
 def default_ga(sim: ArmSim, actions: int = 3, **overrides) -> GeneticAlgorithm:

@@ -127,7 +127,7 @@ def replay_trajectories(
     - a trial's tip is in the goal cell at its last step and at no earlier one, exactly
       where ``reached`` says.
 
-    With ``summary`` (the run's summary: :func:`arm_env.runs.finish_evaluation` writes
+    With ``summary`` (the run's summary: :func:`experiment_tools.arm_runs.finish_evaluation` writes
     ``trajectory_fingerprint`` and ``trajectory_digest``) the file must also be the one that
     run wrote: its settings' fingerprint and its content's digest must match, and so must
     its trials and success rate.  Returns the replayed figures; a violation is a

@@ -8,9 +8,9 @@ from __future__ import annotations
 
 import torch
 
+from experiment_tools.benchmark import median_seconds, parse_args, report
 from torchfuzzy import ANFIS
 from torchfuzzy.anfis import JangStepRule
-from torchfuzzy.benchmark import median_seconds, parse_args, report
 from torchfuzzy.datasets import JANG_DATA, load_jang_file, mackey_glass_dataset
 from torchfuzzy.reference import anfis_hybrid_epoch_reference
 

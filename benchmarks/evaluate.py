@@ -18,8 +18,8 @@ from arm_env import ArmSim, wrap_angle
 from arm_env.evaluate import evaluate
 from arm_env.explore import default_ga, explore_global, fracture
 from arm_env.plant import ArmPlant
+from experiment_tools.benchmark import median_seconds, parse_args, report
 from torchfuzzy import NNC
-from torchfuzzy.benchmark import median_seconds, parse_args, report
 from torchfuzzy.control import Mocca, Policy
 
 

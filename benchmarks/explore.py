@@ -18,7 +18,7 @@ import torch
 
 from arm_env import ArmSim
 from arm_env.explore import default_ga, explore_global
-from torchfuzzy.benchmark import median_seconds, parse_args, report
+from experiment_tools.benchmark import median_seconds, parse_args, report
 
 
 def main() -> None:

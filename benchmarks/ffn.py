@@ -7,8 +7,8 @@ from __future__ import annotations
 
 import torch
 
+from experiment_tools.benchmark import median_seconds, parse_args, report
 from torchfuzzy import GaussianFFN
-from torchfuzzy.benchmark import median_seconds, parse_args, report
 from torchfuzzy.reference import ffn_reference
 
 

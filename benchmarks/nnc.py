@@ -19,8 +19,8 @@ import math
 
 import torch
 
+from experiment_tools.benchmark import median_seconds, parse_args, report
 from torchfuzzy import NNC
-from torchfuzzy.benchmark import median_seconds, parse_args, report
 from torchfuzzy.reference import nnc_fit_per_sample
 
 

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import torch
 
-from torchfuzzy.benchmark import parse_args, report
+from experiment_tools.benchmark import parse_args, report
 
 ROOT = Path(__file__).resolve().parents[1]
 

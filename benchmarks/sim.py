@@ -20,7 +20,7 @@ import torch
 from arm_env import ArmSim
 from arm_env import reference as ref
 from arm_env.collision import obstacle_rectangles
-from torchfuzzy.benchmark import median_seconds, parse_args, report
+from experiment_tools.benchmark import median_seconds, parse_args, report
 
 
 def peak_memory_mb(device: str) -> float:

@@ -83,7 +83,7 @@ x = torch.rand(8, 2)
 ANFIS(2, 2, 1).initialize(x)(x)
 FIS.from_text(JOINT_CONTROL_RULES)(torch.rand(4, 3))
 ArmSim("wall").sample_free(4, torch.Generator().manual_seed(0))
-for module in ("torchfuzzy.experiment", "arm_env.render"):
+for module in ("experiment_tools.experiment", "arm_env.render"):
     try:
         __import__(module)
     except ImportError as error:

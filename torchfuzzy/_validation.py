@@ -101,7 +101,7 @@ def check_input(
 
 class InputError(ValueError):
     """Bad input a user gave (a file, a dataset, settings): a script reports its message
-    and exits non-zero, without a traceback (:func:`torchfuzzy.experiment.run_main`)."""
+    and exits non-zero, without a traceback (:func:`experiment_tools.experiment.run_main`)."""
 
 
 def is_traced(x: Tensor) -> bool:

@@ -48,16 +48,10 @@ from __future__ import annotations
 import math
 import warnings
 
-from torchfuzzy.fis import (
-    FIS,
-    Range,
-    Term,
-    _format_number,
-    _Line,
-    _parse_rule,
-    format_expression,
-)
+from torchfuzzy.fis_text import Range, Term, format_expression, format_number, parse_rule
+from torchfuzzy.function import Function
 from torchfuzzy.membership import MEMBERSHIPS, check_params
+from torchfuzzy.rules import Line
 
 # our name → pyfuzzylite's class name
 T_NORM_NAMES = {
@@ -100,8 +94,9 @@ TERM_NAMES = {
 _INTEGRAL = ("centroid", "bisector", "mom", "som", "lom")
 
 
-def format_fll(fis: FIS, name: str = "torchfuzzy") -> str:
-    """``fis`` as FLL text (numbers written to round-trip float64 exactly)."""
+def format_fll(fis: Function, name: str = "torchfuzzy") -> str:
+    """``fis``, a :class:`~torchfuzzy.FIS`, as FLL text (numbers written to round-trip
+    float64 exactly).  (This module does not import the FIS, which imports it.)"""
     if fis.type == "mamdani" and fis.integration != "midpoint":
         warnings.warn(
             "this system integrates its outputs by the trapezoid rule and pyfuzzylite by the "
@@ -132,7 +127,7 @@ def format_fll(fis: FIS, name: str = "torchfuzzy") -> str:
         lines += [
             f"  aggregation: {aggregation}",
             f"  defuzzifier: {defuzzifier}",
-            f"  default: {_format_number(fis.default)}",
+            f"  default: {format_number(fis.default)}",
             "  lock-previous: false",
         ]
         lines += [_term(t, fis.input_names) for t in outputs if t.variable == variable]
@@ -147,7 +142,7 @@ def format_fll(fis: FIS, name: str = "torchfuzzy") -> str:
     ]
     for rule in fis.rule_list:
         consequents = " and ".join(format_expression(c, lower=True) for c in rule.consequents)
-        weight = f" with {_format_number(rule.weight)}" if rule.weight != 1 else ""
+        weight = f" with {format_number(rule.weight)}" if rule.weight != 1 else ""
         antecedent = format_expression(rule.antecedent, lower=True)
         lines.append(f"  rule: if {antecedent} then {consequents}{weight}")
     return "\n".join(lines) + "\n"
@@ -159,7 +154,7 @@ def _variable(kind: str, name: str, span: Range | None) -> list[str]:
     return [
         f"{kind}: {name}",
         "  enabled: true",
-        f"  range: {_format_number(low)} {_format_number(high)}",
+        f"  range: {format_number(low)} {format_number(high)}",
         f"  lock-range: {lock}",
     ]
 
@@ -167,11 +162,11 @@ def _variable(kind: str, name: str, span: Range | None) -> list[str]:
 def _term(term: Term, inputs: list[str]) -> str:
     if term.mf is None:
         if not term.coefficients:
-            return f"  term: {term.name} Constant {_format_number(term.constant)}"
+            return f"  term: {term.name} Constant {format_number(term.constant)}"
         values = [term.coefficients.get(i, 0.0) for i in inputs] + [term.constant]
-        return f"  term: {term.name} Linear " + " ".join(_format_number(v) for v in values)
+        return f"  term: {term.name} Linear " + " ".join(format_number(v) for v in values)
     kind, order = TERM_NAMES[term.mf]
-    return f"  term: {term.name} {kind} " + " ".join(_format_number(term.params[p]) for p in order)
+    return f"  term: {term.name} {kind} " + " ".join(format_number(term.params[p]) for p in order)
 
 
 class FllError(ValueError):
@@ -246,9 +241,9 @@ def parse_fll(text: str):
     settings = _settings(inputs, outputs, per_output, blocks)
     rules = []
     for line_no, raw, value in rule_lines:
-        line = _Line(value, line_no)
+        line = Line(value, line_no)
         try:
-            rules.append(_parse_rule(line, len(rules) + 1, inputs, outputs, terms))
+            rules.append(parse_rule(line, len(rules) + 1, inputs, outputs, terms))
         except ValueError as error:
             raise FllError(str(error), line_no, raw) from None
         if any(c.hedges for c in rules[-1].consequents):

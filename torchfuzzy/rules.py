@@ -192,7 +192,7 @@ _TOKEN = re.compile(
 NAME = re.compile(r"[A-Za-z_][\w.]*")
 
 
-class _Line:
+class Line:
     """The tokens of one line with their columns, for error messages."""
 
     def __init__(self, line: str, line_no: int, names: Sequence[str] = ()) -> None:
@@ -289,7 +289,7 @@ class _Line:
             raise self.error(f"unexpected text after {what}")
 
 
-def _parse_clause(line: _Line, defined: dict[tuple[str, str], Antecedent]) -> Antecedent:
+def _parse_clause(line: Line, defined: dict[tuple[str, str], Antecedent]) -> Antecedent:
     """``input is [label] term`` (the term in place) or ``input is label`` (a TERM line's)."""
     column = line.column()
     variable = line.name("input")
@@ -310,7 +310,7 @@ def _parse_clause(line: _Line, defined: dict[tuple[str, str], Antecedent]) -> An
     return Antecedent(variable, mf, params, label)
 
 
-def _parse_term(line: _Line) -> tuple[str, dict[str, float]]:
+def _parse_term(line: Line) -> tuple[str, dict[str, float]]:
     """``about C (±W)`` (or ``+-``) or ``mf(param=value, …)`` → its kind and parameters."""
     column = line.column()
     if line.at("about"):
@@ -330,7 +330,7 @@ def _parse_term(line: _Line) -> tuple[str, dict[str, float]]:
     raise line.error("expected 'about C (±W)' or 'mf(param=value, …)'", column)
 
 
-def parse_membership(line: _Line, finite: bool, known_only: bool) -> tuple[str, dict[str, float]]:
+def parse_membership(line: Line, finite: bool, known_only: bool) -> tuple[str, dict[str, float]]:
     """``mf(param=value, …)`` or ``mf(value, …)`` (the parameters in order) at the line's
     position → the function's name and its parameters, checked
     (:func:`~torchfuzzy.membership.check_params`: order, widths, NaN).  ``finite``: refuse
@@ -379,12 +379,12 @@ def parse_membership(line: _Line, finite: bool, known_only: bool) -> tuple[str, 
     return mf, params
 
 
-def _is_term_start(line: _Line) -> bool:
+def _is_term_start(line: Line) -> bool:
     return line.at("about") or (line.peek_kind() == "name" and line.peek(1) == "(")
 
 
 def parse_linear(
-    line: _Line, inputs: Sequence[str] | None = None, expected: str = "expected a number"
+    line: Line, inputs: Sequence[str] | None = None, expected: str = "expected a number"
 ) -> tuple[float, dict[str, float]]:
     """A linear expression of the inputs at the line's position — ``0.5*x - 0.25*y + 1``,
     ``2*x+1``, ``x + 1``, ``-x``, ``x + -0.25*y``, ``3`` — → its constant and coefficients.
@@ -444,7 +444,7 @@ def parse_rules_text(text: str) -> ParsedRules:
             continue
         inputs = settings["inputs"].split(",") if "inputs" in settings else None
         declared = [*(inputs or []), *settings.get("outputs", "").split(",")]
-        line = _Line(body, line_no, declared)
+        line = Line(body, line_no, declared)
         if line.at("TERM"):
             line.take("TERM")
             variable = line.name("input")
@@ -561,14 +561,25 @@ class RuleText:
         )
 
 
-RULE_MODELS: dict[str, Callable[[ParsedRules], torch.nn.Module]] = {}
+#: every model kind that rule text can name: ``kind`` → ``read(text, device, dtype)``
+RULE_MODELS: dict[str, Callable[..., torch.nn.Module]] = {}
 
 
-def register_rule_model(kind: str):
-    """Class decorator: ``cls.from_parsed_rules(parsed)`` rebuilds ``kind`` from its text."""
+def register_rule_model(kind: str, reader: str | None = None):
+    """Class decorator: :func:`from_rules_text` rebuilds ``kind`` from its text — by
+    :func:`parse_rules_text` and ``cls.from_parsed_rules(parsed)`` (the layer models' one
+    language), or, for a model with a language of its own, by the classmethod named
+    ``reader``, called as ``reader(text, device=, dtype=)`` (the FIS's ``from_text``)."""
 
     def wrap(cls):
-        RULE_MODELS[kind] = cls.from_parsed_rules
+        if reader is None:
+
+            def read(text: str, device=None, dtype=None) -> torch.nn.Module:
+                return cls.from_parsed_rules(parse_rules_text(text)).to(device=device, dtype=dtype)
+
+        else:
+            read = getattr(cls, reader)
+        RULE_MODELS[kind] = read
         cls.rule_kind = kind  # the header name, inherited by subclasses
         return cls
 
@@ -576,21 +587,18 @@ def register_rule_model(kind: str):
 
 
 def from_rules_text(text: str, device=None, dtype=None) -> torch.nn.Module:
-    """Rebuild the module whose :meth:`rules_text` produced ``text`` — or, for a
-    ``# torchfuzzy FIS`` header, the :class:`~torchfuzzy.FIS` (``from_rules_text(
-    JOINT_CONTROL_RULES)``).  The module has ``dtype`` (default: torch's default dtype, so that
-    it takes the inputs a freshly built module would)."""
+    """Rebuild the module whose :meth:`rules_text` produced ``text`` — the model its
+    ``# torchfuzzy <Kind>`` header names, a :class:`~torchfuzzy.FIS` included
+    (``from_rules_text(JOINT_CONTROL_RULES)``).  The module has ``dtype`` (default: torch's
+    default dtype, so that it takes the inputs a freshly built module would)."""
     dtype = dtype or torch.get_default_dtype()
-    if _header_kind(text) == "FIS":
-        from torchfuzzy.fis import FIS
-
-        return FIS.from_text(text, device=device, dtype=dtype)
-    parsed = parse_rules_text(text)
-    if parsed.kind not in RULE_MODELS:
-        valid = ", ".join(sorted([*RULE_MODELS, "FIS"]))
-        raise ValueError(f"unknown model kind {parsed.kind!r} in the header; valid: {valid}")
-    module = RULE_MODELS[parsed.kind](parsed)
-    return module.to(device=device, dtype=dtype)
+    kind = header_kind(text)
+    if kind is None:
+        parse_rules_text(text)  # names what is missing: the header
+    if kind not in RULE_MODELS:
+        valid = ", ".join(sorted(RULE_MODELS))
+        raise ValueError(f"unknown model kind {kind!r} in the header; valid: {valid}")
+    return RULE_MODELS[kind](text, device=device, dtype=dtype)
 
 
 def _header_words(raw: str) -> list[str] | None:
@@ -620,7 +628,7 @@ def header_settings(
     return words[1], settings
 
 
-def _header_kind(text: str) -> str | None:
+def header_kind(text: str) -> str | None:
     """The ``<Kind>`` of the first ``# torchfuzzy <Kind> …`` line."""
     if not isinstance(text, str):
         raise TypeError(f"text must be a str, got {type(text).__name__}")

@@ -53,12 +53,12 @@ from arm_env import ArmSim
 from arm_env.evaluate import evaluate
 from arm_env.planner import cached_plan
 from arm_env.plant import ArmPlant, arm_reward, with_map_goal
-from arm_env.runs import ControlArgs, finish_evaluation, harness_generator
 from arm_env.value import angle_features
+from experiment_tools.arm_runs import ControlArgs, finish_evaluation, harness_generator
+from experiment_tools.experiment import option, parse, resume_into, run_main, start_run
 from torchfuzzy import ANFIS, MLP, GaussianFFN
 from torchfuzzy.control import ADHDP, FORMS, Mocca, Rewarder
 from torchfuzzy.distributed import BlockCheckpoints, World, block_generator
-from torchfuzzy.experiment import option, parse, resume_into, run_main, start_run
 
 ACTORS = ("mlp", "ffn", "anfis")
 CRITICS = ("mlp", "ffn")

@@ -25,11 +25,11 @@ from pathlib import Path
 import torch
 from tqdm import tqdm
 
+from experiment_tools.experiment import RunArgs, finish_run, option, parse, start_run
 from torchfuzzy import ANFIS
 from torchfuzzy import datasets as jang
 from torchfuzzy.anfis import rmse
 from torchfuzzy.datasets import JANG_DATA
-from torchfuzzy.experiment import RunArgs, finish_run, option, parse, start_run
 
 EXAMPLES = ("sinc", "three-input", "mackey-glass", "mackey-glass-generated")
 # Jang (1993): figures printed in the paper, for the table

@@ -34,9 +34,8 @@ from pathlib import Path
 from arm_env import ArmSim, load_map
 from arm_env.critics import CRITICS
 from arm_env.explore import explore_and_save, load_dataset
-from arm_env.runs import ArmRunArgs, ExplorationArgs, script_argv
-from torchfuzzy.distributed import atomic_save
-from torchfuzzy.experiment import (
+from experiment_tools.arm_runs import ArmRunArgs, ExplorationArgs, script_argv
+from experiment_tools.experiment import (
     finish_table,
     option,
     parse,
@@ -45,6 +44,7 @@ from torchfuzzy.experiment import (
     run_script,
     start_table,
 )
+from torchfuzzy.distributed import atomic_save
 
 HERE = Path(__file__).resolve().parent
 #: name → (script, its arguments); local controllers learn on the open map and are judged

@@ -15,8 +15,8 @@ from dataclasses import dataclass
 import torch
 from tqdm import tqdm
 
+from experiment_tools.experiment import RunArgs, finish_run, option, parse, start_run
 from torchfuzzy import NNC, GaussianFFN
-from torchfuzzy.experiment import RunArgs, finish_run, option, parse, start_run
 
 
 @dataclass

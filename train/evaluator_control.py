@@ -42,17 +42,17 @@ from arm_env.evaluate import evaluate
 from arm_env.planner import cached_plan
 from arm_env.plant import with_map_goal
 from arm_env.render import log_image, save_png
-from arm_env.runs import (
+from arm_env.value import END_RULES, value_error, value_reference, value_slice_image
+from experiment_tools.arm_runs import (
     ControlArgs,
     ExplorationArgs,
     exploration_data,
     finish_evaluation,
     harness_generator,
 )
-from arm_env.value import END_RULES, value_error, value_reference, value_slice_image
+from experiment_tools.experiment import option, parse, run_main, start_run
 from torchfuzzy.control.blocks import SEARCH_STEPS
 from torchfuzzy.distributed import World, block_generator
-from torchfuzzy.experiment import option, parse, run_main, start_run
 
 # the thesis's figures on its own map (ours differs): 100 trials, 50 steps
 THESIS = {

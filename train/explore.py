@@ -45,8 +45,7 @@ from arm_env.explore import (
     save_dataset,
 )
 from arm_env.render import log_image, render, save_png
-from torchfuzzy.distributed import World, blocks, finished_parts
-from torchfuzzy.experiment import (
+from experiment_tools.experiment import (
     RunArgs,
     finish_run,
     option,
@@ -55,6 +54,7 @@ from torchfuzzy.experiment import (
     run_main,
     start_run,
 )
+from torchfuzzy.distributed import World, blocks, finished_parts
 
 
 @dataclass

@@ -28,16 +28,16 @@ from arm_env.evaluate import evaluate
 from arm_env.planner import cached_plan
 from arm_env.plant import ArmPlant
 from arm_env.render import log_image, save_png
-from arm_env.runs import (
+from experiment_tools.arm_runs import (
     ControlArgs,
     ExplorationArgs,
     exploration_data,
     finish_evaluation,
     harness_generator,
 )
+from experiment_tools.experiment import option, parse, start_run
 from torchfuzzy import MLP, NNC, RBF
 from torchfuzzy.control import AdaptiveModel, Mocca, Policy
-from torchfuzzy.experiment import option, parse, start_run
 
 MODELS = ("mlp", "rbf", "nnc", "nnc-first", "nnc-wta")
 NNC_MODE = {"nnc": "mean", "nnc-first": "first", "nnc-wta": "wta"}

@@ -29,10 +29,10 @@ from arm_env.explore import default_ga, explore_local, fracture, load_dataset, s
 from arm_env.local_frame import cell_center, fuzzy_joint_controller, local_inputs, point_cell
 from arm_env.planner import cached_plan
 from arm_env.plant import ArmPlant, split_state
-from arm_env.runs import ControlArgs, finish_evaluation, harness_generator
+from experiment_tools.arm_runs import ControlArgs, finish_evaluation, harness_generator
+from experiment_tools.experiment import option, parse, start_run
 from torchfuzzy import FIS, MLP, GaussianFFN
 from torchfuzzy.control import Mocca, Policy
-from torchfuzzy.experiment import option, parse, start_run
 from torchfuzzy.fis import JOINT_CONTROL_RULES
 
 MODELS = ("flc", "mlp", "ffn")

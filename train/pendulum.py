@@ -38,6 +38,14 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from experiment_tools.experiment import (
+    RunArgs,
+    finish_table,
+    option,
+    parse,
+    run_main,
+    start_run,
+)
 from torchfuzzy import MLP
 from torchfuzzy.control import (
     ADHDP,
@@ -58,14 +66,6 @@ from torchfuzzy.control.pendulum import (
     pendulum_reward,
     sample_states,
     state_from_observation,
-)
-from torchfuzzy.experiment import (
-    RunArgs,
-    finish_table,
-    option,
-    parse,
-    run_main,
-    start_run,
 )
 
 CONTROLLERS = {

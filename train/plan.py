@@ -14,7 +14,7 @@ from arm_env import ArmSim
 from arm_env.ccd import BACKENDS
 from arm_env.planner import plan
 from arm_env.render import log_image, render, save_png
-from torchfuzzy.experiment import RunArgs, finish_run, option, parse, start_run
+from experiment_tools.experiment import RunArgs, finish_run, option, parse, start_run
 
 
 @dataclass

@@ -25,8 +25,8 @@ from arm_env.episode import ArmEpisodes, ArmState
 from arm_env.evaluate import evaluate
 from arm_env.planner import cached_plan
 from arm_env.plant import split_state
-from arm_env.runs import ControlArgs, finish_evaluation, harness_generator
-from torchfuzzy.experiment import option, parse, start_run
+from experiment_tools.arm_runs import ControlArgs, finish_evaluation, harness_generator
+from experiment_tools.experiment import option, parse, start_run
 
 
 @dataclass

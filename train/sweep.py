@@ -23,8 +23,8 @@ from pathlib import Path
 
 from arm_env import load_map
 from arm_env.critics import CRITICS
-from arm_env.runs import ArmRunArgs, script_argv
-from torchfuzzy.experiment import (
+from experiment_tools.arm_runs import ArmRunArgs, script_argv
+from experiment_tools.experiment import (
     finish_table,
     option,
     parse,

@@ -8,7 +8,6 @@ from arm_env import ArmSim
 from arm_env.episode import ArmEpisodes
 from arm_env.evaluate import (
     evaluate,
-    histogram_image,
     optimal_steps,
     planner_controller,
     planner_steps,
@@ -16,6 +15,7 @@ from arm_env.evaluate import (
 )
 from arm_env.planner import plan
 from arm_env.plant import ArmPlant, arm_reward, plant_state
+from arm_env.report import histogram_image
 from torchfuzzy.control import Rewarder, rollout
 
 # a coarse arm (20 grid points per joint) keeps the exact plan to seconds

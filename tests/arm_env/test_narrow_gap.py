@@ -13,7 +13,7 @@ from arm_env import ArmSim, load_map
 from arm_env.critics import ArmCriticConfig, ExactValue, arm_controller
 from arm_env.evaluate import evaluate, optimal_steps, planner_controller, planner_steps
 from arm_env.planner import plan
-from arm_env.runs import harness_generator
+from experiment_tools.arm_runs import harness_generator
 
 TUNNEL = Path(__file__).resolve().parents[2] / "benchmarks" / "maps" / "tunnel.txt"
 

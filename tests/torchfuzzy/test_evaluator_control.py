@@ -206,7 +206,7 @@ def test_dreaming_keeps_the_paths_to_the_goal_and_marks_the_stuck_ends_as_traps(
     assert dreamt.traps.shape == (2, 1) and bool((dreamt.traps.abs() < 0.5).all())
 
 
-def test_learn_by_dreaming_teaches_the_critic_its_own_paths():
+def test_learn_by_dreaming_teaches_the_critic_its_own_paths(capsys):
     g = torch.Generator().manual_seed(0)
     config = SinglePassConfig(variant="antq", radius=0.2, sigma=0.2, gamma=G)
     critic = SinglePassCritic(1, config)
@@ -217,6 +217,14 @@ def test_learn_by_dreaming_teaches_the_critic_its_own_paths():
                              dtype=torch.float64) + 1.5, 2, 8, 10, g)  # fmt: skip
     assert critic.samples > before
     assert set(info) >= {"nodes", "dream_reached_0", "dream_reached_1", "trap_nodes"}
+    # captured output is no terminal: one line a round, with the round's figures
+    lines = capsys.readouterr().out.splitlines()
+    assert [line.split(":")[0] for line in lines] == ["dreaming round 1/2", "dreaming round 2/2"]
+    assert f"{info['dream_reached_1']:.1%} of 8 dreams" in lines[1]
+    assert f"on {info['nodes']} nodes" in lines[1]
+    learn_by_dreaming(critic, controller, lambda c: torch.rand(c, 1, generator=g,
+                      dtype=torch.float64) + 1.5, 1, 8, 10, g, show=False)  # fmt: skip
+    assert capsys.readouterr().out == ""  # another rank's: silent
     with pytest.raises(ValueError, match="judge with the critic"):
         learn_by_dreaming(critic, EvaluatorControl(_exact, _search(g), Line()),
                           lambda c: torch.zeros(c, 1), 1, 2, 2)  # fmt: skip

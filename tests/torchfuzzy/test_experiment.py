@@ -2,7 +2,7 @@ import re
 import sys
 from dataclasses import dataclass, field
 
-from torchfuzzy.experiment import RunArgs, finish_run, option, parse, start_run
+from experiment_tools.experiment import RunArgs, finish_run, option, parse, start_run
 
 
 @dataclass

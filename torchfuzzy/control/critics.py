@@ -22,6 +22,7 @@ forbids, how states are sampled, what a path ending short is worth) comes in as 
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -394,22 +395,36 @@ def learn_by_dreaming(
     steps: int,
     generator: torch.Generator | None = None,
     writer=None,
+    show: bool = True,
 ) -> dict[str, Any]:
     """``rounds`` of :func:`dream` with ``controller`` (whose critic is ``critic``): each
     round's paths to the goal are learnt too (valued from the goal), its traps become
     zero-value nodes, and the critic is refit.  Returns the last fit's figures with each
-    round's ``dream_reached_<round>``."""
+    round's ``dream_reached_<round>``.
+
+    With ``show`` (rank 0 of a world; False for the others), a terminal sees a bar over the
+    rounds, and output that is not a terminal (a log file) one line per round with its
+    figures and seconds: a round of the main job takes about 20 s."""
     if controller.evaluator is not critic:
         raise ValueError("the controller must judge with the critic it teaches")
     info: dict[str, Any] = {}
     reached = {}
-    for round_ in range(rounds):
+    bar = tqdm(range(rounds), desc="dreaming rounds", disable=None if show else True)
+    for round_ in bar:
+        start = time.perf_counter()
         dreamt = dream(controller, sample_state, batch, steps)
         if writer is not None:
             writer.add_scalar("dream/reached", dreamt.reached, round_)
         info = critic.learn(dreamt.paths, traps=dreamt.traps, generator=generator)
         info.setdefault("trap_nodes", 0)
         reached[f"dream_reached_{round_}"] = dreamt.reached
+        if show and bar.disable:  # not a terminal (tqdm draws nothing there): one line
+            print(
+                f"dreaming round {round_ + 1}/{rounds}: {dreamt.reached:.1%} of {batch} dreams "
+                f"reached the goal; critic refit on {info.get('nodes', '?')} nodes "
+                f"({time.perf_counter() - start:.1f} s)",
+                flush=True,
+            )
     return {**info, **reached}
 
 

@@ -3,7 +3,7 @@ harness's random starts, and the end of a run (evaluate → log → save traject
 summary).
 
 - :class:`ArmRunArgs`: the options of every arm script (map, simulator backend, trials,
-  horizon, on top of :class:`~torchfuzzy.experiment.RunArgs`); :class:`ControlArgs` adds
+  horizon, on top of :class:`~experiment_tools.experiment.RunArgs`); :class:`ControlArgs` adds
   the saved trajectories of a script that judges one controller.
 - :class:`ExplorationArgs`: the options of a script that learns from GA solutions.
 - :func:`harness_generator`: the evaluation's random stream, ``seed + 1`` — the same seed
@@ -25,12 +25,13 @@ from typing import Any
 import torch
 
 from arm_env.ccd import BACKENDS
-from arm_env.evaluate import HEADLINE_KEYS, Evaluation, log_evaluation
+from arm_env.evaluate import HEADLINE_KEYS, Evaluation
 from arm_env.explore import Fractured, explore_and_save, load_dataset
 from arm_env.replay import trajectory_digest, trajectory_fingerprint, trajectory_settings
+from arm_env.report import log_evaluation
 from arm_env.sim import ArmSim
+from experiment_tools.experiment import RunArgs, finish_run, option
 from torchfuzzy.distributed import World
-from torchfuzzy.experiment import RunArgs, finish_run, option
 
 #: the harness's stream is the run's seed plus this (the run's own stream is the seed)
 HARNESS_SEED_OFFSET = 1

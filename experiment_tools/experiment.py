@@ -29,7 +29,7 @@ try:
     from torch.utils.tensorboard import SummaryWriter
 except ImportError as err:  # pragma: no cover - exercised only without the extra
     raise ImportError(
-        "torchfuzzy.experiment (the training scripts' runs) needs tensorboard: "
+        "experiment_tools.experiment (the training scripts' runs) needs tensorboard: "
         "pip install 'torchfuzzy-control[train]'"
     ) from err
 

@@ -1,0 +1,119 @@
+"""The libraries' import graph has no circles.
+
+Every import of every module of ``torchfuzzy`` and ``arm_env`` counts: at the top, inside
+functions (deferred) and under ``TYPE_CHECKING`` — a circle that only a deferred import
+closes is still two modules that cannot be read, or moved, one without the other.
+"""
+
+import ast
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+LIBRARIES = ("torchfuzzy", "arm_env")
+
+
+def module_name(path: Path) -> str:
+    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def library_modules() -> dict[str, Path]:
+    return {module_name(p): p for lib in LIBRARIES for p in (ROOT / lib).rglob("*.py")}
+
+
+def imported(name: str, path: Path, modules: dict[str, Path]) -> set[str]:
+    """The library modules that ``name`` (at ``path``) imports, anywhere in its body."""
+
+    def resolve(dotted: str) -> str | None:  # the longest prefix that is a library module
+        parts = dotted.split(".")
+        for k in range(len(parts), 0, -1):
+            if (candidate := ".".join(parts[:k])) in modules:
+                return candidate
+        return None
+
+    package = name.split(".") if path.name == "__init__.py" else name.split(".")[:-1]
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            targets = [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = package[: len(package) - node.level + 1] if node.level else []
+            prefix = ".".join(base + ([node.module] if node.module else []))
+            # ``from a import b`` imports the module a.b where b is one
+            targets = [prefix] + [f"{prefix}.{alias.name}" for alias in node.names]
+        else:
+            continue
+        found |= {m for t in targets if (m := resolve(t)) is not None and m != name}
+    return found
+
+
+def circles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    found: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in sorted(graph[v]):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                component.append(w)
+                if w == v:
+                    break
+            if len(component) > 1:
+                found.append(sorted(component))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return found
+
+
+def imported_names(path: Path) -> set[str]:
+    """Every absolute module name a file imports, anywhere in its body."""
+    names = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            names |= {alias.name for alias in node.names}
+        elif isinstance(node, ast.ImportFrom) and not node.level and node.module:
+            names.add(node.module)
+    return names
+
+
+def test_the_check_finds_a_circle_where_there_is_one():
+    graph = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}
+    assert circles(graph) == [["a", "b", "c"]]
+
+
+def test_the_libraries_import_no_module_that_imports_them_back():
+    modules = library_modules()
+    assert {"torchfuzzy.fis", "torchfuzzy.rules", "arm_env.ccd"} <= set(modules)
+    graph = {name: imported(name, path, modules) for name, path in modules.items()}
+    # the walk sees deferred imports: the FIS's FLL methods import the FLL module in a body
+    assert "torchfuzzy.fll" in graph["torchfuzzy.fis"]
+    assert circles(graph) == []
+
+
+def test_neither_library_imports_the_scripts_tooling():
+    assert (ROOT / "experiment_tools" / "experiment.py").is_file()
+    importers = sorted(
+        name
+        for name, path in library_modules().items()
+        if any(n.split(".")[0] == "experiment_tools" for n in imported_names(path))
+    )
+    assert importers == []
+    # the tooling does import the libraries (so the check above is not vacuous)
+    assert "arm_env.sim" in imported_names(ROOT / "experiment_tools" / "arm_runs.py")
