@@ -21,8 +21,24 @@ def library_modules() -> dict[str, Path]:
     return {module_name(p): p for lib in LIBRARIES for p in (ROOT / lib).rglob("*.py")}
 
 
+def import_targets(name: str, path: Path) -> set[str]:
+    """Every absolute dotted name module ``name`` (at ``path``) imports, anywhere in its
+    body: relative imports resolved, ``from a import b`` giving both ``a`` and ``a.b`` (the
+    module a.b, where b is one)."""
+    package = name.split(".") if path.name == "__init__.py" else name.split(".")[:-1]
+    targets = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            targets |= {alias.name for alias in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            base = package[: len(package) - node.level + 1] if node.level else []
+            prefix = ".".join(base + ([node.module] if node.module else []))
+            targets |= {prefix} | {f"{prefix}.{alias.name}" for alias in node.names}
+    return targets
+
+
 def imported(name: str, path: Path, modules: dict[str, Path]) -> set[str]:
-    """The library modules that ``name`` (at ``path``) imports, anywhere in its body."""
+    """The library modules that ``name`` (at ``path``) imports."""
 
     def resolve(dotted: str) -> str | None:  # the longest prefix that is a library module
         parts = dotted.split(".")
@@ -31,20 +47,8 @@ def imported(name: str, path: Path, modules: dict[str, Path]) -> set[str]:
                 return candidate
         return None
 
-    package = name.split(".") if path.name == "__init__.py" else name.split(".")[:-1]
-    found = set()
-    for node in ast.walk(ast.parse(path.read_text(), str(path))):
-        if isinstance(node, ast.Import):
-            targets = [alias.name for alias in node.names]
-        elif isinstance(node, ast.ImportFrom):
-            base = package[: len(package) - node.level + 1] if node.level else []
-            prefix = ".".join(base + ([node.module] if node.module else []))
-            # ``from a import b`` imports the module a.b where b is one
-            targets = [prefix] + [f"{prefix}.{alias.name}" for alias in node.names]
-        else:
-            continue
-        found |= {m for t in targets if (m := resolve(t)) is not None and m != name}
-    return found
+    resolved = {resolve(t) for t in import_targets(name, path)}
+    return {m for m in resolved if m is not None and m != name}
 
 
 def circles(graph: dict[str, set[str]]) -> list[list[str]]:
@@ -82,17 +86,6 @@ def circles(graph: dict[str, set[str]]) -> list[list[str]]:
     return found
 
 
-def imported_names(path: Path) -> set[str]:
-    """Every absolute module name a file imports, anywhere in its body."""
-    names = set()
-    for node in ast.walk(ast.parse(path.read_text(), str(path))):
-        if isinstance(node, ast.Import):
-            names |= {alias.name for alias in node.names}
-        elif isinstance(node, ast.ImportFrom) and not node.level and node.module:
-            names.add(node.module)
-    return names
-
-
 def test_the_check_finds_a_circle_where_there_is_one():
     graph = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}
     assert circles(graph) == [["a", "b", "c"]]
@@ -112,8 +105,9 @@ def test_neither_library_imports_the_scripts_tooling():
     importers = sorted(
         name
         for name, path in library_modules().items()
-        if any(n.split(".")[0] == "experiment_tools" for n in imported_names(path))
+        if any(t.split(".")[0] == "experiment_tools" for t in import_targets(name, path))
     )
     assert importers == []
     # the tooling does import the libraries (so the check above is not vacuous)
-    assert "arm_env.sim" in imported_names(ROOT / "experiment_tools" / "arm_runs.py")
+    tooling = import_targets("experiment_tools.arm_runs", ROOT / "experiment_tools" / "arm_runs.py")
+    assert "arm_env.sim" in tooling

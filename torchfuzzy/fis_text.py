@@ -1,7 +1,7 @@
-"""The FIS's rule text: its syntax, its records (terms, ranges, rules) and their reading
-and writing.  :class:`~torchfuzzy.FIS` (:mod:`torchfuzzy.fis`) is built from these records;
+"""The FIS's rule text: its syntax, its records (terms, ranges, rules), their parser and
+the formatting that :meth:`FIS.to_text` and the FLL export share.
+:class:`~torchfuzzy.FIS` (:mod:`torchfuzzy.fis`) is built from these records;
 :mod:`torchfuzzy.fll` translates the same records to and from pyfuzzylite's FLL.
-
 
 A rule base is text::
 

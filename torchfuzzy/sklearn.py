@@ -290,11 +290,13 @@ class _TSKEstimator(_FuzzyEstimator):
             ``"product"``.
         sigma: every term's initial width on the standardised inputs.  1.5, not PyTSK's 1:
             wider terms start every rule nearer the shared linear model, which the noisy
-            tables asked for (diabetes RMSE 54.78 → 54.47, friedman1 1.105 → 1.082 over 5
-            seeds) at a cost on the noiseless two-input sinc (0.096 → 0.118); over the
-            twelve tables of ``benchmarks/tabular.py --more`` it scored better on six, the
-            same on one and lower on five (sinc, friedman3, and wine, iris and digits by at
-            most 0.009 of accuracy).
+            tables asked for (diabetes RMSE 54.78 → 54.47, friedman1 1.104 → 1.082 over 5
+            seeds) at a cost on the noiseless two-input sinc (0.096 → 0.114); over the
+            twelve tables of ``benchmarks/tabular.py --more`` it scored better on five
+            (diabetes, friedman1, friedman2, make_regression, make_classification) and
+            lower on seven (sinc, friedman3, and five class tables by at most 0.009 of
+            accuracy, wine the most) — the price of the noisy tables, where 1 lost to
+            PyTSK's 10-rule setting.
         layer_norm: layer-normalise the firing levels (then the model prints no rules).
         drop_rule: DropRule probability while training.
         uniform_reg: weight of the uniform regularisation of rule usage.
