@@ -56,15 +56,22 @@ def tables() -> dict[str, tuple[np.ndarray, np.ndarray, str]]:
 
 
 def more_tables() -> dict[str, tuple[np.ndarray, np.ndarray, str]]:
-    """Tables the estimators' defaults were not chosen on (``--more``)."""
+    """Twelve more tables (``--more``).  The regressors' defaults were chosen on the five of
+    :func:`tables`; the classifier's were revised on ``hastie`` and ``quantiles`` (classes
+    that are shells or balls, where the former defaults overfitted), after all twelve had
+    been measured."""
     from sklearn.datasets import (
         load_digits,
         load_iris,
+        make_circles,
         make_classification,
         make_friedman2,
         make_friedman3,
+        make_gaussian_quantiles,
+        make_hastie_10_2,
         make_moons,
         make_regression,
+        make_sparse_uncorrelated,
     )
 
     regression = make_regression(500, 20, n_informative=10, noise=10.0, random_state=0)
@@ -77,6 +84,17 @@ def more_tables() -> dict[str, tuple[np.ndarray, np.ndarray, str]]:
         "digits": (*load_digits(return_X_y=True), "classification"),
         "make_classification": (*classes, "classification"),
         "moons": (*make_moons(500, noise=0.3, random_state=0), "classification"),
+        "sparse_uncorrelated": (*make_sparse_uncorrelated(500, 10, random_state=1), "regression"),
+        "friedman1_wide": (
+            *make_friedman1(500, n_features=20, noise=3.0, random_state=1),
+            "regression",
+        ),
+        "circles": (*make_circles(600, noise=0.15, factor=0.5, random_state=1), "classification"),
+        "hastie": (*make_hastie_10_2(1000, random_state=1), "classification"),
+        "quantiles": (
+            *make_gaussian_quantiles(n_samples=600, n_features=5, n_classes=3, random_state=1),
+            "classification",
+        ),
     }
 
 
@@ -223,7 +241,7 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="diabetes and wine, one seed")
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--tables", default=None, help="comma-separated table names")
-    parser.add_argument("--more", action="store_true", help="seven more tables (more_tables)")
+    parser.add_argument("--more", action="store_true", help="twelve more tables (more_tables)")
     parser.add_argument("--models", default=None, help="comma-separated model names")
     args = parser.parse_args()
     chosen = {**tables(), **(more_tables() if args.more else {})}

@@ -1,26 +1,19 @@
 """The README's library example runs as written and gives the main job's figures."""
 
 import json
-import re
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
+from tests.test_docs import doc_block
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def readme_block(marker: str, language: str = "python") -> str:
-    """The fenced block that follows ``<!-- marker -->`` in the README."""
-    text = (ROOT / "README.md").read_text()
-    match = re.search(rf"<!-- {marker} -->\n```{language}\n(.*?)```", text, re.S)
-    assert match, f"the README's {marker} block is missing"
-    return match.group(1)
-
-
 def _example() -> str:
-    return readme_block("library-example")
+    return doc_block("library-example")
 
 
 def test_the_readme_library_example_is_short():

@@ -19,7 +19,8 @@ How a fit goes, and why:
    exactly (a Gaussian term on ``(x - m)/s`` is one on ``x`` with centre ``m + s c`` and
    width ``s σ``), so ``module_`` takes and gives raw values.
 2. A validation split (``validation_fraction``, stratified for classes) decides early
-   stopping; the parameters of the best epoch are kept.
+   stopping; the parameters of the best epoch are kept: the lowest loss for regression, the
+   lowest error rate (ties broken by the loss) for classification.
 3. Rules are placed by k-means; every rule starts with the same linear consequent, that of
    a ridge (its penalty by leave-one-out; regression) or logistic (classification) fit.
    The normalised firing sums to 1, so the untrained model *is* that linear model, and
@@ -90,6 +91,8 @@ class _FuzzyEstimator(BaseEstimator):
             weight_decay=self.weight_decay,
             uniform_reg=self.uniform_reg,
             generator=generator,
+            # a classifier keeps its most accurate epoch (see fit_minibatch's stop_on)
+            stop_on="loss" if self._task == "regression" else "error",
         )
         self.history_ = history
         return len(history["val_loss"]) - 1
@@ -381,10 +384,62 @@ class TSKRegressor(_RegressorPredict, RegressorMixin, _TSKEstimator):
 
 
 class TSKClassifier(_ClassifierPredict, ClassifierMixin, _TSKEstimator):
-    """First-order TSK fuzzy classification: one logit per class, cross-entropy."""
+    """First-order TSK fuzzy classification: one logit per class, cross-entropy.
+
+    Its defaults differ from the regressor's, each for what the class tables asked: DropRule
+    0.5 (MBGD-RDA's value), full batches up to 256 samples, a learning rate of 0.05 and
+    patience 40; early stopping keeps the most accurate validation epoch.  A first-order
+    rule base of 30 rules has more consequent parameters than a small table has samples,
+    and with the regressor's settings it overfitted the tables whose classes are shells or
+    balls (``make_gaussian_quantiles`` with 5 features: 0.723, now 0.817;
+    ``make_hastie_10_2``: 0.810, now 0.891; 5 seeds), where PyTSK's layer-normalised
+    setting reaches 0.805 and 0.835.  DropRule's noisier steps need more of them, and on
+    such tables a step costs its kernel launches rather than its arithmetic, so larger
+    batches at a larger rate made the fits faster than before (hastie 1.3 → 0.8 s).
+    """
 
     _task = "classification"
     __doc__ += "\n" + _TSKEstimator.__doc__.split("\n", 1)[1]
+
+    def __init__(
+        self,
+        n_rules=30,
+        order=1,
+        firing="htsk",
+        sigma=1.5,
+        layer_norm=False,
+        drop_rule=0.5,
+        uniform_reg=0.0,
+        init="kmeans",
+        linear_init=True,
+        learning_rate=0.05,
+        batch_size=256,
+        max_epochs=600,
+        patience=40,
+        validation_fraction=0.2,
+        weight_decay=0.0,
+        random_state=None,
+        device="cpu",
+    ):
+        super().__init__(
+            n_rules=n_rules,
+            order=order,
+            firing=firing,
+            sigma=sigma,
+            layer_norm=layer_norm,
+            drop_rule=drop_rule,
+            uniform_reg=uniform_reg,
+            init=init,
+            linear_init=linear_init,
+            learning_rate=learning_rate,
+            batch_size=batch_size,
+            max_epochs=max_epochs,
+            patience=patience,
+            validation_fraction=validation_fraction,
+            weight_decay=weight_decay,
+            random_state=random_state,
+            device=device,
+        )
 
 
 class _ANFISEstimator(_FuzzyEstimator):

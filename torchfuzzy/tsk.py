@@ -43,12 +43,13 @@ from torchfuzzy._validation import (
     check_size,
     choose,
 )
-from torchfuzzy.anfis import ANFIS, MAX_UNDONE, state_copy
+from torchfuzzy.anfis import ANFIS, MAX_UNDONE
 from torchfuzzy.clustering import place_rules
 from torchfuzzy.rules import ParsedRules, register_rule_model
 
 FIRINGS = dict.fromkeys(("htsk", "product"))
 LOSSES = dict.fromkeys(("mse", "cross_entropy"))
+STOP_ON = dict.fromkeys(("loss", "error"))
 # below this many elements in a training step (batch × inputs × rules) fit_minibatch trains on
 # one thread (see its num_threads)
 SMALL_STEP = 2**20
@@ -291,6 +292,7 @@ def fit_minibatch(
     generator: torch.Generator | None = None,
     callback: Callable[[int, dict[str, float]], None] | None = None,
     num_threads: int | None = None,
+    stop_on: str = "loss",
 ) -> dict[str, list[float]]:
     """Train an ANFIS-shaped model by mini-batch AdamW and keep its best epoch.
 
@@ -303,8 +305,12 @@ def fit_minibatch(
         sample_weight, val_weight: ``(N,)`` weights of each sample's loss.
         learning_rate, batch_size, weight_decay: AdamW's step on shuffled mini-batches.
         max_epochs, patience: stop after ``patience`` epochs without a better validation
-            loss (or after ``max_epochs``); the best epoch's parameters are restored, the
+            score (or after ``max_epochs``); the best epoch's parameters are restored, the
             state before any step (epoch 0) included.
+        stop_on: the validation score, ``"loss"`` or (for ``cross_entropy``) ``"error"``:
+            the weighted error rate, ties broken by the loss.  A classifier's cross-entropy
+            on held-out samples can rise while its accuracy still climbs (over-confident
+            logits), so stopping on the loss stopped hastie's fits at epoch 15 of 100.
         uniform_reg: weight of ``Σ_r (mean_n w̄_nr - 1/R)²``, which keeps every rule in use.
         generator: the random stream of the shuffles and of DropRule.
         num_threads: torch's intra-op threads while training (restored after).  By default
@@ -316,7 +322,8 @@ def fit_minibatch(
 
     Returns:
         the history: ``train_loss`` (mean over the epoch's batches), ``val_loss`` per epoch
-        (epoch 0 before any step), ``best_epoch`` and ``undone`` (batches whose loss was not
+        (epoch 0 before any step), ``val_error`` likewise with ``stop_on="error"``,
+        ``best_epoch`` and ``undone`` (batches whose loss was not
         finite: their step was undone and the learning rate halved).
     """
     choose(loss, LOSSES, "loss")
@@ -358,19 +365,35 @@ def fit_minibatch(
     n = x.shape[0]
     size = min(batch_size, n)
     history: dict[str, list[float]] = {"train_loss": [], "val_loss": []}
+    choose(stop_on, STOP_ON, "stop_on")
+    by_error = stop_on == "error"
+    if by_error:
+        if loss != "cross_entropy":
+            raise ValueError('stop_on="error" needs loss="cross_entropy" (a class error rate)')
+        history["val_error"] = []
 
     # train() and eval() walk the module tree each call (a tenth of a small fit); only
-    # DropRule makes the two modes differ, so without it the mode is set once
-    switch = any(getattr(m, "drop_rule", 0.0) > 0 for m in model.modules())
+    # DropRule makes the two modes differ, so the mode is set once and only the modules
+    # that drop rules are flipped around each validation
     model.train()
+    droppers = [m for m in model.modules() if getattr(m, "drop_rule", 0.0) > 0]
 
-    def validate() -> float:
-        if switch:
-            model.eval()
+    def validate() -> tuple[float, float]:
+        """The early-stopping score: ``(error rate, loss)`` compared in that order for
+        ``stop_on="error"``, ``(0, loss)`` otherwise."""
+        for m in droppers:
+            m.training = False
         with torch.no_grad():
-            value = float(objective(model.forward_flat(x_val), y_val, val_w))
+            out = model.forward_flat(x_val)
+            value = float(objective(out, y_val, val_w))
+            error = 0.0
+            if by_error:
+                error = float((val_w * (out.argmax(-1) != y_val)).sum() / val_w.sum())
+                history["val_error"].append(error)
+        for m in droppers:
+            m.training = True
         history["val_loss"].append(value)
-        return value
+        return error, value
 
     if num_threads is None:
         step = size * model.in_features * model.n_rules
@@ -382,21 +405,31 @@ def fit_minibatch(
         model.drop_generator = generator
     try:
         best, best_epoch, undone, in_a_row = validate(), 0, 0, 0
-        if not math.isfinite(best):
+        if not math.isfinite(best[1]):
             raise ValueError("the model's loss is not finite before training (check its init)")
-        best_state = state_copy(model)
+        # the state's tensors, looked up once (state_dict walks the module tree): the
+        # parameters are updated in place, so a snapshot is a clone of each
+        live = model.state_dict(keep_vars=True)
+
+        def snapshot() -> dict[str, Tensor]:
+            return {key: value.detach().clone() for key, value in live.items()}
+
+        best_state = snapshot()
         for epoch in range(1, max_epochs + 1):
-            if switch:
-                model.train()
-            order = torch.randperm(n, generator=generator).to(x.device)
+            # one batch of every sample needs no shuffle (nor an index copy of the data)
+            order = None if size == n else torch.randperm(n, generator=generator).to(x.device)
             total, batches = 0.0, 0
             # full batches only, like a DataLoader with drop_last: a last batch of a few
             # samples would give the step a noisy direction at full length
             for start in range(0, n - size + 1, size):
-                batch = order[start : start + size]
-                normalised = model.normalised_firing(x[batch])  # (B, R)
-                out = model.combine(x[batch], normalised)  # (B, O)
-                value = objective(out, y[batch], weight[batch])
+                if order is None:
+                    x_b, y_b, w_b = x, y, weight
+                else:
+                    batch = order[start : start + size]
+                    x_b, y_b, w_b = x[batch], y[batch], weight[batch]
+                normalised = model.normalised_firing(x_b)  # (B, R)
+                out = model.combine(x_b, normalised)  # (B, O)
+                value = objective(out, y_b, w_b)
                 if uniform_reg > 0:
                     usage = normalised.mean(0) - 1.0 / model.n_rules  # (R,)
                     value = value + uniform_reg * usage.square().sum()
@@ -423,10 +456,10 @@ def fit_minibatch(
                 break
             current = validate()
             if callback is not None:
-                callback(epoch, {"train_loss": history["train_loss"][-1], "val_loss": current})
+                callback(epoch, {"train_loss": history["train_loss"][-1], "val_loss": current[1]})
             if current < best:
                 best, best_epoch = current, epoch
-                best_state = state_copy(model)
+                best_state = snapshot()
             elif epoch - best_epoch >= patience:
                 break
     finally:

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import torch
 
-from tests.test_readme import readme_block
+from tests.test_docs import doc_block
 from torchfuzzy import ANFIS, FIS, GaussianFFN
 from torchfuzzy.fis import JOINT_CONTROL_RULES
 from torchfuzzy.fll import FllError
@@ -222,11 +222,11 @@ def test_a_trapezoid_rule_system_warns_on_export():
     assert 1e-9 < gap < 1e-3  # the quadrature error, no more
 
 
-def test_the_readme_tipping_example_prints_what_the_readme_says():
-    example = readme_block("tipping-example")
+def test_the_tipping_example_prints_what_the_guide_says():
+    example = doc_block("tipping-example")
     run = subprocess.run([sys.executable, "-c", example], capture_output=True, text=True, cwd=ROOT)
     assert run.returncode == 0, run.stderr[-2000:]
-    assert run.stdout == readme_block("tipping-output", language="")
+    assert run.stdout == doc_block("tipping-output", language="")
     ours, theirs = (float(v) for v in re.findall(r"= ([0-9.]+)", run.stdout)[:2])
     assert math.isclose(ours, theirs, rel_tol=0, abs_tol=1e-9)
 

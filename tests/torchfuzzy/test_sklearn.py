@@ -7,15 +7,15 @@ import numpy as np
 import pytest
 import torch
 from sklearn.base import clone
-from sklearn.datasets import load_diabetes, load_iris, make_regression
+from sklearn.datasets import load_diabetes, load_iris, make_gaussian_quantiles, make_regression
 from sklearn.linear_model import Ridge
 from sklearn.model_selection import GridSearchCV, cross_val_score, train_test_split
 from sklearn.pipeline import make_pipeline
 from sklearn.preprocessing import StandardScaler
 from sklearn.utils.estimator_checks import check_estimator
 
-from tests.test_readme import readme_block
-from torchfuzzy import ANFIS, TSK, from_rules_text
+from tests.test_docs import doc_block
+from torchfuzzy import ANFIS, TSK, fit_minibatch, from_rules_text
 from torchfuzzy.datasets import sinc_2d
 from torchfuzzy.rbf import least_squares
 from torchfuzzy.sklearn import ANFISClassifier, ANFISRegressor, TSKClassifier, TSKRegressor
@@ -227,6 +227,29 @@ def test_an_exploding_step_is_undone_not_returned():
     assert math.isfinite(final) and final <= history["train_rmse"][0] + 1e-12
 
 
+def test_stopping_on_the_error_rate_keeps_the_most_accurate_epoch():
+    x, y = make_gaussian_quantiles(n_samples=300, n_features=3, n_classes=3, random_state=0)
+    x, y = torch.tensor(x, dtype=torch.float32), torch.tensor(y)
+    model = TSK(3, 12, 3).initialize(x[:200], generator=torch.Generator().manual_seed(0))
+    history = fit_minibatch(
+        model, x[:200], y[:200], "cross_entropy", x[200:], y[200:], max_epochs=60,
+        stop_on="error", generator=torch.Generator().manual_seed(0),
+    )  # fmt: skip
+    best = history["best_epoch"][0]
+    errors, losses = history["val_error"], history["val_loss"]
+    assert len(errors) == len(losses) and best > 0
+    # the kept epoch is the most accurate one, the lowest loss among those tied
+    assert errors[best] == min(errors)
+    assert losses[best] == min(v for e, v in zip(errors, losses) if e == errors[best])
+    with torch.no_grad():
+        kept = float((model(x[200:]).argmax(-1) != y[200:]).float().mean())
+    assert kept == pytest.approx(errors[best])
+    with pytest.raises(ValueError, match='stop_on="error" needs loss="cross_entropy"'):
+        fit_minibatch(model, x, x[:, :3], stop_on="error")
+    with pytest.raises(ValueError, match="stop_on"):
+        fit_minibatch(model, x, y, "cross_entropy", stop_on="accuracy")
+
+
 def test_anfis_warns_when_least_squares_would_interpolate():
     x, y = load_diabetes(return_X_y=True)
     x = torch.tensor(StandardScaler().fit_transform(x))[:100]
@@ -237,7 +260,7 @@ def test_anfis_warns_when_least_squares_would_interpolate():
 
 
 def test_the_readme_recipe_for_anfis_on_a_table_is_within_ten_per_cent_of_ridge():
-    recipe = readme_block("anfis-table-recipe")
+    recipe = doc_block("anfis-table-recipe")
     ratios = []
     for seed in range(5):
         x_train, x_test, y_train, y_test = _diabetes(seed)
@@ -252,7 +275,7 @@ def test_the_readme_recipe_for_anfis_on_a_table_is_within_ten_per_cent_of_ridge(
 
 def test_the_readme_rules_example_prints_named_rules_that_read_back():
     scope = {}
-    exec(readme_block("tsk-rules-example"), scope)
+    exec(doc_block("tsk-rules-example"), scope)
     text, model, x = scope["text"], scope["model"], scope["x"]
     assert text.splitlines()[1].startswith("R1: IF age is gaussian(c=")
     assert "THEN y = " in text and "*bmi + " in text
