@@ -15,9 +15,9 @@ import statistics
 import torch
 
 from arm_env import ArmSim, wrap_angle
-from arm_env.evaluate import evaluate
-from arm_env.explore import default_ga, explore_global, fracture
-from arm_env.plant import ArmPlant
+from arm_env.control.plant import ArmPlant
+from arm_env.exploration.explore import default_ga, explore_global, fracture
+from arm_env.harness.evaluate import evaluate
 from experiment_tools.benchmark import median_seconds, parse_args, report
 from torchfuzzy import NNC
 from torchfuzzy.control import Mocca, Policy

@@ -17,7 +17,7 @@ import statistics
 import torch
 
 from arm_env import ArmSim
-from arm_env.explore import default_ga, explore_global
+from arm_env.exploration.explore import default_ga, explore_global
 from experiment_tools.benchmark import median_seconds, parse_args, report
 
 

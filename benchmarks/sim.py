@@ -1,7 +1,7 @@
 """ArmSim arm-steps per second on the `wall` map, both continuous-collision backends (eager
-torch operations and the compiled kernel, arm_env.ccd) at 64, 4096 and 65536 arms in the
+torch operations and the compiled kernel, arm_env.world.ccd) at 64, 4096 and 65536 arms in the
 same process, against a per-arm Python/NumPy implementation of the same rules
-(arm_env.reference.step); the compiled kernel's first-call compile and cache-load times.
+(arm_env.world.reference.step); the compiled kernel's first-call compile and cache-load times.
 
 python benchmarks/sim.py [--quick] [--device cpu|cuda]
 """
@@ -18,8 +18,8 @@ import numpy as np
 import torch
 
 from arm_env import ArmSim
-from arm_env import reference as ref
-from arm_env.collision import obstacle_rectangles
+from arm_env.world import reference as ref
+from arm_env.world.collision import obstacle_rectangles
 from experiment_tools.benchmark import median_seconds, parse_args, report
 
 
@@ -117,7 +117,7 @@ def main() -> None:
         t_base,
         t_ours,
         "per-arm Python/NumPy step with the same continuous-collision rule "
-        f"(arm_env.reference.step); ratio at {ratio_at} arms, {backends[-1]} backend",
+        f"(arm_env.world.reference.step); ratio at {ratio_at} arms, {backends[-1]} backend",
         args.device,
         arms_for_ratio=ratio_at,
         arm_steps_per_second=rates,

@@ -24,12 +24,12 @@ from typing import Any
 
 import torch
 
-from arm_env.ccd import BACKENDS
-from arm_env.evaluate import HEADLINE_KEYS, Evaluation
-from arm_env.explore import Fractured, explore_and_save, load_dataset
-from arm_env.replay import trajectory_digest, trajectory_fingerprint, trajectory_settings
-from arm_env.report import log_evaluation
-from arm_env.sim import ArmSim
+from arm_env.exploration.explore import Fractured, explore_and_save, load_dataset
+from arm_env.harness.evaluate import HEADLINE_KEYS, Evaluation
+from arm_env.harness.replay import trajectory_digest, trajectory_fingerprint, trajectory_settings
+from arm_env.harness.report import log_evaluation
+from arm_env.world.ccd import BACKENDS
+from arm_env.world.sim import ArmSim
 from experiment_tools.experiment import RunArgs, finish_run, option
 from torchfuzzy.distributed import World
 

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from arm_env import ArmEpisodes, ArmSim, evaluate
-from arm_env.dataset import DatasetError, load_dataset
+from arm_env.exploration.dataset import DatasetError, load_dataset
 from torchfuzzy import MLP, NNC, from_rules_text
 from torchfuzzy.control import ADHDP, Paths, StateSearch, TDCritic, Transitions, lambda_returns
 from torchfuzzy.control.values import path_values
@@ -92,7 +92,7 @@ def test_a_nan_state_collides_and_no_start_may_be_nan_colliding_or_in_the_goal()
     nan[1, 0] = math.nan
     with pytest.raises(ValueError, match="starts 1 are not finite"):
         evaluate(sim, lambda s: torch.zeros(s.shape[0], 3), trials=3, starts=nan)
-    from arm_env.value import collision_states
+    from arm_env.control.value import collision_states
 
     hit = free.clone()
     hit[2] = collision_states(sim, 1, torch.Generator().manual_seed(0))[0]
@@ -113,7 +113,7 @@ def test_a_nan_state_collides_and_no_start_may_be_nan_colliding_or_in_the_goal()
 
 
 def test_the_gymnasium_env_refuses_nan_starts_and_steps_after_the_end():
-    from arm_env.gym_env import ArmEnv
+    from arm_env.adapters.gym_env import ArmEnv
 
     env = ArmEnv("wall", max_episode_steps=2)
     with pytest.raises(ValueError, match="not finite"):
@@ -198,8 +198,8 @@ def test_a_binary_map_file_and_a_map_too_large_for_float32_say_so(tmp_path):
 
 
 def test_a_cached_plan_whose_content_was_changed_is_solved_again(tmp_path):
-    from arm_env.maps import from_text
-    from arm_env.planner import cached_plan
+    from arm_env.planning.planner import cached_plan
+    from arm_env.world.maps import from_text
 
     sim = ArmSim(from_text("#.....\n......\n......\n......\n.....G\n......\n"),
                  lengths=(1.0, 1.0, 0.8), max_step=math.pi / 8)  # fmt: skip

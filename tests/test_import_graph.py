@@ -93,7 +93,7 @@ def test_the_check_finds_a_circle_where_there_is_one():
 
 def test_the_libraries_import_no_module_that_imports_them_back():
     modules = library_modules()
-    assert {"torchfuzzy.fis", "torchfuzzy.rules", "arm_env.ccd"} <= set(modules)
+    assert {"torchfuzzy.fis", "torchfuzzy.rules", "arm_env.world.ccd"} <= set(modules)
     graph = {name: imported(name, path, modules) for name, path in modules.items()}
     # the walk sees deferred imports: the FIS's FLL methods import the FLL module in a body
     assert "torchfuzzy.fll" in graph["torchfuzzy.fis"]
@@ -110,4 +110,26 @@ def test_neither_library_imports_the_scripts_tooling():
     assert importers == []
     # the tooling does import the libraries (so the check above is not vacuous)
     tooling = import_targets("experiment_tools.arm_runs", ROOT / "experiment_tools" / "arm_runs.py")
-    assert "arm_env.sim" in tooling
+    assert "arm_env.world.sim" in tooling
+
+
+# arm_env's parts, each importing only the parts before it (and torchfuzzy)
+ARM_PARTS = ("world", "planning", "pictures", "exploration", "control", "harness", "adapters")
+
+
+def test_each_part_of_arm_env_imports_only_the_parts_below_it():
+    modules = library_modules()
+    flat = [n for n in modules if n.count(".") == 1 and n.split(".")[1] not in ARM_PARTS]
+    assert flat == [n for n in flat if not n.startswith("arm_env.")], "a module outside the parts"
+    assert {p for n in modules if n.startswith("arm_env.") for p in [n.split(".")[1]]} == set(
+        ARM_PARTS
+    )
+    upward = []
+    for name, path in modules.items():
+        if name.count(".") < 1 or not name.startswith("arm_env."):
+            continue  # the package's __init__ gathers the public names of every part
+        part = ARM_PARTS.index(name.split(".")[1])
+        for target in imported(name, path, modules):
+            if target.startswith("arm_env.") and ARM_PARTS.index(target.split(".")[1]) > part:
+                upward.append(f"{name} -> {target}")
+    assert upward == []

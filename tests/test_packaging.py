@@ -48,7 +48,7 @@ def test_the_wheel_ships_the_data_the_licence_and_py_typed(tmp_path):
     for name in ("mackey_glass.trn", "mackey_glass.chk", "published_model.json"):
         assert f"torchfuzzy/data/jang/{name}" in names
     assert "torchfuzzy/py.typed" in names
-    assert "arm_env/maps/wall.txt" in names
+    assert "arm_env/world/maps/wall.txt" in names
     assert any(n.endswith(".dist-info/licenses/LICENSE") for n in names)
     # load_jang_file finds a bundled file by name from the installed package, anywhere
     target = tmp_path / "site"
@@ -83,7 +83,7 @@ x = torch.rand(8, 2)
 ANFIS(2, 2, 1).initialize(x)(x)
 FIS.from_text(JOINT_CONTROL_RULES)(torch.rand(4, 3))
 ArmSim("wall").sample_free(4, torch.Generator().manual_seed(0))
-for module in ("experiment_tools.experiment", "arm_env.render"):
+for module in ("experiment_tools.experiment", "arm_env.pictures.render"):
     try:
         __import__(module)
     except ImportError as error:

@@ -169,7 +169,7 @@ def test_local_explore_quick_run(tmp_path):
 
 @pytest.mark.parametrize("model", ["nnc", "mlp"])
 def test_global_control_quick_run_reports_the_harness_and_its_trajectories_replay(tmp_path, model):
-    from arm_env.evaluate import replay_trajectories
+    from arm_env.harness.evaluate import replay_trajectories
 
     _run(
         "train/global_control.py",
@@ -209,7 +209,7 @@ def test_global_control_quick_run_reports_the_harness_and_its_trajectories_repla
 
 @pytest.mark.parametrize("model", ["flc", "ffn"])
 def test_local_control_quick_run_reports_the_success_curve(tmp_path, model):
-    from arm_env.evaluate import replay_trajectories
+    from arm_env.harness.evaluate import replay_trajectories
 
     _run(
         "train/local_control.py",
@@ -243,7 +243,7 @@ def test_local_control_quick_run_reports_the_success_curve(tmp_path, model):
 def test_evaluator_control_quick_run_reports_the_critic_and_its_trajectories_replay(
     tmp_path, critic
 ):
-    from arm_env.evaluate import replay_trajectories
+    from arm_env.harness.evaluate import replay_trajectories
 
     _run(
         "train/evaluator_control.py",
@@ -361,7 +361,7 @@ def test_compare_quick_run_writes_one_named_row_per_controller(tmp_path):
 def test_adhdp_quick_run_reports_the_harness_and_its_rules_reload(tmp_path, actor):
     import torch
 
-    from arm_env.evaluate import replay_trajectories
+    from arm_env.harness.evaluate import replay_trajectories
     from torchfuzzy import from_rules_text
 
     _run(

@@ -6,7 +6,7 @@ import math
 import pytest
 import torch
 
-from arm_env.evaluate import Evaluation
+from arm_env.harness.evaluate import Evaluation
 from torchfuzzy import MLP, NNC
 from torchfuzzy.control import ADHDP, lambda_returns
 from torchfuzzy.distributed import BlockCheckpoints, CheckpointError, World

@@ -137,7 +137,7 @@ class World:
 
     def main_first(self, fn):
         """``fn()`` on rank 0, then on the others (for work that fills a cache on disk, such
-        as :func:`arm_env.planner.cached_plan`, done once instead of by every rank)."""
+        as :func:`arm_env.planning.planner.cached_plan`, done once instead of by every rank)."""
         if self.is_main:
             out = fn()
         self.barrier()

@@ -17,7 +17,7 @@ actor, steered by it, pushed into the walls.  ``--form paper`` is Si & Wang's on
 (no replay, no target networks), ``--form stable`` the form practice uses (replay, target
 networks, policy delay).
 
-The reward (``arm_env.plant.arm_reward``, the same for every run): progress in the smoothed
+The reward (``arm_env.control.plant.arm_reward``, the same for every run): progress in the smoothed
 obstacle-aware distance (cells) minus the simulator's effort weight times the step's
 effort, a goal bonus of 100 and −1 for a step that stopped at a contact.
 
@@ -50,10 +50,10 @@ import torch
 from tqdm import tqdm
 
 from arm_env import ArmSim
-from arm_env.evaluate import evaluate
-from arm_env.planner import cached_plan
-from arm_env.plant import ArmPlant, arm_reward, with_map_goal
-from arm_env.value import angle_features
+from arm_env.control.plant import ArmPlant, arm_reward, with_map_goal
+from arm_env.control.value import angle_features
+from arm_env.harness.evaluate import evaluate
+from arm_env.planning.planner import cached_plan
 from experiment_tools.arm_runs import ControlArgs, finish_evaluation, harness_generator
 from experiment_tools.experiment import option, parse, resume_into, run_main, start_run
 from torchfuzzy import ANFIS, MLP, GaussianFFN

@@ -32,8 +32,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from arm_env import ArmSim, load_map
-from arm_env.critics import CRITICS
-from arm_env.explore import explore_and_save, load_dataset
+from arm_env.control.critics import CRITICS
+from arm_env.exploration.explore import explore_and_save, load_dataset
 from experiment_tools.arm_runs import ArmRunArgs, ExplorationArgs, script_argv
 from experiment_tools.experiment import (
     finish_table,

@@ -7,8 +7,8 @@ judged by the evaluator) evaluated by the harness.
         [--dream 5] [--trials 100] [--horizon 50] [--save-trajectories PATH] [--quick]
         [--seed 0] [--device cpu] [--logdir DIR] [--summary-json PATH]
 
-The pipeline is the library's (``arm_env.critics``, ``torchfuzzy.control.critics``); this
-script is its configuration.  Critics (``--critic``, ``arm_env.critics.CRITICS``), all
+The pipeline is the library's (``arm_env.control.critics``, ``torchfuzzy.control.critics``); this
+script is its configuration.  Critics (``--critic``, ``arm_env.control.critics.CRITICS``), all
 learning ``V = 100 · γ^k`` (``k`` control steps to the goal) on ``(sin q, cos q)``: ``nnc``,
 ``nnc-biased``, ``nnc-antq``, ``nnc-antq-walls`` (single-pass value assignment, §8.3.3–8.3.5;
 the Ant-Q ones continue their node values over the clear moves of up to ``--reach`` control
@@ -18,10 +18,10 @@ offline on the fractured GA paths, then online on its own exploring dreams) and 
 (the planner's value: the upper bound).
 
 The single-pass critics value the states of a GA path that ends short of the goal at 0
-(``--end-rule zero``); ``--end-rule distance`` is the thesis's rule (``arm_env.value.end_values``).
-Lengths (the NNC radius and σ, the wall σ, the search box) are given in control steps.
-Without ``--dataset`` the script explores the map itself (``--starts`` starts) and saves the
-exploration in its run folder.
+(``--end-rule zero``); ``--end-rule distance`` is the thesis's rule
+(``arm_env.control.value.end_values``).  Lengths (the NNC radius and σ, the wall σ, the
+search box) are given in control steps.  Without ``--dataset`` the script explores the map
+itself (``--starts`` starts) and saves the exploration in its run folder.
 
 Under ``torchrun --nproc-per-node N`` the ranks share the exploration's blocks, the TD
 critic's minibatches and online dreams, and the evaluation's trials; rank 0 writes the logs
@@ -36,13 +36,13 @@ from dataclasses import dataclass, fields
 import torch
 
 from arm_env import ArmSim
-from arm_env.breakdown import step_breakdown
-from arm_env.critics import CRITICS, SCORES, ArmCriticConfig, arm_controller, learn_critic
-from arm_env.evaluate import evaluate
-from arm_env.planner import cached_plan
-from arm_env.plant import with_map_goal
-from arm_env.render import log_image, save_png
-from arm_env.value import END_RULES, value_error, value_reference, value_slice_image
+from arm_env.control.critics import CRITICS, SCORES, ArmCriticConfig, arm_controller, learn_critic
+from arm_env.control.plant import with_map_goal
+from arm_env.control.value import END_RULES, value_error, value_reference, value_slice_image
+from arm_env.harness.breakdown import step_breakdown
+from arm_env.harness.evaluate import evaluate
+from arm_env.pictures.render import log_image, save_png
+from arm_env.planning.planner import cached_plan
 from experiment_tools.arm_runs import (
     ControlArgs,
     ExplorationArgs,
@@ -142,7 +142,7 @@ def main() -> None:
         return critic(with_map_goal(sim, q))
 
     errors = value_error(plan, value_of, reference=reference)
-    # where the steps go, against the planner's count of steps left (arm_env.breakdown)
+    # where the steps go, against the planner's count of steps left (arm_env.harness.breakdown)
     accounts = step_breakdown(plan, evaluation) if bool(evaluation.reached.any()) else {}
     lost = {f"steps_{k}": v for k, v in accounts.items() if k not in ("trials", "steps")}
     picture = value_slice_image(plan, value_of)

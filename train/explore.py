@@ -6,13 +6,14 @@ fractured into control steps and saved as a dataset with their provenance.
         [--device cpu] [--logdir DIR] [--summary-json PATH] [--resume RUN_DIR]
     torchrun --nproc-per-node N train/explore.py …   (the same run shared among N processes)
 
-The starts are explored in blocks of ``--block-size`` (``arm_env.explore.explore_sharded``):
-each block draws its starts and its GA from its own random stream (seed, block), so the
-dataset is the same for any number of ranks; under ``torchrun`` each rank explores its share
-of the blocks and rank 0 writes the dataset (its provenance names the world size). Every
-finished block is saved under ``RUN_DIR/checkpoints/``; ``--resume RUN_DIR`` continues a
-killed run without exploring those blocks again (any number of ranks; the settings must be
-the ones the run was started with, or it is refused).
+The starts are explored in blocks of ``--block-size``
+(``arm_env.exploration.explore.explore_sharded``): each block draws its starts and its GA
+from its own random stream (seed, block), so the dataset is the same for any number of
+ranks; under ``torchrun`` each rank explores its share of the blocks and rank 0 writes the
+dataset (its provenance names the world size). Every finished block is saved under
+``RUN_DIR/checkpoints/``; ``--resume RUN_DIR`` continues a killed run without exploring
+those blocks again (any number of ranks; the settings must be the ones the run was started
+with, or it is refused).
 
 ``seconds`` in the summary is the wall time of the exploration in this invocation,
 ``explored_starts`` the starts it explored (fewer than ``starts`` when resumed).
@@ -31,8 +32,7 @@ import numpy as np
 import torch
 
 from arm_env import ArmSim
-from arm_env.ccd import BACKENDS, wrap_angle
-from arm_env.explore import (
+from arm_env.exploration.explore import (
     BLOCK_SIZE,
     Fractured,
     consistency,
@@ -44,7 +44,8 @@ from arm_env.explore import (
     load_dataset,
     save_dataset,
 )
-from arm_env.render import log_image, render, save_png
+from arm_env.pictures.render import log_image, render, save_png
+from arm_env.world.ccd import BACKENDS, wrap_angle
 from experiment_tools.experiment import (
     RunArgs,
     finish_run,

@@ -23,11 +23,11 @@ from dataclasses import dataclass
 import torch
 
 from arm_env import ArmSim, wrap_angle
-from arm_env.charts import line_chart
-from arm_env.evaluate import evaluate
-from arm_env.planner import cached_plan
-from arm_env.plant import ArmPlant
-from arm_env.render import log_image, save_png
+from arm_env.control.plant import ArmPlant
+from arm_env.harness.evaluate import evaluate
+from arm_env.pictures.charts import line_chart
+from arm_env.pictures.render import log_image, save_png
+from arm_env.planning.planner import cached_plan
 from experiment_tools.arm_runs import (
     ControlArgs,
     ExplorationArgs,

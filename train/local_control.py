@@ -24,11 +24,22 @@ from dataclasses import dataclass
 import torch
 
 from arm_env import ArmSim
-from arm_env.evaluate import evaluate
-from arm_env.explore import default_ga, explore_local, fracture, load_dataset, save_dataset
-from arm_env.local_frame import cell_center, fuzzy_joint_controller, local_inputs, point_cell
-from arm_env.planner import cached_plan
-from arm_env.plant import ArmPlant, split_state
+from arm_env.control.local_frame import (
+    cell_center,
+    fuzzy_joint_controller,
+    local_inputs,
+    point_cell,
+)
+from arm_env.control.plant import ArmPlant, split_state
+from arm_env.exploration.explore import (
+    default_ga,
+    explore_local,
+    fracture,
+    load_dataset,
+    save_dataset,
+)
+from arm_env.harness.evaluate import evaluate
+from arm_env.planning.planner import cached_plan
 from experiment_tools.arm_runs import ControlArgs, finish_evaluation, harness_generator
 from experiment_tools.experiment import option, parse, start_run
 from torchfuzzy import FIS, MLP, GaussianFFN

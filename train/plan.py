@@ -11,9 +11,9 @@ from dataclasses import dataclass
 import torch
 
 from arm_env import ArmSim
-from arm_env.ccd import BACKENDS
-from arm_env.planner import plan
-from arm_env.render import log_image, render, save_png
+from arm_env.pictures.render import log_image, render, save_png
+from arm_env.planning.planner import plan
+from arm_env.world.ccd import BACKENDS
 from experiment_tools.experiment import RunArgs, finish_run, option, parse, start_run
 
 

@@ -1,6 +1,6 @@
 """The baseline a user would otherwise pick: Stable-Baselines3's PPO (default MLP policy)
-trained on the batched arm (``arm_env.sb3.ArmSB3VecEnv``, the project's reward) and judged by
-the same harness as every other controller.  Needs the ``[rl]`` extra.
+trained on the batched arm (``arm_env.adapters.sb3.ArmSB3VecEnv``, the project's reward)
+and judged by the same harness as every other controller.  Needs the ``[rl]`` extra.
 
     python train/ppo.py [--map wall] [--steps 1000000] [--arms 64] [--n-steps 256]
         [--trials 100] [--horizon 50] [--save-trajectories PATH] [--quick] [--seed 0]
@@ -21,10 +21,10 @@ import numpy as np
 import torch
 
 from arm_env import ArmSim
-from arm_env.episode import ArmEpisodes, ArmState
-from arm_env.evaluate import evaluate
-from arm_env.planner import cached_plan
-from arm_env.plant import split_state
+from arm_env.control.episode import ArmEpisodes, ArmState
+from arm_env.control.plant import split_state
+from arm_env.harness.evaluate import evaluate
+from arm_env.planning.planner import cached_plan
 from experiment_tools.arm_runs import ControlArgs, finish_evaluation, harness_generator
 from experiment_tools.experiment import option, parse, start_run
 
@@ -42,7 +42,7 @@ def main() -> None:
         from stable_baselines3 import PPO
         from stable_baselines3.common.vec_env import VecMonitor
 
-        from arm_env.sb3 import ArmSB3VecEnv
+        from arm_env.adapters.sb3 import ArmSB3VecEnv
     except ImportError as err:
         raise SystemExit(f"train/ppo.py needs the [rl] extra ({err})") from err
     if args.quick:

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from arm_env import load_map
-from arm_env.critics import CRITICS
+from arm_env.control.critics import CRITICS
 from experiment_tools.arm_runs import ArmRunArgs, script_argv
 from experiment_tools.experiment import (
     finish_table,

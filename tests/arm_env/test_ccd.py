@@ -1,4 +1,4 @@
-"""The two backends of continuous collision (arm_env.ccd) give the same motions."""
+"""The two backends of continuous collision (arm_env.world.ccd) give the same motions."""
 
 import math
 import sys
@@ -7,8 +7,8 @@ import pytest
 import torch
 
 from arm_env import ArmSim, from_text, random_map
-from arm_env.ccd import BACKENDS
-from arm_env.motion import execute
+from arm_env.world.ccd import BACKENDS
+from arm_env.world.motion import execute
 
 PI = math.pi
 
@@ -125,7 +125,7 @@ def test_backend_choice_and_fallback(monkeypatch):
     assert set(BACKENDS) == {"auto", "eager", "compiled"}
     assert ArmSim("wall").ccd.backend == "compiled"  # auto, on the CPU with numba
     # without the kernel module auto falls back to eager with one warning; compiled refuses
-    monkeypatch.setitem(sys.modules, "arm_env._ccd_kernel", None)
+    monkeypatch.setitem(sys.modules, "arm_env.world._ccd_kernel", None)
     with pytest.warns(RuntimeWarning, match="compiled simulator backend is unavailable"):
         sim = ArmSim("wall")
     assert sim.ccd.backend == "eager" and sim.ccd.compiled is None
@@ -162,7 +162,7 @@ def test_cuda_runs_the_eager_backend_as_the_cpu_does():
 def test_a_ga_exploration_is_the_same_on_both_backends():
     # float64: the GA sees the same fitness on either backend (to 1e-12 or so), selects the
     # same chromosomes and ends with the same solutions
-    from arm_env.explore import default_ga, explore_global
+    from arm_env.exploration.explore import default_ga, explore_global
 
     compiled, eager = _pair("wall")
     starts = eager.sample_free(24, torch.Generator().manual_seed(6), outside_goal=True)
@@ -186,7 +186,7 @@ def test_full_control_steps_fracture_where_the_motion_ends_in_float32():
     # actions of whole control steps: their steps are float32(max_step), a hair above the
     # float64 max_step; the compiled step must clip them as the float32 states do (not to
     # the float64 bound), or a solution and its fractured steps part by an ulp
-    from arm_env.explore import fracture
+    from arm_env.exploration.explore import fracture
 
     sim = ArmSim("wall", backend="compiled")
     g = torch.Generator().manual_seed(8)

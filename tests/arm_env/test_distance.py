@@ -14,7 +14,7 @@ from arm_env import (
     random_map,
     smooth_distance,
 )
-from arm_env import reference as ref
+from arm_env.world import reference as ref
 
 
 @settings(max_examples=25, deadline=None)

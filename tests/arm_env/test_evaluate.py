@@ -5,17 +5,17 @@ import pytest
 import torch
 
 from arm_env import ArmSim
-from arm_env.episode import ArmEpisodes
-from arm_env.evaluate import (
+from arm_env.control.episode import ArmEpisodes
+from arm_env.control.plant import ArmPlant, arm_reward, plant_state
+from arm_env.harness.evaluate import (
     evaluate,
     optimal_steps,
     planner_controller,
     planner_steps,
     replay_trajectories,
 )
-from arm_env.planner import plan
-from arm_env.plant import ArmPlant, arm_reward, plant_state
-from arm_env.report import histogram_image
+from arm_env.harness.report import histogram_image
+from arm_env.planning.planner import plan
 from torchfuzzy.control import Rewarder, rollout
 
 # a coarse arm (20 grid points per joint) keeps the exact plan to seconds
@@ -149,7 +149,7 @@ def test_sample_free_of_zero_states_is_empty():
 
 
 def test_the_step_breakdown_finds_the_steps_lost(solved):
-    from arm_env.breakdown import step_breakdown
+    from arm_env.harness.breakdown import step_breakdown
 
     sim, p = solved
     starts = sim.sample_free(20, torch.Generator().manual_seed(7), outside_goal=True)
@@ -173,7 +173,7 @@ def test_the_step_breakdown_finds_the_steps_lost(solved):
 def test_the_charts_have_axes_ticks_and_labels():
     from matplotlib.figure import Figure
 
-    from arm_env import charts
+    from arm_env.pictures import charts
 
     drawn = {}
     real = charts.figure_array

@@ -3,8 +3,8 @@ import math
 import pytest
 import torch
 
-from arm_env import ArmSim, ccd
-from arm_env.explore import (
+from arm_env import ArmSim
+from arm_env.exploration.explore import (
     Fractured,
     Solutions,
     default_ga,
@@ -16,7 +16,8 @@ from arm_env.explore import (
     load_dataset,
     save_dataset,
 )
-from arm_env.motion import execute, move
+from arm_env.world import ccd
+from arm_env.world.motion import execute, move
 
 
 def test_effort_and_fitness_by_hand():

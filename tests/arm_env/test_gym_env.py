@@ -5,8 +5,8 @@ import torch
 from gymnasium.utils.env_checker import check_env
 
 import arm_env  # noqa: F401  (registers the environments)
-from arm_env.episode import progress_reward
-from arm_env.sb3 import ArmSB3VecEnv
+from arm_env.adapters.sb3 import ArmSB3VecEnv
+from arm_env.control.episode import progress_reward
 
 
 def start_one_step_from_the_goal(sim):
@@ -115,7 +115,7 @@ def test_make_sets_the_time_limit_and_the_spec_says_it():
 
 
 def test_make_vec_gives_the_batched_vector_env():
-    from arm_env.vector_env import ArmVectorEnv
+    from arm_env.adapters.vector_env import ArmVectorEnv
 
     envs = gymnasium.make_vec(
         "arm_env/Wall-v0", num_envs=6, vectorization_mode="vector_entry_point"
@@ -132,7 +132,7 @@ def test_make_vec_gives_the_batched_vector_env():
 
 
 def test_unseeded_envs_draw_fresh_entropy_and_seeded_ones_repeat():
-    from arm_env.vector_env import ArmVectorEnv
+    from arm_env.adapters.vector_env import ArmVectorEnv
 
     first, second = ArmVectorEnv(4).reset()[0], ArmVectorEnv(4).reset()[0]
     assert not np.allclose(first, second)

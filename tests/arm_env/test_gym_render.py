@@ -2,9 +2,9 @@ import numpy as np
 import torch
 
 from arm_env import ArmSim
-from arm_env import reference as ref
-from arm_env.render import COLORS, log_image, render, save_png
-from arm_env.vector_env import ArmVectorEnv
+from arm_env.adapters.vector_env import ArmVectorEnv
+from arm_env.pictures.render import COLORS, log_image, render, save_png
+from arm_env.world import reference as ref
 
 
 def test_vector_env_contract():

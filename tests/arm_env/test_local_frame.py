@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from arm_env import ArmSim
-from arm_env.local_frame import (
+from arm_env.control.local_frame import (
     cell_center,
     fuzzy_joint_controller,
     joint_frames,

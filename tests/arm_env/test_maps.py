@@ -2,7 +2,7 @@ import pytest
 import torch
 
 from arm_env import MapFormatError, from_text, load_map, random_map, shipped_maps
-from arm_env.maps import MAPS_DIR
+from arm_env.world.maps import MAPS_DIR
 
 
 def test_wall_map_is_the_spec_drawing():

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from arm_env import ArmSim, from_text, wrap_angle
-from arm_env.planner import plan
+from arm_env.planning.planner import plan
 
 SMALL_MAP = "........\n...#....\n.G.#....\n........\n......##\n........\n........\n........\n"
 
@@ -111,7 +111,7 @@ def test_planner_errors():
 def test_cached_plan_loads_what_it_solved_and_resolves_a_bad_file(tmp_path):
     import math
 
-    from arm_env.planner import cached_plan
+    from arm_env.planning.planner import cached_plan
 
     sim = ArmSim("wall", max_step=math.pi / 4)  # 8 points per joint: a fast grid
     first = cached_plan(sim, directory=tmp_path)

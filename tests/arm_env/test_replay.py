@@ -7,14 +7,14 @@ import pytest
 import torch
 
 from arm_env import ArmSim, evaluate, planner_controller
-from arm_env.planner import cached_plan
-from arm_env.replay import (
+from arm_env.harness.replay import (
     REPLAY_ATOL,
     TrajectoryError,
     replay_trajectories,
     trajectory_digest,
     trajectory_fingerprint,
 )
+from arm_env.planning.planner import cached_plan
 
 
 @pytest.fixture(scope="module")
@@ -153,7 +153,7 @@ def _lie_about_reached(data):
 
 
 def _collide(data):
-    from arm_env.value import collision_states
+    from arm_env.control.value import collision_states
 
     i = _a_failing_trial(data)
     data["q"][i, 1] = collision_states(ArmSim("wall"), 1, torch.Generator().manual_seed(0))[0]

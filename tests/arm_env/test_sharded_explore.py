@@ -15,8 +15,8 @@ import pytest
 import torch
 
 from arm_env import ArmSim
-from arm_env.explore import default_ga, explore_block, explore_sharded, load_dataset
-from arm_env.records import Solutions
+from arm_env.exploration.explore import default_ga, explore_block, explore_sharded, load_dataset
+from arm_env.exploration.records import Solutions
 from torchfuzzy.distributed import BlockCheckpoints, CheckpointError, World, block_generator
 
 ROOT = Path(__file__).resolve().parents[2]

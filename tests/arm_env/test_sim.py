@@ -8,9 +8,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from arm_env import ArmSim, from_text, load_map, random_map, wrap_angle
-from arm_env import reference as ref
-from arm_env.collision import ObstacleIndex, Segments, obstacle_rectangles
-from arm_env.motion import move
+from arm_env.world import reference as ref
+from arm_env.world.collision import ObstacleIndex, Segments, obstacle_rectangles
+from arm_env.world.motion import move
 
 PI = math.pi
 

@@ -8,12 +8,9 @@ import pytest
 import torch
 
 from arm_env import ArmSim, wrap_angle
-from arm_env.critics import node_moves
-from arm_env.evaluate import evaluate
-from arm_env.explore import fracture
-from arm_env.planner import plan
-from arm_env.plant import ArmPlant, split_state
-from arm_env.value import (
+from arm_env.control.critics import node_moves
+from arm_env.control.plant import ArmPlant, split_state
+from arm_env.control.value import (
     angle_features,
     collision_states,
     end_values,
@@ -24,6 +21,9 @@ from arm_env.value import (
     value_slice,
     value_slice_image,
 )
+from arm_env.exploration.explore import fracture
+from arm_env.harness.evaluate import evaluate
+from arm_env.planning.planner import plan
 from torchfuzzy.control import Mocca, StateSearch
 
 STEP = math.pi / 10  # a coarse arm keeps the exact plan to seconds
@@ -180,7 +180,7 @@ def test_the_search_of_the_step_box_shortens_the_exact_critics_paths(solved):
     # steps among the candidates, candidates valued where the step ends, and the exact
     # value interpolated between grid states: together they go from 1.50× to 1.17× the lower
     # bound on this coarse arm (measured; interpolation and scoring the step carry it)
-    from arm_env.critics import ArmCriticConfig, ExactValue, arm_controller
+    from arm_env.control.critics import ArmCriticConfig, ExactValue, arm_controller
 
     sim, p = solved
 

@@ -3,7 +3,7 @@
 Every block is a :class:`~torchfuzzy.function.Function` or wraps one, and works on batched
 tensors: a state ``(B, state_size)``, an action ``(B, action_size)``.  Nothing here knows
 the arm: any plant that maps a batch of states and actions to next states fits
-(``arm_env.plant.ArmPlant`` is the arm's).
+(``arm_env.control.plant.ArmPlant`` is the arm's).
 
 - :class:`Plant`: ``(state, action) → next state`` (and whether the episode terminated);
   the real plant, or a *fixed model* (a copy of the simulator) of it.

@@ -3,10 +3,11 @@ from solution paths, before any learning.
 
 The value of a state is the discounted goal value ``V = goal_value · γ^k``, ``k`` the
 control steps left to the goal along the path.  Paths come as path-major
-:class:`~torchfuzzy.control.Transitions` (every path's steps in order, one after another,
-as :func:`arm_env.explore.fracture` writes them) with ``path`` ids; a step whose next state
-is terminal is an *anchor* of value ``goal_value`` one step on, and so is a path's last step
-when the path ends short (truncated): its final state is worth the caller's ``end_value``.
+:class:`~torchfuzzy.control.Transitions` (every path's steps in order, one after another, as
+:func:`arm_env.exploration.explore.fracture` writes them) with ``path`` ids; a step whose
+next state is terminal is an *anchor* of value ``goal_value`` one step on, and so is a
+path's last step when the path ends short (truncated): its final state is worth the caller's
+``end_value``.
 
 - :func:`path_values`: each state's value, walking every path from its last state back to
   its first (§8.3.3).

@@ -1,7 +1,7 @@
-"""The compiled backend of continuous collision (:mod:`arm_env.ccd`): one numba kernel runs
+"""The compiled backend of continuous collision (:mod:`arm_env.world.ccd`): one numba kernel runs
 each arm's whole loop — measurements, jumps, coasting, every step of every action — and
 the arms in parallel (``prange``) on as many threads as torch uses; :func:`step_batch` is
-the whole control step of :meth:`ArmSim.step <arm_env.sim.ArmSim.step>` in one kernel.
+the whole control step of :meth:`ArmSim.step <arm_env.world.sim.ArmSim.step>` in one kernel.
 
 Every expression mirrors one of the eager backend (``ContinuousCollision._measure``,
 ``ObstacleIndex.clearance``, ``_closest``, ``_box_room``, ``_parabola_room``,
@@ -524,8 +524,8 @@ def advance_parallel(q0, pieces, counts, g, chunks, ends, stops):
 
 @njit(cache=True, error_model="numpy")
 def _smooth_distance(x, y, g, table, offset, unreachable):
-    """``arm_env.distance.smooth_distance`` of one point: the bilinear blend of the four
-    corner values found in ``table`` ``(…, 5)`` (:func:`~arm_env.distance.corner_table`,
+    """``arm_env.world.distance.smooth_distance`` of one point: the bilinear blend of the four
+    corner values found in ``table`` ``(…, 5)`` (:func:`~arm_env.world.distance.corner_table`,
     flattened; ``offset`` picks a goal's table) for the point's block and own cell."""
     if not (math.isfinite(x) and math.isfinite(y)):
         return unreachable
@@ -643,7 +643,7 @@ class Geometry(NamedTuple):
 
 
 class CompiledCollision:
-    """The compiled backend of a :class:`~arm_env.ccd.ContinuousCollision`: its geometry
+    """The compiled backend of a :class:`~arm_env.world.ccd.ContinuousCollision`: its geometry
     as NumPy arrays, the kernels called on zero-copy views of CPU tensors of the
     simulator's dtype (the kernels compute in float64 and write in that dtype)."""
 
@@ -709,7 +709,7 @@ class CompiledCollision:
         goals: Tensor, weight: float, unreachable: float,
     ) -> tuple[Tensor, ...]:  # fmt: skip
         """The fused control step (:func:`step_batch`) of ``q`` and ``dq`` ``(..., n)``: the
-        fields of :class:`~arm_env.sim.StepResult` in order, with ``q``'s batch shape."""
+        fields of :class:`~arm_env.world.sim.StepResult` in order, with ``q``'s batch shape."""
         shape, n = q.shape[:-1], q.shape[-1]
         out = (
             torch.empty(*shape, n, dtype=self.dtype),

@@ -1,12 +1,12 @@
 """Exploration by action evolution (thesis chapter 7, §8.1.2): the GA finds action
 sequences that bring the tip to the goal, for many start states at once, in blocks that
-the ranks of a world share; fracturing (:mod:`arm_env.fracture`) cuts them into control
-steps; datasets (:mod:`arm_env.dataset`) keep the result with its provenance — both
+the ranks of a world share; fracturing (:mod:`arm_env.exploration.fracture`) cuts them into control
+steps; datasets (:mod:`arm_env.exploration.dataset`) keep the result with its provenance — both
 re-exported here.
 
 - :func:`effort`: eq 7.1, ``Σ_{i,j} (n + 1 - i) · j · |g_ij|`` (joint ``i`` from the base,
   action ``j`` in the sequence; ``n + 1 - i`` is the thesis's ``4 - i`` for three joints).
-- :func:`~arm_env.motion.execute`: the actions one after another, each executed as its
+- :func:`~arm_env.world.motion.execute`: the actions one after another, each executed as its
   control steps under the simulator's continuous collision.
 - :func:`explore_global`: 9-gene chromosomes (3 actions × 3 joints in ``[-π, π]``), fitness
   eq 7.2 ``1 / (effort + 8 · dist²)`` with the smoothed obstacle-aware distance after the
@@ -24,11 +24,11 @@ from pathlib import Path
 import torch
 from torch import Tensor
 
-from arm_env.dataset import DATASET_FORMAT, Provenance, load_dataset, save_dataset
-from arm_env.fracture import Fractured, fracture
-from arm_env.motion import execute, move
-from arm_env.records import Solutions
-from arm_env.sim import ArmSim, wrap_angle
+from arm_env.exploration.dataset import DATASET_FORMAT, Provenance, load_dataset, save_dataset
+from arm_env.exploration.fracture import Fractured, fracture
+from arm_env.exploration.records import Solutions
+from arm_env.world.motion import execute, move
+from arm_env.world.sim import ArmSim, wrap_angle
 from torchfuzzy.distributed import (
     BlockCheckpoints,
     CheckpointError,

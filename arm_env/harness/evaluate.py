@@ -6,13 +6,14 @@ control steps: one controller call and one simulator step per control step for a
 trials, through the same :func:`torchfuzzy.control.rollout` every controller runs on.  A
 trial ends when the tip enters the goal cell (success) or at the horizon.
 
-With the exact planner (:func:`arm_env.planner.plan`) it also reports which starts can
+With the exact planner (:func:`arm_env.planning.planner.plan`) it also reports which starts can
 reach the goal at all and how many steps an optimal controller needs, bounded from both
-sides (:mod:`arm_env.optimal`): the reference :func:`optimal_steps`, a lower bound no
+sides (:mod:`arm_env.harness.optimal`): the reference :func:`optimal_steps`, a lower bound no
 controller beats (``path_ratio`` divides by it), and :func:`planner_steps`, the steps of
 the planner's own path, a path the arm can really take (:func:`planner_controller` takes
-it; ``planner_path_ratio`` divides by it).  :mod:`arm_env.report` draws and logs an evaluation,
-:mod:`arm_env.replay` checks a saved one; their names are re-exported here.
+it; ``planner_path_ratio`` divides by it).  :mod:`arm_env.harness.report` draws and logs
+an evaluation, :mod:`arm_env.harness.replay` checks a saved one; their names are
+re-exported here.
 """
 
 from __future__ import annotations
@@ -24,12 +25,12 @@ from pathlib import Path
 import torch
 from torch import Tensor
 
-from arm_env.episode import ArmEpisodes
-from arm_env.optimal import optimal_steps, planner_controller, planner_steps
-from arm_env.planner import Plan
-from arm_env.plant import ArmPlant, Controller, plant_state
-from arm_env.replay import TRAJECTORY_FORMAT, replay_trajectories, trajectory_settings
-from arm_env.sim import ArmSim, wrap_angle
+from arm_env.control.episode import ArmEpisodes
+from arm_env.control.plant import ArmPlant, Controller, plant_state
+from arm_env.harness.optimal import optimal_steps, planner_controller, planner_steps
+from arm_env.harness.replay import TRAJECTORY_FORMAT, replay_trajectories, trajectory_settings
+from arm_env.planning.planner import Plan
+from arm_env.world.sim import ArmSim, wrap_angle
 from torchfuzzy.control import rollout
 from torchfuzzy.distributed import World, atomic_save
 from torchfuzzy.records import TensorRecord
@@ -131,7 +132,7 @@ class Evaluation(TensorRecord):
 
     def trajectory_data(self, sim: ArmSim) -> dict:
         """What :meth:`save_trajectories` writes: the format, the settings the trials ran
-        under (:func:`arm_env.replay.trajectory_settings`), whether the goals are the map's
+        under (:func:`arm_env.harness.replay.trajectory_settings`), whether the goals are the map's
         or each trial's own, and the trials' ``q``, ``steps``, ``reached`` and ``goal``."""
         return {
             "format": TRAJECTORY_FORMAT,
@@ -145,7 +146,7 @@ class Evaluation(TensorRecord):
 
     def save_trajectories(self, path: str | Path, sim: ArmSim) -> Path:
         """One ``torch.save`` of :meth:`trajectory_data`, so that the figures can be replayed
-        under the simulator's rules (:func:`arm_env.replay.replay_trajectories`)."""
+        under the simulator's rules (:func:`arm_env.harness.replay.replay_trajectories`)."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         atomic_save(self.trajectory_data(sim), path)

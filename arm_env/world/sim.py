@@ -16,10 +16,10 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from arm_env.ccd import ContinuousCollision, wrap_angle
-from arm_env.collision import ObstacleIndex
-from arm_env.distance import bfs_distance, corner_table, smooth_distance
-from arm_env.maps import GridMap, load_map
+from arm_env.world.ccd import ContinuousCollision, wrap_angle
+from arm_env.world.collision import ObstacleIndex
+from arm_env.world.distance import bfs_distance, corner_table, smooth_distance
+from arm_env.world.maps import GridMap, load_map
 from torchfuzzy.records import TensorRecord
 
 
@@ -75,15 +75,15 @@ class ArmSim:
     r"""An n-segment arm in a grid-world with obstacles, batched over any number of arms.
 
     Args:
-        map: a :class:`~arm_env.maps.GridMap`, a shipped map's name or a map file's path.
+        map: a :class:`~arm_env.world.maps.GridMap`, a shipped map's name or a map file's path.
         lengths: segment lengths (cells), base first.
         max_step: largest joint-angle increment per control step.
         device, dtype: where and in what precision states live.
         effort_weight: weight of a step's effort in its reward.
         collision: how obstacles are enumerated for the exact segment test (see
-            :mod:`arm_env.collision`): ``"auto"``, ``"rectangles"`` or ``"window"``.
+            :mod:`arm_env.world.collision`): ``"auto"``, ``"rectangles"`` or ``"window"``.
         contact_tolerance: see :class:`ArmParams` (cells).
-        backend: what runs continuous collision (:mod:`arm_env.ccd`): ``"auto"`` (the
+        backend: what runs continuous collision (:mod:`arm_env.world.ccd`): ``"auto"`` (the
             compiled kernel on the CPU where it builds, else eager torch operations),
             ``"eager"`` or ``"compiled"``; :attr:`ccd` ``.backend`` says which runs.
 
@@ -295,7 +295,7 @@ class ArmSim:
         return torch.where(torch.isfinite(value), value, self.unreachable)
 
     def _distance_table(self) -> Tensor:
-        """The corner table (:func:`~arm_env.distance.corner_table`) of every goal cell."""
+        """The corner table (:func:`~arm_env.world.distance.corner_table`) of every goal cell."""
         if self._goal_table_corners is None:
             self._goal_table_corners = corner_table(self.goal_table())
         return self._goal_table_corners
@@ -326,7 +326,7 @@ class ArmSim:
         ``blocked``: a controller's NaN never spreads into the batch.
 
         With the compiled backend the whole step — clipping, collision, kinematics,
-        distance, reward — is one kernel (:func:`arm_env._ccd_kernel.step_batch`) that
+        distance, reward — is one kernel (:func:`arm_env.world._ccd_kernel.step_batch`) that
         mirrors the operations below."""
         if self.ccd.backend == "compiled":
             return self._compiled_step(*self._motion(q, dq), goal)
@@ -382,8 +382,8 @@ class ArmSim:
         """How a motion ``dq`` of any size is executed: ``k = ⌈max_j |dq_j| / max_step⌉``
         equal control steps (at least one) of ``dq / k`` each (clipped to ``±max_step``
         against rounding).  Returns ``k`` ``(...)`` as a float tensor and the step
-        ``(..., n)``; :func:`arm_env.motion.execute` and :func:`arm_env.explore.fracture`
-        both cut motions this way."""
+        ``(..., n)``; :func:`arm_env.world.motion.execute` and
+        :func:`arm_env.exploration.explore.fracture` both cut motions this way."""
         dq = self.check_state(dq, "dq")
         count = torch.ceil(dq.abs().amax(-1) / self.max_step * (1 - 1e-6)).clamp_min(1)
         count = torch.where(torch.isfinite(count), count, 1.0)
@@ -413,7 +413,7 @@ class ArmSim:
         contact.  Returns the configuration where it stops (not wrapped) and ``blocked``.
 
         The rule (conservative advancement, contacts, coasting) is
-        :meth:`arm_env.ccd.ContinuousCollision.advance`'s, run by :attr:`ccd`.
+        :meth:`arm_env.world.ccd.ContinuousCollision.advance`'s, run by :attr:`ccd`.
         """
         q, dq = self._motion(q, dq)
         end, blocked = self.ccd.advance(q, dq[..., None, :])

@@ -9,13 +9,13 @@ Registered when ``arm_env`` is imported with gymnasium installed:
 - each id's time limit is its spec's ``max_episode_steps`` (50), kept by Gymnasium's
   ``TimeLimit`` wrapper, so ``gymnasium.make(id, max_episode_steps=100)`` sets it;
 - ``gymnasium.make_vec(id, num_envs=N, vectorization_mode="vector_entry_point")`` gives the
-  batched :class:`~arm_env.vector_env.ArmVectorEnv` (N arms in one simulator call) instead
+  batched :class:`~arm_env.adapters.vector_env.ArmVectorEnv` (N arms in one simulator call) instead
   of N copies of this env.
 
 Observation (Table 1.1): the ``n`` joint angles, the x-y of every joint after the base and
 of the tip (``2n``), and the smoothed obstacle-aware distance to the goal — ``3n + 1``
 float32.  Action: ``n`` joint-angle increments in ``[-max_step, max_step]``.  Reward:
-:func:`arm_env.episode.progress_reward`, the one every learner of the project uses.
+:func:`arm_env.control.episode.progress_reward`, the one every learner of the project uses.
 ``terminated`` when the tip reaches the goal cell, ``truncated`` at ``max_episode_steps``.
 """
 
@@ -31,12 +31,12 @@ try:
     from gymnasium import spaces
 except ImportError as err:  # pragma: no cover - exercised only without the extra
     raise ImportError(
-        "arm_env.gym_env needs gymnasium: pip install 'torchfuzzy-control[gym]'"
+        "arm_env.adapters.gym_env needs gymnasium: pip install 'torchfuzzy-control[gym]'"
     ) from err
 
-from arm_env.episode import ArmEpisodes
-from arm_env.maps import GridMap
-from arm_env.sim import ArmSim
+from arm_env.control.episode import ArmEpisodes
+from arm_env.world.maps import GridMap
+from arm_env.world.sim import ArmSim
 
 
 def arm_spaces(sim: ArmSim) -> tuple[spaces.Box, spaces.Box]:
@@ -58,7 +58,7 @@ class ArmEnv(gymnasium.Env):
     """One arm on a map: the episode API behind Gymnasium's ``Env`` interface.
 
     Args:
-        map: map name, path or :class:`~arm_env.maps.GridMap` (ignored when ``sim`` is given).
+        map: map name, path or :class:`~arm_env.world.maps.GridMap` (ignored when ``sim`` is given).
         max_episode_steps: a time limit kept by the env itself (truncation); ``None`` (the
             default, Gymnasium's convention) leaves it to a ``TimeLimit`` wrapper, which
             ``gymnasium.make`` adds from the spec or its own ``max_episode_steps=``.
@@ -132,7 +132,7 @@ class ArmEnv(gymnasium.Env):
         if self.render_mode is None:
             gymnasium.logger.warn("render() without a render_mode: pass render_mode='rgb_array'")
             return None
-        from arm_env.render import render
+        from arm_env.pictures.render import render
 
         return render(self.sim, self._state.q if self._state is not None else None)
 
@@ -140,12 +140,12 @@ class ArmEnv(gymnasium.Env):
 def register_environments() -> None:
     """``arm_env/<Name>-v0`` for every shipped map with a goal, and ``arm_env/Arm-v0``
     taking ``map=`` (idempotent)."""
-    from arm_env.maps import load_map, shipped_maps
+    from arm_env.world.maps import load_map, shipped_maps
 
     registry = gymnasium.envs.registry
     common = {
-        "entry_point": "arm_env.gym_env:ArmEnv",
-        "vector_entry_point": "arm_env.vector_env:ArmVectorEnv",
+        "entry_point": "arm_env.adapters.gym_env:ArmEnv",
+        "vector_entry_point": "arm_env.adapters.vector_env:ArmVectorEnv",
         "max_episode_steps": 50,
     }
     if "arm_env/Arm-v0" not in registry:

@@ -1,6 +1,6 @@
 """Fracturing (thesis §7.2.3): every action of a GA solution cut into equal control steps
 of at most ``max_step`` per joint (all joints starting and stopping together), executed with
-:meth:`ArmSim.step <arm_env.sim.ArmSim.step>` — the path-major transitions critics learn
+:meth:`ArmSim.step <arm_env.world.sim.ArmSim.step>` — the path-major transitions critics learn
 from (:class:`Fractured`)."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from arm_env.sim import ArmSim
+from arm_env.world.sim import ArmSim
 from torchfuzzy.control import Transitions
 from torchfuzzy.control.values import path_ends
 from torchfuzzy.records import TensorRecord
@@ -73,8 +73,8 @@ class Fractured(TensorRecord):
 def fracture(sim: ArmSim, starts: Tensor, actions: Tensor, goal: Tensor | None = None) -> Fractured:
     """Cut every action ``(P, A, n)`` into its :meth:`ArmSim.control_steps` (``k =
     ⌈max_j |g_j| / max_step⌉`` equal steps) and execute them with :meth:`ArmSim.step` from
-    ``starts`` ``(P, n)``.  :func:`arm_env.motion.execute` runs an action as exactly these steps,
-    so the fractured paths end where :func:`execute` ends, bit for bit.
+    ``starts`` ``(P, n)``.  :func:`arm_env.world.motion.execute` runs an action as exactly
+    these steps, so the fractured paths end where :func:`execute` ends, bit for bit.
 
     All paths advance together, one control step per round; a path whose current action has
     fewer steps idles (its rows are dropped), so the result holds only real steps.

@@ -1,10 +1,10 @@
 """A Gymnasium vector environment (the ``[gym]`` extra): a thin layer over the episode API
-(:class:`~arm_env.episode.ArmEpisodes`) that the harness and the control plant also use.
+(:class:`~arm_env.control.episode.ArmEpisodes`) that the harness and the control plant also use.
 
 Observation (Table 1.1), per arm: the ``n`` joint angles, the x-y of every joint after the
 base and of the tip (``2n``), and the smoothed distance to the goal — ``3n + 1`` floats.
 Action: ``n`` joint-angle increments in ``[-max_step, max_step]``.  Reward:
-:func:`arm_env.episode.progress_reward`.  ``terminated`` when the tip reaches the goal
+:func:`arm_env.control.episode.progress_reward`.  ``terminated`` when the tip reaches the goal
 cell, ``truncated`` after ``max_episode_steps`` control steps.
 
 Autoreset mode ``NEXT_STEP``: the step after an arm's episode ended resets that arm (its
@@ -23,13 +23,13 @@ try:
     from gymnasium.vector import AutoresetMode, VectorEnv
 except ImportError as err:  # pragma: no cover - exercised only without the extra
     raise ImportError(
-        "arm_env.vector_env needs gymnasium: pip install 'torchfuzzy-control[gym]'"
+        "arm_env.adapters.vector_env needs gymnasium: pip install 'torchfuzzy-control[gym]'"
     ) from err
 
-from arm_env.episode import ArmEpisodes
-from arm_env.gym_env import arm_spaces
-from arm_env.maps import GridMap
-from arm_env.sim import ArmSim
+from arm_env.adapters.gym_env import arm_spaces
+from arm_env.control.episode import ArmEpisodes
+from arm_env.world.maps import GridMap
+from arm_env.world.sim import ArmSim
 
 
 class ArmVectorEnv(VectorEnv):
@@ -128,6 +128,6 @@ class ArmVectorEnv(VectorEnv):
         return self._numpy(observation), reward, terminated, truncated, info
 
     def render(self):
-        from arm_env.render import render
+        from arm_env.pictures.render import render
 
         return render(self.sim, self._state.q if self._state is not None else None)

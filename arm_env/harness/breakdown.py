@@ -1,5 +1,5 @@
 """Where a controller's steps go: every step of an evaluation judged against the planner's
-count of steps left (:func:`arm_env.optimal.planner_steps`) at the state it starts from.
+count of steps left (:func:`arm_env.harness.optimal.planner_steps`) at the state it starts from.
 
 A step *gains* when the count falls by one or more, and is *lost* otherwise: *flat* when the
 count stays (the step ended where the planner needs as many steps as before — for the exact
@@ -15,9 +15,9 @@ import math
 import torch
 from torch import Tensor
 
-from arm_env.evaluate import Evaluation
-from arm_env.optimal import planner_steps
-from arm_env.planner import Plan
+from arm_env.harness.evaluate import Evaluation
+from arm_env.harness.optimal import planner_steps
+from arm_env.planning.planner import Plan
 
 
 def step_breakdown(plan: Plan, evaluation: Evaluation, near: float = 1.0) -> dict[str, float]:

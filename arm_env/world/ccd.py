@@ -1,5 +1,5 @@
 """Continuous collision of the arm (thesis §4.2.3): the engine behind
-:meth:`ArmSim.step <arm_env.sim.ArmSim.step>`, :func:`arm_env.motion.execute` and every
+:meth:`ArmSim.step <arm_env.world.sim.ArmSim.step>`, :func:`arm_env.world.motion.execute` and every
 feasibility check.
 
 A motion is a straight line in joint space; the arm moves along it until its first contact
@@ -18,7 +18,7 @@ Two backends give the same results (tested against each other):
   synchronisation per round; arms that are done leave the batch.  Runs on any device, and
   is the reference the compiled backend is tested against.
 - ``"compiled"``: the whole per-arm loop — every measurement, jump, coast and action of one
-  arm — in one `numba <https://numba.pydata.org>`_ kernel (:mod:`arm_env._ccd_kernel`), arms
+  arm — in one `numba <https://numba.pydata.org>`_ kernel (:mod:`arm_env.world._ccd_kernel`), arms
   in parallel on torch's intra-op threads, no host synchronisation at all.  CPU tensors,
   float64 arithmetic whatever the simulator's dtype (ends are rounded to it).
 
@@ -39,7 +39,7 @@ of the project) and ``eager`` elsewhere; where the kernel cannot be built or loa
 ``auto`` falls back to ``eager`` with one warning.
 
 The one op torch code calls is :meth:`ContinuousCollision.advance` (and the fused step
-behind :meth:`ArmSim.step <arm_env.sim.ArmSim.step>`), a method rather than a
+behind :meth:`ArmSim.step <arm_env.world.sim.ArmSim.step>`), a method rather than a
 ``torch.library`` operator: an operator's dispatch would add tens of microseconds to a call
 that takes about 80 for 64 arms, and nothing here traces through the simulator
 (``torch.compile``, autograd) — collision is not differentiable.
@@ -55,7 +55,7 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
-from arm_env.collision import ObstacleIndex, Segments, _first_order_room, _parabola_room
+from arm_env.world.collision import ObstacleIndex, Segments, _first_order_room, _parabola_room
 
 #: the backends of :class:`ContinuousCollision` (``auto`` resolves to one of the others)
 BACKENDS = ("auto", "eager", "compiled")
@@ -124,15 +124,15 @@ class ContinuousCollision:
     Args:
         lengths: ``(n,)`` segment lengths (cells), base first.
         height, width: the map's size (cells); the base sits at its centre.
-        obstacles: the map's :class:`~arm_env.collision.ObstacleIndex`.
+        obstacles: the map's :class:`~arm_env.world.collision.ObstacleIndex`.
         tolerance: the contact tolerance (cells, see :meth:`advance`).
         margin: clearances are measured less this rounding margin (cells).
         backend: ``"auto"``, ``"eager"`` or ``"compiled"`` (see the module docstring).
 
     Attributes:
         backend: the backend that runs, ``"eager"`` or ``"compiled"``.
-        compiled: the compiled backend's kernels (:class:`arm_env._ccd_kernel.CompiledCollision`),
-            ``None`` on the eager one.
+        compiled: the compiled backend's kernels
+            (:class:`arm_env.world._ccd_kernel.CompiledCollision`), ``None`` on the eager one.
     """
 
     #: the measurements an arm may take before it is reported as not converging (a guard
@@ -176,7 +176,7 @@ class ContinuousCollision:
                 )
             return "eager"
         try:
-            from arm_env._ccd_kernel import CompiledCollision
+            from arm_env.world._ccd_kernel import CompiledCollision
 
             self.compiled = CompiledCollision(self)
         except Exception as error:  # numba missing, or the kernel does not build or load
@@ -202,7 +202,7 @@ class ContinuousCollision:
         ``(..., M, n)``, the next from where the last stopped, wrapped.  Returns the end
         configuration of every action ``(..., M, n)`` (not wrapped) and whether any of its
         steps stopped short ``(..., M)``.  Shapes, dtypes and devices are the caller's to
-        check (:class:`~arm_env.sim.ArmSim` does).
+        check (:class:`~arm_env.world.sim.ArmSim` does).
 
         One step from ``q`` by ``dq`` moves along ``q + t·dq``, ``t ∈ [0, 1]``, by
         conservative advancement: at a configuration the arm measures, for every segment
@@ -243,7 +243,7 @@ class ContinuousCollision:
     def measure(self, q: Tensor, dq: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """One measurement of configurations ``q`` ``(A, n)`` moving by ``dq`` ``(A, n)``
         per unit of the motion parameter: ``hits`` ``(A,)`` (the exact test of
-        :meth:`ArmSim.collides <arm_env.sim.ArmSim.collides>`), the clearance to the
+        :meth:`ArmSim.collides <arm_env.world.sim.ArmSim.collides>`), the clearance to the
         obstacles and the map edge less the rounding margin ``(A,)``, and the rooms
         ``(2, A)`` to the contact floor and to the coasting floor."""
         if self.backend == "compiled":

@@ -12,12 +12,13 @@ try:
     from PIL import Image, ImageDraw
 except ImportError as err:  # pragma: no cover - exercised only without the extra
     raise ImportError(
-        "arm_env.render (pictures of the arm) needs Pillow: pip install 'torchfuzzy-control[train]'"
+        "arm_env.pictures.render (pictures of the arm) needs Pillow: "
+        "pip install 'torchfuzzy-control[train]'"
     ) from err
 from torch import Tensor
 
-from arm_env.maps import GridMap
-from arm_env.sim import ArmSim
+from arm_env.world.maps import GridMap
+from arm_env.world.sim import ArmSim
 
 COLORS = {
     "free": (250, 250, 250),

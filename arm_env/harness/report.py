@@ -10,10 +10,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from arm_env.sim import ArmSim
+from arm_env.world.sim import ArmSim
 
-if TYPE_CHECKING:  # arm_env.evaluate imports this module
-    from arm_env.evaluate import Evaluation
+if TYPE_CHECKING:  # arm_env.harness.evaluate imports this module
+    from arm_env.harness.evaluate import Evaluation
 
 
 def distance_histogram(evaluation: Evaluation, bins: int = 20) -> tuple[np.ndarray, np.ndarray]:
@@ -26,7 +26,7 @@ def distance_histogram(evaluation: Evaluation, bins: int = 20) -> tuple[np.ndarr
 def histogram_image(evaluation: Evaluation, bins: int = 20) -> np.ndarray:
     """The histogram of final distances as an RGB array (Fig 8.26): trials against the tip's
     final distance to the goal in cells, success and mean distance in the title."""
-    from arm_env.charts import histogram_chart
+    from arm_env.pictures.charts import histogram_chart
 
     counts, edges = distance_histogram(evaluation, bins)
     summary = evaluation.summary()
@@ -40,7 +40,7 @@ def histogram_image(evaluation: Evaluation, bins: int = 20) -> np.ndarray:
 def trajectory_images(sim: ArmSim, evaluation: Evaluation, count: int = 4) -> list[np.ndarray]:
     """Pictures of the first ``count`` trials: the arm at its end, faint arms along the way and
     the tip's path (like Figs 8.27, 8.31)."""
-    from arm_env.render import render
+    from arm_env.pictures.render import render
 
     images = []
     for i in range(min(count, evaluation.trials)):
@@ -60,7 +60,7 @@ def log_evaluation(
     """Scalars, the final-distance histogram (as a histogram and a picture) and a few
     trials to TensorBoard under ``tag/``; with ``folder``, the pictures also as PNG files
     (``final_distance_histogram.png``, ``trials.png``)."""
-    from arm_env.render import log_image, save_png
+    from arm_env.pictures.render import log_image, save_png
 
     for key, value in evaluation.summary().items():
         if isinstance(value, float) and math.isfinite(value):

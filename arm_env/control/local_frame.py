@@ -17,7 +17,7 @@ import math
 import torch
 from torch import Tensor
 
-from arm_env.sim import ArmSim, wrap_angle
+from arm_env.world.sim import ArmSim, wrap_angle
 
 
 def _polar(v: Tensor) -> tuple[Tensor, Tensor]:

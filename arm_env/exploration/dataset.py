@@ -10,9 +10,9 @@ from pathlib import Path
 
 import torch
 
-from arm_env.fracture import Fractured
-from arm_env.records import Solutions
-from arm_env.sim import ArmSim
+from arm_env.exploration.fracture import Fractured
+from arm_env.exploration.records import Solutions
+from arm_env.world.sim import ArmSim
 from torchfuzzy._validation import InputError
 from torchfuzzy.distributed import atomic_save
 from torchfuzzy.ga import GeneticAlgorithm
@@ -75,7 +75,7 @@ def save_dataset(
     world_size: int = 1,
     block_size: int | None = None,
 ) -> Path:
-    """Save solutions and their fractured steps (:func:`arm_env.fracture.fracture` of
+    """Save solutions and their fractured steps (:func:`arm_env.exploration.fracture.fracture` of
     them) with provenance, one file per run (written atomically: a reader never sees half a
     dataset)."""
     if fractured.lengths.shape[0] != solutions.starts.shape[0]:

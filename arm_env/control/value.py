@@ -26,9 +26,9 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from arm_env.explore import Fractured
-from arm_env.planner import Plan
-from arm_env.sim import ArmSim, wrap_angle
+from arm_env.exploration.explore import Fractured
+from arm_env.planning.planner import Plan
+from arm_env.world.sim import ArmSim, wrap_angle
 from torchfuzzy.control.values import path_ends, path_values, value_samples
 
 #: states whose arm lies within this many cells of an obstacle count as near obstacles
@@ -238,7 +238,7 @@ def value_slice_image(
     """:func:`value_slice` drawn: the critic's value (left) beside the exact one (right) on
     one colour scale ``[0, goal_value]`` with its colour bar, the joint angles ``q1``, ``q2``
     on the axes in radians, states that collide black."""
-    from arm_env.charts import value_maps_chart
+    from arm_env.pictures.charts import value_maps_chart
 
     guess, exact, angles = value_slice(plan, value, last_joint)
     half = plan.resolution / 2

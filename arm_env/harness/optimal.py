@@ -1,6 +1,6 @@
-"""The reference of the harness (:mod:`arm_env.evaluate`): how many control steps an
+"""The reference of the harness (:mod:`arm_env.harness.evaluate`): how many control steps an
 optimal controller needs from a continuous start, bounded from both sides on the planner's
-fine grid (:mod:`arm_env.planner`).
+fine grid (:mod:`arm_env.planning.planner`).
 
 - :func:`optimal_steps`, the reference: a lower bound.  A continuous path of ``T`` control
   steps, rounded state by state to the nearest grid state, is ``T`` grid moves (a joint
@@ -10,7 +10,7 @@ fine grid (:mod:`arm_env.planner`).
   free space; see below for a path that grazes an obstacle).
 - :func:`planner_steps`, what the planner's own path takes: one control step to the best
   grid state within reach, the optimal grid path from there, its last step entering the
-  goal cell off the grid where that is shorter (:func:`~arm_env.planner.goal_entry`) —
+  goal cell off the grid where that is shorter (:func:`~arm_env.planning.planner.goal_entry`) —
   the path :func:`planner_controller` takes, an upper bound on the limit.
 
 The limit lies between the two: on ``wall`` they differ by 0.8 steps on average (12.7 and
@@ -27,9 +27,9 @@ import math
 import torch
 from torch import Tensor
 
-from arm_env.planner import Plan, goal_entry
-from arm_env.plant import Controller, split_state
-from arm_env.sim import wrap_angle
+from arm_env.control.plant import Controller, split_state
+from arm_env.planning.planner import Plan, goal_entry
+from arm_env.world.sim import wrap_angle
 
 
 def _corners(plan: Plan, q: Tensor) -> Tensor:
@@ -89,7 +89,7 @@ def optimal_steps(plan: Plan, q: Tensor) -> Tensor:
 def planner_steps(plan: Plan, q: Tensor) -> Tensor:
     """What the planner's own path takes from continuous starts ``q`` ``(N, n)`` (module
     docstring): 0 in the goal cell, 1 where one step of the entry lattice enters it
-    (:func:`~arm_env.planner.goal_entry`), else one collision-free control step to a grid
+    (:func:`~arm_env.planning.planner.goal_entry`), else one collision-free control step to a grid
     state in reach plus the optimal grid path from there, the best over those grid states
     (``inf``: none reaches the goal)."""
     q = plan.sim.check_state(q)

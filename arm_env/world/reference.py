@@ -13,7 +13,7 @@ from collections import deque
 
 import numpy as np
 
-from arm_env import ccd
+from arm_env.world import ccd
 
 
 def forward_kinematics(q: np.ndarray, lengths: np.ndarray) -> np.ndarray:

@@ -1,7 +1,7 @@
 """Episodes on the arm in the gymnax shape (thesis Table 1.1): a torch state with a
 leading batch dimension and pure functions ``reset``, ``observe`` and ``step``.
 
-The stateless simulator (:class:`~arm_env.sim.ArmSim`: ``step(q, dq)``, ``collides``,
+The stateless simulator (:class:`~arm_env.world.sim.ArmSim`: ``step(q, dq)``, ``collides``,
 ``forward_kinematics``, ``distance``, ``sample_free``) is the physics; an episode adds a
 goal per arm and a clock, and tells ``terminated`` (the tip reached the goal cell) from
 ``truncated`` (the time limit).  The evaluation harness, the Gymnasium adapter and the
@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from arm_env.sim import ArmSim
+from arm_env.world.sim import ArmSim
 from torchfuzzy.records import TensorRecord
 
 #: the reward's goal bonus and contact penalty (:func:`progress_reward`)

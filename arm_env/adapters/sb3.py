@@ -6,7 +6,7 @@ SB3's autoreset: an arm whose episode ends in a step is reset in that same step;
 observation returned for it is the new episode's first, the last one of the ended episode is
 in ``infos[i]["terminal_observation"]``, and ``infos[i]["TimeLimit.truncated"]`` tells a
 time limit from the goal (SB3 bootstraps from the terminal observation only then).
-Observation, action and reward are those of :class:`arm_env.gym_env.ArmEnv`.
+Observation, action and reward are those of :class:`arm_env.adapters.gym_env.ArmEnv`.
 
 Example:
     >>> from stable_baselines3 import PPO
@@ -26,13 +26,13 @@ try:
     from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 except ImportError as err:  # pragma: no cover - exercised only without the extra
     raise ImportError(
-        "arm_env.sb3 needs stable-baselines3: pip install 'torchfuzzy-control[rl]'"
+        "arm_env.adapters.sb3 needs stable-baselines3: pip install 'torchfuzzy-control[rl]'"
     ) from err
 
-from arm_env.episode import ArmEpisodes
-from arm_env.gym_env import arm_spaces
-from arm_env.maps import GridMap
-from arm_env.sim import ArmSim
+from arm_env.adapters.gym_env import arm_spaces
+from arm_env.control.episode import ArmEpisodes
+from arm_env.world.maps import GridMap
+from arm_env.world.sim import ArmSim
 
 
 class ArmSB3VecEnv(VecEnv):
@@ -40,7 +40,7 @@ class ArmSB3VecEnv(VecEnv):
 
     Args:
         num_envs: arms.
-        map: map name, path or :class:`~arm_env.maps.GridMap` (ignored when ``sim`` is given).
+        map: map name, path or :class:`~arm_env.world.maps.GridMap` (ignored when ``sim`` is given).
         max_episode_steps: the time limit (truncation).
         sim: an existing simulator to use.
         device: torch device of the simulation.
@@ -136,7 +136,7 @@ class ArmSB3VecEnv(VecEnv):
         return [False for _ in self._get_indices(indices)]
 
     def get_images(self) -> Sequence[np.ndarray | None]:
-        from arm_env.render import render
+        from arm_env.pictures.render import render
 
         if self._state is None:
             return [render(self.sim) for _ in range(self.num_envs)]

@@ -31,7 +31,7 @@ from pathlib import Path
 import torch
 from torch import Tensor
 
-from arm_env.sim import ArmSim, wrap_angle
+from arm_env.world.sim import ArmSim, wrap_angle
 
 UNREACHED = -1
 
@@ -41,7 +41,7 @@ class Plan:
     """The solved grid: ``steps`` ``(M,) * n`` int32, the control steps of the planner's path
     from every grid state (−1 where the goal cannot be reached or the grid state collides);
     ``bound`` the same shape, the lower bound's moves to the goal's half-step halo
-    (:mod:`arm_env.optimal`); the grid's ``resolution`` and the build figures."""
+    (:mod:`arm_env.harness.optimal`); the grid's ``resolution`` and the build figures."""
 
     sim: ArmSim
     resolution: float
@@ -199,7 +199,7 @@ def plan(
     entry = entry.reshape(shape)
 
     steps = _bfs(goal_states, allowed, moves, free, entry)
-    # the lower bound (arm_env.optimal): a continuous path rounded state by state to the
+    # the lower bound (arm_env.harness.optimal): a continuous path rounded state by state to the
     # grid is as many grid moves, from the grid state nearest its start to one within half
     # a grid step of the goal cell
     half_step = _tip_reach(sim) * resolution / (2 * sim.max_step)  # the tip's, in cells
@@ -302,11 +302,11 @@ def goal_entry(
 def _rule_fingerprint(sim: ArmSim, resolution: float, reach: int, goal) -> str:
     """What a plan depends on: the map, the arm, the collision rule's settings and the
     source of the code that decides collisions — any change gives another fingerprint."""
-    import arm_env._ccd_kernel
-    import arm_env.ccd
-    import arm_env.collision
-    import arm_env.planner
-    import arm_env.sim
+    import arm_env.planning.planner
+    import arm_env.world._ccd_kernel
+    import arm_env.world.ccd
+    import arm_env.world.collision
+    import arm_env.world.sim
 
     parts = [
         sim.map.to_text(),
@@ -320,11 +320,11 @@ def _rule_fingerprint(sim: ArmSim, resolution: float, reach: int, goal) -> str:
         repr(None if goal is None else tuple(int(v) for v in goal)),
     ]
     for module in (
-        arm_env.sim,
-        arm_env.collision,
-        arm_env.ccd,
-        arm_env._ccd_kernel,
-        arm_env.planner,
+        arm_env.world.sim,
+        arm_env.world.collision,
+        arm_env.world.ccd,
+        arm_env.world._ccd_kernel,
+        arm_env.planning.planner,
     ):
         parts.append(Path(module.__file__).read_text())
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:32]

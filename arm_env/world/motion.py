@@ -1,10 +1,10 @@
 """Motions of any size for exploration (thesis chapter 7): an action of the GA is a joint-space
 motion that may span many control steps; it is executed as its control steps, each exactly
-as :meth:`ArmSim.step <arm_env.sim.ArmSim.step>` executes one.  What an exploration
+as :meth:`ArmSim.step <arm_env.world.sim.ArmSim.step>` executes one.  What an exploration
 solution does is therefore, bit for bit, what its fractured control steps do
-(:func:`arm_env.explore.fracture`).
+(:func:`arm_env.exploration.explore.fracture`).
 
-:class:`~arm_env.sim.ArmSim` stays the plant (one control step at a time); this module is
+:class:`~arm_env.world.sim.ArmSim` stays the plant (one control step at a time); this module is
 the motion search that exploration runs on it.
 """
 
@@ -13,8 +13,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from arm_env.ccd import wrap_angle
-from arm_env.sim import ArmSim
+from arm_env.world.ccd import wrap_angle
+from arm_env.world.sim import ArmSim
 
 #: the longest motion :func:`move` and :func:`execute` accept, in control steps
 MAX_CONTROL_STEPS = 1 << 20
@@ -22,7 +22,7 @@ MAX_CONTROL_STEPS = 1 << 20
 
 def execute(sim: ArmSim, q0: Tensor, actions: Tensor) -> tuple[Tensor, Tensor]:
     """Run ``actions`` ``(..., A, n)`` from ``q0`` ``(..., n)`` one after another, each as
-    its :meth:`~arm_env.sim.ArmSim.control_steps` (a step that stops at a contact ends
+    its :meth:`~arm_env.world.sim.ArmSim.control_steps` (a step that stops at a contact ends
     there and the next starts from where it stopped).
 
     All actions of all arms advance together under the simulator's continuous collision;

@@ -175,7 +175,7 @@ def random_map(
     ``wall_length``, horizontal or vertical), then single obstacle cells until ``density`` of
     the map is blocked; the cells within ``base_clearance`` of the base are kept free, and
     the goal is a random free cell reachable from the base cells."""
-    from arm_env.distance import bfs_distance
+    from arm_env.world.distance import bfs_distance
 
     if height < 2 or width < 2:
         raise ValueError(f"a map needs at least 2×2 cells, got {height}×{width}")

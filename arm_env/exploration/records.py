@@ -1,7 +1,8 @@
 """The exploration's records: what the GA found for a batch of starts (:class:`Solutions`).
 
-A module of its own so that the exploration (:mod:`arm_env.explore`), which makes them, and
-the datasets (:mod:`arm_env.dataset`), which store them, both import it and not each other.
+A module of its own so that the exploration (:mod:`arm_env.exploration.explore`), which
+makes them, and the datasets (:mod:`arm_env.exploration.dataset`), which store them, both
+import it and not each other.
 """
 
 from __future__ import annotations

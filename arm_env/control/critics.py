@@ -24,11 +24,8 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
-from arm_env.explore import Fractured
-from arm_env.planner import Plan
-from arm_env.plant import ArmPlant, split_state, with_map_goal
-from arm_env.sim import ArmSim, wrap_angle
-from arm_env.value import (
+from arm_env.control.plant import ArmPlant, split_state, with_map_goal
+from arm_env.control.value import (
     END_RULES,
     angle_features,
     collision_states,
@@ -36,6 +33,9 @@ from arm_env.value import (
     straight_move_clear,
     value_error,
 )
+from arm_env.exploration.explore import Fractured
+from arm_env.planning.planner import Plan
+from arm_env.world.sim import ArmSim, wrap_angle
 from torchfuzzy import ANFIS, MLP, RBF, GaussianFFN
 from torchfuzzy._validation import check_interval, check_positive, check_size, choose
 from torchfuzzy.control import (
@@ -80,7 +80,7 @@ class ArmCriticConfig:
     Attributes:
         critic: a name of :data:`CRITICS`.
         gamma: discount per control step.
-        end_rule: the value where a GA path ends short (:data:`arm_env.value.END_RULES`).
+        end_rule: the value where a GA path ends short (:data:`arm_env.control.value.END_RULES`).
         radius, sigma, bias: the NNC's radius, σ and biased activation.
         walls, wall_sigma: wall nodes (``nnc-antq-walls``) and their σ (trap nodes too).
         reach: Ant-Q critics: node values continued over the clear moves of at most this
@@ -338,11 +338,11 @@ def learn_critic(
     ``generator`` draws wall nodes, dreams and minibatches; under ``torchrun`` each rank
     dreams its TD share with its own stream (``block_generator(seed, rank + 1)``).
     ``writer`` takes the learning curves; ``value_reference``
-    (:func:`arm_env.value.value_reference`) adds ``td/value_rmse`` to them."""
+    (:func:`arm_env.control.value.value_reference`) adds ``td/value_rmse`` to them."""
     world = world or World()
     if config.critic == "exact":
         if plan is None:
-            from arm_env.planner import cached_plan
+            from arm_env.planning.planner import cached_plan
 
             plan = cached_plan(sim)
         return ExactValue(plan, config.gamma, config.interpolate), {}

@@ -13,8 +13,8 @@ from collections.abc import Callable
 import torch
 from torch import Tensor
 
-from arm_env.episode import BLOCKED_PENALTY, GOAL_BONUS, ArmState, progress_reward
-from arm_env.sim import ArmSim
+from arm_env.control.episode import BLOCKED_PENALTY, GOAL_BONUS, ArmState, progress_reward
+from arm_env.world.sim import ArmSim
 from torchfuzzy.control import Plant, PlantStep
 
 #: a controller of the arm: plant states ``(B, n + 2)`` → actions ``(B, n)``
@@ -37,7 +37,7 @@ def split_state(state: Tensor, n_joints: int) -> tuple[Tensor, Tensor]:
 
 
 class ArmPlant(Plant):
-    """:meth:`ArmSim.step <arm_env.sim.ArmSim.step>` as a plant (or, on a second simulator
+    """:meth:`ArmSim.step <arm_env.world.sim.ArmSim.step>` as a plant (or, on a second simulator
     of the same map, as the fixed model): ``(q, goal), Δq → (q', goal)``, terminated when
     the tip is in the goal cell; ``info`` carries ``blocked``, ``distance`` and ``effort``.
     """
@@ -62,7 +62,7 @@ class ArmPlant(Plant):
 def arm_reward(
     sim: ArmSim, goal_bonus: float = GOAL_BONUS, blocked_penalty: float = BLOCKED_PENALTY
 ):
-    """The rewarder of the arm: :func:`~arm_env.episode.progress_reward` (progress in the
+    """The rewarder of the arm: :func:`~arm_env.control.episode.progress_reward` (progress in the
     smoothed obstacle-aware distance, effort, goal bonus, contact penalty) — the reward of
     the episode API and the Gymnasium environments too."""
 

@@ -14,8 +14,8 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from arm_env.maps import from_text
-from arm_env.sim import ArmSim, wrap_angle
+from arm_env.world.maps import from_text
+from arm_env.world.sim import ArmSim, wrap_angle
 from torchfuzzy._validation import InputError
 
 #: the trajectory file's format (2: settings and goal kind recorded; older files refused)
@@ -114,7 +114,7 @@ def replay_trajectories(
     path: str | Path, atol: float = REPLAY_ATOL, summary: dict[str, Any] | None = None
 ) -> dict[str, float]:
     """Check a trajectory file (:meth:`Evaluation.save_trajectories
-    <arm_env.evaluate.Evaluation.save_trajectories>`) under the simulator's rules, from its
+    <arm_env.harness.evaluate.Evaluation.save_trajectories>`) under the simulator's rules, from its
     own settings (map, arm, ``max_step``, contact tolerance, collision method), in float64:
 
     - every state is finite; every trial starts outside its goal cell and takes between 1

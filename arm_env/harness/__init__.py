@@ -1,0 +1,2 @@
+"""The evaluation harness: evaluate with its optimal-path bounds, the step breakdown, replay of
+saved trials and the run's report."""

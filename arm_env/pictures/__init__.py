@@ -1,0 +1,1 @@
+"""Pictures: arms on their maps (render) and charts (matplotlib, the [train] extra)."""
