@@ -70,20 +70,25 @@ class ExplorationArgs:
 
 
 def exploration_data(
-    args: ExplorationArgs, sim: ArmSim, logdir: Path, world: World | None = None
+    args: ExplorationArgs,
+    sim: ArmSim,
+    logdir: Path,
+    world: World | None = None,
+    progress: bool | None = None,
 ) -> tuple[Fractured, float]:
     """A learning script's GA paths: the saved exploration ``args.dataset`` (refused if it
     was made on another map or arm), or a fresh exploration of ``args.starts`` starts
     saved as ``logdir/exploration.pt`` (the blocks shared among the ranks of ``world``;
     rank 0's dataset on every rank).  Returns the fractured paths on the simulator's device
-    and the seconds the exploration took (0 for a saved one)."""
+    and the seconds the exploration took (0 for a saved one).  ``progress``: the
+    exploration's bar of starts (``None``: on a terminal only, ``False``: never)."""
     if args.dataset:
         data = load_dataset(args.dataset, sim)
         return Fractured.from_dict(data["fractured"]).to(sim.device), 0.0
     begin = time.perf_counter()
     fractured = explore_and_save(
         sim, args.starts, logdir / "exploration.pt", args.seed, args.ga_trials,
-        args.max_generations, world,
+        args.max_generations, world, progress=progress,
     )  # fmt: skip
     return fractured, time.perf_counter() - begin
 

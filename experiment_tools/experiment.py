@@ -87,6 +87,14 @@ class RunArgs:
             setattr(self, name, min(getattr(self, name), limit))
 
 
+def report_phase(name: str, what: str, seconds: float, show: bool = True) -> None:
+    """One line for a finished phase of a run (``exploration: 400 paths from 400 starts
+    (12.3 s)``), flushed at once, so that a run whose output goes to a file or a pipe — where
+    tqdm draws no bar — still says where it is."""
+    if show:
+        print(f"{name}: {what} ({seconds:.1f} s)", flush=True)
+
+
 def parse(args_type: type, description: str, argv: list[str] | None = None):
     """Build an ``argparse`` parser from a dataclass whose fields carry ``metadata["help"]``
     (and ``choices`` or ``interval``, see :func:`option`), parse ``argv`` (default the

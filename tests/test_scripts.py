@@ -245,12 +245,14 @@ def test_evaluator_control_quick_run_reports_the_critic_and_its_trajectories_rep
 ):
     from arm_env.harness.evaluate import replay_trajectories
 
-    _run(
+    quiet = critic.startswith("td")  # one run of each: with the phase lines and without
+    out = _run(
         "train/evaluator_control.py",
         "--quick",
         "--critic",
         critic,
         *(["--dream", "1"] if critic.startswith("nnc") else []),
+        *(["--quiet"] if quiet else []),
         "--logdir",
         str(tmp_path / "run"),
         "--summary-json",
@@ -258,6 +260,17 @@ def test_evaluator_control_quick_run_reports_the_critic_and_its_trajectories_rep
         "--save-trajectories",
         str(tmp_path / "t.pt"),
     )
+    # output to a pipe: no bars, one line per phase as it ends, before the summary (none with
+    # --quiet); the phases' heads in order
+    lines = out.splitlines()
+    summary_at = next(i for i, line in enumerate(lines) if line.startswith("success_rate"))
+    heads = [line.split(":")[0] for line in lines[:summary_at] if ":" in line]
+    if quiet:
+        assert heads == []
+    else:
+        expected = ["exploration", "plan", "dreaming round 1/1", "critic", "control"]
+        assert heads == expected, lines[:summary_at]
+        assert lines[0].startswith("exploration: ") and "paths from 12 starts" in lines[0]
     summary = json.loads((tmp_path / "s.json").read_text())
     keys = (
         "success_rate", "mean_final_distance", "median_final_distance", "reachable_fraction",

@@ -5,7 +5,7 @@ judged by the evaluator) evaluated by the harness.
 
     python train/evaluator_control.py [--critic nnc-antq-walls] [--map wall] [--dataset PATH]
         [--dream 5] [--trials 100] [--horizon 50] [--save-trajectories PATH] [--quick]
-        [--seed 0] [--device cpu] [--logdir DIR] [--summary-json PATH]
+        [--quiet] [--seed 0] [--device cpu] [--logdir DIR] [--summary-json PATH]
 
 The pipeline is the library's (``arm_env.control.critics``, ``torchfuzzy.control.critics``); this
 script is its configuration.  Critics (``--critic``, ``arm_env.control.critics.CRITICS``), all
@@ -50,7 +50,7 @@ from experiment_tools.arm_runs import (
     finish_evaluation,
     harness_generator,
 )
-from experiment_tools.experiment import option, parse, run_main, start_run
+from experiment_tools.experiment import option, parse, report_phase, run_main, start_run
 from torchfuzzy.control.blocks import SEARCH_STEPS
 from torchfuzzy.distributed import World, block_generator
 
@@ -69,6 +69,7 @@ class Args(ControlArgs, ExplorationArgs):
     critic: str = option("nnc-antq-walls", "the critic", choices=CRITICS)
     gamma: float = option(0.97, "discount per control step", interval="(0, 1]")
     end_rule: str = option("zero", "value where a GA path ends short", choices=END_RULES)
+    quiet: bool = option(False, "print no progress (no bars, no phase lines): the summary only")
     radius: float = option(0.5, "NNC radius, in control steps", interval=POSITIVE)
     sigma: float = option(0.5, "NNC σ, in control steps", interval=POSITIVE)
     bias: float = option(0.01, "biased activation (nnc-biased on)", interval=SHARE)
@@ -117,14 +118,26 @@ def main() -> None:
     writer, logdir = start_run("evaluator_control", args, world)
     sim = ArmSim(args.map, device=args.device, backend=args.sim_backend)
     stream = torch.Generator().manual_seed(args.seed)  # the run's random stream
-    fractured, explore_seconds = exploration_data(args, sim, logdir, world)
+    # each phase a line when it ends (and a bar while it runs, on a terminal)
+    show = world.is_main and not args.quiet
+    progress = False if args.quiet else None
+    fractured, explore_seconds = exploration_data(args, sim, logdir, world, progress)
+    source = args.dataset or f"{args.starts} starts"
+    paths = int(fractured.lengths.shape[0])
+    report_phase("exploration", f"{paths} paths from {source}", explore_seconds, show)
+    plan_begin = time.perf_counter()
     plan = world.main_first(lambda: cached_plan(sim))  # solved once, then loaded
+    report_phase("plan", "the exact planner's values", time.perf_counter() - plan_begin, show)
     reference = value_reference(plan, args.gamma)  # the exact values the critic is judged by
 
     config = args.critic_config()
     critic_begin = time.perf_counter()
-    critic, info = learn_critic(config, sim, fractured, stream, plan, world, writer, reference)
+    critic, info = learn_critic(
+        config, sim, fractured, stream, plan, world, writer, reference, show=show
+    )
     critic_seconds = time.perf_counter() - critic_begin
+    nodes = f", {info['nodes']} nodes" if "nodes" in info else ""
+    report_phase("critic", f"{args.critic}{nodes}", critic_seconds, show)
     # the controller's search draws from this rank's stream (the run's in one process)
     rank_stream = block_generator(args.seed, world.rank + 1) if world.distributed else stream
     controller = arm_controller(sim, critic, config, rank_stream)
@@ -137,6 +150,9 @@ def main() -> None:
     if not world.is_main:  # rank 0 judges the critic and writes the results
         world.close()
         return
+    reached = float(evaluation.reached.double().mean())
+    what = f"{reached:.1%} of {args.trials} arms reached the goal"
+    report_phase("control", what, control_seconds, show)
 
     def value_of(q: torch.Tensor) -> torch.Tensor:
         return critic(with_map_goal(sim, q))
@@ -154,7 +170,7 @@ def main() -> None:
         **errors,
         **lost,
         **info,
-        "paths": int(fractured.lengths.shape[0]),
+        "paths": paths,
         "explore_seconds": explore_seconds,
         "critic_seconds": critic_seconds,
         "train_seconds": explore_seconds + critic_seconds,

@@ -325,6 +325,7 @@ def learn_critic(
     world: World | None = None,
     writer=None,
     value_reference=None,
+    show: bool = True,
 ) -> tuple[nn.Module, dict[str, Any]]:
     """Learn ``config.critic`` from a fractured exploration; returns the critic (``state
     → (B,)`` values of plant states) and its figures.
@@ -338,7 +339,8 @@ def learn_critic(
     ``generator`` draws wall nodes, dreams and minibatches; under ``torchrun`` each rank
     dreams its TD share with its own stream (``block_generator(seed, rank + 1)``).
     ``writer`` takes the learning curves; ``value_reference``
-    (:func:`arm_env.control.value.value_reference`) adds ``td/value_rmse`` to them."""
+    (:func:`arm_env.control.value.value_reference`) adds ``td/value_rmse`` to them.
+    ``show``: the dreaming rounds' bar or lines (on rank 0; False: silent)."""
     world = world or World()
     if config.critic == "exact":
         if plan is None:
@@ -358,7 +360,7 @@ def learn_critic(
             controller = arm_controller(sim, critic, config, generator)
             info = learn_by_dreaming(
                 critic, controller, free_starts(sim, generator), config.dream,
-                config.dream_arms, config.steps, generator, writer, show=world.is_main,
+                config.dream_arms, config.steps, generator, writer, show=show and world.is_main,
             )  # fmt: skip
         return critic, info
     x = features(paths.transitions.state)

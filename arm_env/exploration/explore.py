@@ -279,6 +279,7 @@ def explore_and_save(
     world: World | None = None,
     checkpoints: str | Path | None = None,
     block_size: int | None = None,
+    progress: bool | None = None,
 ) -> Fractured:
     """The global exploration a learning script runs when it is given no dataset:
     ``starts`` random free starts (tip outside the goal) in blocks (:func:`explore_sharded`,
@@ -291,14 +292,15 @@ def explore_and_save(
     script's few hundred starts are then one GA batch, whose bigger tensors use a second
     thread — and blocks of :data:`BLOCK_SIZE` in a world of several, so that the ranks have
     blocks to share (the dataset then differs from the one-process one: other blocks, other
-    streams)."""
+    streams).  ``progress``: the bar of starts, as :func:`explore_sharded` draws it."""
     world = world or World()
     if block_size is None:
         block_size = BLOCK_SIZE if world.distributed else starts
     ga = default_ga(sim, trials=trials, max_generations=max_generations)
     solutions = explore_sharded(
-        sim, starts, seed, ga, block_size=block_size, world=world, checkpoints=checkpoints
-    )
+        sim, starts, seed, ga, block_size=block_size, world=world, checkpoints=checkpoints,
+        progress=progress,
+    )  # fmt: skip
     fractured = None
     if solutions is not None:
         fractured = fracture(sim, solutions.starts, solutions.actions)
