@@ -43,7 +43,7 @@ from torchfuzzy._validation import (
     check_size,
     choose,
 )
-from torchfuzzy.anfis import ANFIS, MAX_UNDONE
+from torchfuzzy.anfis import ANFIS, MAX_UNDONE, state_copy
 from torchfuzzy.clustering import place_rules
 from torchfuzzy.rules import ParsedRules, register_rule_model
 
@@ -407,14 +407,7 @@ def fit_minibatch(
         best, best_epoch, undone, in_a_row = validate(), 0, 0, 0
         if not math.isfinite(best[1]):
             raise ValueError("the model's loss is not finite before training (check its init)")
-        # the state's tensors, looked up once (state_dict walks the module tree): the
-        # parameters are updated in place, so a snapshot is a clone of each
-        live = model.state_dict(keep_vars=True)
-
-        def snapshot() -> dict[str, Tensor]:
-            return {key: value.detach().clone() for key, value in live.items()}
-
-        best_state = snapshot()
+        best_state = state_copy(model)
         for epoch in range(1, max_epochs + 1):
             # one batch of every sample needs no shuffle (nor an index copy of the data)
             order = None if size == n else torch.randperm(n, generator=generator).to(x.device)
@@ -459,7 +452,7 @@ def fit_minibatch(
                 callback(epoch, {"train_loss": history["train_loss"][-1], "val_loss": current[1]})
             if current < best:
                 best, best_epoch = current, epoch
-                best_state = snapshot()
+                best_state = state_copy(model)
             elif epoch - best_epoch >= patience:
                 break
     finally:

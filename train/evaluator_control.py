@@ -150,7 +150,7 @@ def main() -> None:
     if not world.is_main:  # rank 0 judges the critic and writes the results
         world.close()
         return
-    reached = float(evaluation.reached.double().mean())
+    reached = evaluation.summary()["success_rate"]  # the harness's figure, as summarised
     what = f"{reached:.1%} of {args.trials} arms reached the goal"
     report_phase("control", what, control_seconds, show)
 
