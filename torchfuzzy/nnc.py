@@ -18,6 +18,7 @@ from torchfuzzy._validation import (
     choose,
     is_traced,
 )
+from torchfuzzy.neighbours import BallTreeSearch, GridSearch, check_circles, radius_search
 from torchfuzzy.function import Function
 from torchfuzzy.rules import (
     ParsedRules,
@@ -209,8 +210,12 @@ class NNC(RuleText, Function):
     instead of extrapolating the nearest node.  :meth:`add_nodes` adds fixed-value nodes with
     their own ``σ`` (the zero-value wall nodes of §8.3.5); they take no samples.
 
-    Inference sums each query's nearby nodes only (``cutoff``), found with scikit-learn's
-    ball tree on the CPU; on other devices, and for small problems, it sums every node.
+    Inference sums each query's nearby nodes only (``cutoff``) on the CPU, found through a
+    grid of cells by a compiled kernel that sums them as it finds them
+    (:class:`~torchfuzzy.neighbours.GridSearch`: up to six grid dimensions, an angle for
+    each of the ``circles``, and each other input), or by scikit-learn's ball tree (more
+    dimensions, or numba missing); on other devices, and for small problems, it sums every
+    node.
 
     The fast training path is exact: per chunk of samples it finds the nearest existing
     node for all of them at once and runs the only sequential part — which of the
@@ -232,6 +237,10 @@ class NNC(RuleText, Function):
             node) is summed over every node.  So every output lies within ``1e-6 · max |v|``
             of eq 2.11 over all nodes.  ``None``: always every node.  Small problems (under
             512 nodes or 64 queries) are always summed densely.
+        circles: pairs ``(i, j)`` of inputs that hold the sine and cosine of one angle (as
+            the features ``(sin q, cos q)`` of a joint angle): the grid then runs over the
+            angle, which bounds the pair's distance, instead of over the two inputs.  It
+            changes which search finds the neighbours, not what they are.
 
     Shape:
         ``(*, in_features)`` → ``(*, out_features)``
@@ -242,6 +251,8 @@ class NNC(RuleText, Function):
         counts: ``(M,)`` samples assigned to each node (``B``).
         sigmas: ``(M,)`` each node's ``σ``.
         fixed: ``(M,)`` bool, nodes added by :meth:`add_nodes`.
+        assigned: ``(N,)`` the node each sample of the last :meth:`fit` (or
+            :meth:`partial_fit` from no nodes) went to, leaders their own; else None.
 
     Example:
         >>> x = torch.rand(1000, 2) * 6 - 3; y = x.norm(dim=1, keepdim=True)
@@ -260,6 +271,7 @@ class NNC(RuleText, Function):
         bias: float = 0.0,
         chunk_size: int = 16384,
         cutoff: float | None = 6.0,
+        circles: Sequence[tuple[int, int]] = (),
         device=None,
         dtype=None,
     ) -> None:
@@ -271,6 +283,7 @@ class NNC(RuleText, Function):
         self.bias = check_positive(bias, "bias", allow_zero=True)
         self.chunk_size = check_size(chunk_size, "chunk_size")
         self.cutoff = None if cutoff is None else check_positive(cutoff, "cutoff")
+        self.circles = check_circles(circles, in_features)
         dtype = dtype or torch.get_default_dtype()
         kw = {"device": device, "dtype": dtype}
         self.register_buffer("centers", torch.empty(0, in_features, **kw))
@@ -278,6 +291,7 @@ class NNC(RuleText, Function):
         self.register_buffer("counts", torch.empty(0, **kw))
         self.register_buffer("sigmas", torch.empty(0, **kw))
         self.register_buffer("fixed", torch.empty(0, dtype=torch.bool, device=device))
+        self.assigned: Tensor | None = None
 
     @property
     def n_nodes(self) -> int:
@@ -288,6 +302,7 @@ class NNC(RuleText, Function):
         for name in ("centers", "values", "counts", "sigmas", "fixed"):
             buf = getattr(self, name)
             setattr(self, name, buf.new_empty((0, *buf.shape[1:])))
+        self.assigned = None
         return self
 
     def get_extra_state(self) -> dict[str, object]:
@@ -332,22 +347,49 @@ class NNC(RuleText, Function):
         # Chunks start small and grow while few samples of a chunk are far from every node:
         # the sequential leader search costs O(uncovered^2) per chunk, the rest O(chunk).
         start, size = 0, min(256, self.chunk_size)
+        assigned, empty = [], self.n_nodes == 0
         while start < x.shape[0]:
-            uncovered = self._learn_chunk(x[start : start + size], y[start : start + size])
+            uncovered, node = self._learn_chunk(x[start : start + size], y[start : start + size])
+            assigned.append(node)
             start += size
             size = min(self.chunk_size, max(64, 256 * size // max(uncovered, 1)))
+        self.assigned = torch.cat(assigned) if empty and assigned else None
         return self
 
-    def _learn_chunk(self, x: Tensor, y: Tensor) -> int:
+    @torch.no_grad()
+    def refit_values(self, y: Tensor) -> NNC:
+        """The node values :meth:`fit` would learn from the last fit's inputs with targets
+        ``y`` instead — its nodes depend on the inputs alone — from the samples' nodes
+        (:attr:`assigned`), without searching again: mode ``max`` only (its maximum does
+        not depend on the order the samples come in; the means of the other modes do, at
+        the last bit).  Returns ``self``."""
+        if self.mode != "max":
+            raise ValueError(f"refit_values keeps mode 'max' exact; this NNC's mode is {self.mode!r}")
+        assigned = getattr(self, "assigned", None)
+        if assigned is None or bool(self.fixed.any()):
+            raise NotFittedError("refit_values needs a fit (and no fixed nodes added since)")
+        y = check_finite(check_input(y, self.out_features, "y", self.dtype, self.device), "y")
+        if y.shape != (assigned.shape[0], self.out_features):
+            raise ValueError(
+                f"y must have shape ({assigned.shape[0]}, {self.out_features}): one target "
+                f"per sample of the last fit, got {tuple(y.shape)}"
+            )
+        index = assigned[:, None].expand(-1, self.out_features)
+        self.values = torch.full_like(self.values, -torch.inf).scatter_reduce(0, index, y, "amax")
+        return self
+
+    def _learn_chunk(self, x: Tensor, y: Tensor) -> tuple[int, Tensor]:
         """Learn one chunk exactly as the per-sample loop would; returns how many of its samples
-        were farther than the radius from every existing node."""
+        were farther than the radius from every existing node, and each sample's node."""
         n = x.shape[0]
         r2 = self.radius**2
         inf = x.new_tensor(torch.inf)
         learning = (~self.fixed).nonzero().squeeze(1)  # indices of nodes that take samples
         if learning.numel():
             centers = self.centers[learning]
-            found = nearest_within_grid(x, centers, self.radius)
+            found = self._nearest_by_search(x, centers)
+            if found is None:
+                found = nearest_within_grid(x, centers, self.radius)
             d_old, j_old = found if found is not None else nearest_exact(x, centers)  # (C,)
             j_old = learning[j_old]
         else:
@@ -397,7 +439,7 @@ class NNC(RuleText, Function):
         self.fixed = torch.cat([self.fixed, self.fixed.new_zeros(n_new)])
         assigned, targets = node[~is_leader], y[~is_leader]
         if not assigned.numel():
-            return candidates.numel()
+            return candidates.numel(), node
         added = torch.zeros_like(self.counts).index_add_(
             0, assigned, torch.ones_like(assigned, dtype=x.dtype)
         )
@@ -411,7 +453,24 @@ class NNC(RuleText, Function):
             index = assigned[:, None].expand(-1, self.out_features)
             self.values = self.values.scatter_reduce(0, index, targets, "amax", include_self=True)
         self.counts = self.counts + added
-        return candidates.numel()
+        return candidates.numel(), node
+
+    def _nearest_by_search(self, x: Tensor, centers: Tensor) -> tuple[Tensor, Tensor] | None:
+        """The nearest of ``centers`` within the radius of each row of ``x`` — squared
+        distance (``inf``: none) and index, ties to the lowest — through the compiled grid
+        (:class:`~torchfuzzy.neighbours.GridSearch`, measuring in ``x``'s precision as
+        :func:`nearest_exact` does, float32 or float64 on the CPU), or None where it does
+        not apply."""
+        if x.dtype not in (torch.float32, torch.float64) or x.device.type != "cpu":
+            return None
+        if centers.shape[0] < 64:
+            return None
+        points = centers.numpy()
+        search = radius_search(points, self.radius, self.circles, points.dtype)
+        if not isinstance(search, GridSearch):
+            return None
+        best, index = search.nearest(x.contiguous().numpy())
+        return torch.from_numpy(-best), torch.from_numpy(index.clip(0))
 
     @torch.no_grad()
     def add_nodes(self, centers: Tensor, values: Tensor, sigma: float | None = None) -> NNC:
@@ -492,54 +551,63 @@ class NNC(RuleText, Function):
     #: of the sum over every node
     LOCAL_TOLERANCE = 1e-6
 
-    def _neighbours(self):
-        """A ball tree over the nodes (scikit-learn), rebuilt when the nodes change."""
-        from sklearn.neighbors import NearestNeighbors
-
-        key = (self.centers.data_ptr(), self.n_nodes, float(self.sigmas.max()), self.cutoff)
-        cached = getattr(self, "_tree", None)
+    def _search(self, dtype: torch.dtype = torch.float64) -> GridSearch | BallTreeSearch:
+        """The neighbour search over the nodes within ``cutoff · max σ`` — the grid where it
+        applies (and numba builds), measuring in ``dtype``, else scikit-learn's ball tree —
+        rebuilt when the nodes change."""
+        key = (self.centers.data_ptr(), self.n_nodes, float(self.sigmas.max()), self.cutoff,
+               self.circles)  # fmt: skip
+        cached = getattr(self, "_searches", None)
         if cached is None or cached[0] != key:
-            radius = self.cutoff * key[2]
-            points = self.centers.detach().cpu().double().numpy()
-            tree = NearestNeighbors(radius=radius, algorithm="ball_tree").fit(points)
-            self._tree = (key, tree)
-        return self._tree[1]
+            self._searches = cached = (key, {})
+        if dtype not in cached[1]:
+            points = self.centers.detach().cpu().to(dtype).numpy()
+            cached[1][dtype] = radius_search(points, self.cutoff * key[2], self.circles,
+                                             points.dtype)  # fmt: skip
+        return cached[1][dtype]
 
-    # scikit-learn's ball tree and the numba kernel are not traceable: under torch.compile
-    # this path runs as it is, between the compiled parts (a graph break)
+    # the searches and the numba kernels are not traceable: under torch.compile this path
+    # runs as it is, between the compiled parts (a graph break)
     @torch.compiler.disable
     def _forward_local(self, x: Tensor) -> Tensor:
         """Eq 2.11 over the nodes within ``cutoff · max σ`` of each query (see ``cutoff`` in
-        the class docstring), found by scikit-learn's ball tree as one sparse neighbour
-        graph (or the dense sum, where a probe of the queries finds more than an eighth of
-        the nodes near each).  A row whose left-out nodes could move its output by more than
-        :attr:`LOCAL_TOLERANCE` of ``max |v|`` — a query far from every node — is summed over
-        every node instead.
+        the class docstring), found by :meth:`_search` (or the dense sum, where a probe of
+        the queries finds more than an eighth of the nodes near each).  Where no gradient
+        is asked for, the grid sums each query's neighbours as it finds them; otherwise its
+        neighbours come as CSR rows.  A row whose left-out nodes could move its output by
+        more than :attr:`LOCAL_TOLERANCE` of ``max |v|`` — a query far from every node — is
+        summed over every node instead.
         """
         n, m = x.shape[0], self.n_nodes
-        tree = self._neighbours()
-        points = x.detach().cpu().double().numpy()
+        search = self._search()
+        points = x.detach().cpu().contiguous().numpy()
         # where the neighbourhoods are not sparse (σ wide against the data's spread) the
         # dense sum is faster: probe a few queries first
-        probe = points[:: max(1, n // 64)]
-        found = tree.radius_neighbors(probe, return_distance=False)
-        if sum(len(f) for f in found) > len(found) * m / 8:
+        probe = np.ascontiguousarray(points[:: max(1, n // 64)])
+        if search.counts(probe).sum() > len(probe) * m / 8:
             return self.forward_dense(x)
-        graph = tree.radius_neighbors_graph(points, mode="connectivity")
-        indptr = torch.from_numpy(graph.indptr).to(x.device)
-        per_row = indptr[1:] - indptr[:-1]
         # the softmax branch below, in one compiled pass, where no gradient is asked for
         plain = self.mode != "wta" and x.device.type == "cpu"
         grad = torch.is_grad_enabled() and (x.requires_grad or self.values.requires_grad)
         kernel = _softmax_kernel() if plain and not grad else None
+        shift = self.counts.log() if self.mode == "mean" else self.counts.new_zeros(m)
+        if kernel is not None and isinstance(search, GridSearch):
+            array = lambda t: t.detach().double().numpy()  # noqa: E731
+            out, kept, per_row = search.softmax(
+                points, array(self.sigmas.square()), array(shift), array(self.values), self.bias
+            )  # fmt: skip
+            out, kept = torch.from_numpy(out).to(x.dtype), torch.from_numpy(kept).to(x.dtype)
+            return self._dense_where_loose(x, out, kept, torch.from_numpy(per_row == 0))
+        indptr_np, indices_np = search.rows(points)
+        indptr = torch.from_numpy(indptr_np).to(x.device)
+        per_row = indptr[1:] - indptr[:-1]
         if kernel is not None:
-            shift = self.counts.log() if self.mode == "mean" else self.counts.new_zeros(m)
             out, kept = kernel(
-                x, self.centers, self.sigmas, shift, self.values, self.bias, graph.indptr,
-                graph.indices,
+                x, self.centers, self.sigmas, shift, self.values, self.bias, indptr_np,
+                indices_np,
             )  # fmt: skip
             return self._dense_where_loose(x, out, kept, per_row == 0)
-        node = torch.from_numpy(graph.indices).to(device=x.device, dtype=torch.long)
+        node = torch.from_numpy(indices_np).to(device=x.device, dtype=torch.long)
         row = torch.repeat_interleave(torch.arange(n, device=x.device), per_row)
         dist2 = (x[row] - self.centers[node]).square().sum(-1)
         logits = -dist2 / self.sigmas[node].square()
@@ -590,8 +658,30 @@ class NNC(RuleText, Function):
         """Index ``(*,)`` of the most activated node for each input."""
         x = self.check_input(x)
         flat = x.reshape(-1, self.in_features)
+        local = self._nearest_local(flat)
+        if local is not None:
+            return local.reshape(x.shape[:-1])
         best = [self.node_logits(b).argmax(1) for b in self._blocks(flat)]
         return torch.cat(best).reshape(x.shape[:-1])
+
+    def _nearest_local(self, x: Tensor) -> Tensor | None:
+        """:meth:`nearest` among each row's nodes within ``cutoff · max σ`` (the grid's
+        kernel: differences, in ``x``'s precision), where it applies: on the CPU.  A node outside
+        has a logit below ``−cutoff²``; a row whose best neighbour's is lower too is
+        settled over every node."""
+        grid = self.cutoff is not None and self.n_nodes >= 512 and x.shape[0] >= 64
+        if not (grid and x.dtype in (torch.float32, torch.float64) and x.device.type == "cpu"):
+            return None
+        search = self._search(x.dtype)
+        if not isinstance(search, GridSearch):
+            return None
+        square = self.sigmas.square().numpy()
+        best, index = search.nearest(x.contiguous().numpy(), square)
+        index = torch.from_numpy(index)
+        loose = torch.from_numpy(~(best >= -(self.cutoff**2))).nonzero().squeeze(1)
+        if loose.numel():
+            index[loose] = torch.cat([self.node_logits(b).argmax(1) for b in self._blocks(x[loose])])
+        return index
 
     # --------------------------------------------------------------------- rules
     def rules(
@@ -634,12 +724,15 @@ class NNC(RuleText, Function):
         return prune(rules, min_firing)
 
     def rule_settings(self) -> dict[str, object]:
-        return {
+        settings = {
             "mode": self.mode,
             "radius": repr(self.radius),
             "sigma": repr(self.sigma),
             "bias": repr(self.bias),
         }
+        if self.circles:  # the search's, kept so that a model read back searches as fast
+            settings["circles"] = [f"{i}:{j}" for i, j in self.circles]
+        return settings
 
     @classmethod
     def from_parsed_rules(cls, parsed: ParsedRules) -> NNC:
@@ -655,6 +748,7 @@ class NNC(RuleText, Function):
                 sigma=float(s["sigma"]),
                 mode=s["mode"],
                 bias=float(s["bias"]),
+                circles=[pair.split(":") for pair in s.get("circles", "").split(",") if pair],
                 dtype=torch.float64,
             )
         except KeyError as missing:
@@ -672,5 +766,5 @@ class NNC(RuleText, Function):
         return (
             f"in_features={self.in_features}, out_features={self.out_features}, "
             f"radius={self.radius}, sigma={self.sigma}, mode={self.mode!r}, bias={self.bias}, "
-            f"n_nodes={self.n_nodes}"
+            f"n_nodes={self.n_nodes}" + (f", circles={self.circles}" if self.circles else "")
         )

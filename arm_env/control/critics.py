@@ -17,16 +17,19 @@ the same on any map and arm; nothing is tuned to a map.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
 import torch
 from torch import Tensor, nn
 
 from arm_env.control.plant import ArmPlant, split_state, with_map_goal
 from arm_env.control.value import (
     END_RULES,
+    angle_circles,
     angle_features,
     collision_states,
     end_values,
@@ -38,6 +41,7 @@ from arm_env.planning.planner import Plan
 from arm_env.world.sim import ArmSim, wrap_angle
 from torchfuzzy import ANFIS, MLP, RBF, GaussianFFN
 from torchfuzzy._validation import check_interval, check_positive, check_size, choose
+from torchfuzzy.neighbours import radius_search
 from torchfuzzy.control import (
     EvaluatorControl,
     Paths,
@@ -193,31 +197,42 @@ def arm_paths(sim: ArmSim, fractured: Fractured) -> Paths:
     return Paths(fractured.transitions, fractured.path).map_states(goal)
 
 
+def moves_within(q: Tensor, reach: float, step: float) -> tuple[Tensor, Tensor, Tensor]:
+    """The pairs of joint-angle rows ``q (M, n)`` at most ``reach`` steps of ``step`` apart
+    in every joint (wrapped) and not equal: ``(source, target, steps)`` by source, then
+    target, ``steps`` the largest joint's wrapped angle over ``step``.
+
+    The pairs lie within ``√n · 2 sin(reach · step / 2)`` of each other in the angles'
+    features ``(sin q, cos q)``: a fixed-radius search finds them
+    (:func:`torchfuzzy.neighbours.radius_search`), and each is then measured exactly."""
+    m, n = q.shape
+    chord = 2 * math.sin(min(reach * step, math.pi) / 2)
+    features = angle_features(q).double().cpu().numpy()
+    search = radius_search(features, math.sqrt(n) * chord * (1 + 1e-9), angle_circles(n))
+    indptr, indices = search.rows(features)
+    source = torch.repeat_interleave(torch.arange(m), torch.from_numpy(np.diff(indptr)))
+    source, target = source.to(q.device), torch.from_numpy(indices).to(q.device)
+    far = wrap_angle(q[target, 0] - q[source, 0]).abs()
+    for j in range(1, n):
+        far = torch.maximum(far, wrap_angle(q[target, j] - q[source, j]).abs())
+    far = far / step
+    keep = ((far <= reach) & (far > 0)).nonzero().squeeze(1)
+    order = (source[keep] * m + target[keep]).argsort()
+    return source[keep][order], target[keep][order], far[keep][order]
+
+
 def node_moves(sim: ArmSim, reach: float) -> Callable[[Tensor], tuple[Tensor, Tensor, Tensor]]:
     """Node states ``(M, n + 2)`` → the straight joint-space moves between nodes at most
-    ``reach`` control steps apart (the largest joint's wrapped angle over ``max_step``) that
-    the arm can make without a contact (the simulator's continuous collision, as the
-    search checks its candidates): ``(source, target, steps)``, ``steps`` fractional."""
+    ``reach`` control steps apart (:func:`moves_within`) that the arm can make without a
+    contact (the simulator's continuous collision, as the search checks its candidates):
+    ``(source, target, steps)``, ``steps`` fractional."""
     check_positive(reach, "reach")
     n, step = sim.n_joints, sim.max_step
     move_clear = straight_move_clear(sim)  # the search's own check of a candidate's move
 
     def moves(states: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         q = states[:, :n]
-        m = q.shape[0]
-        block = max(1, (1 << 22) // max(m, 1))  # rows per block: about 4M distances at once
-        source, target, steps = [], [], []
-        for begin in range(0, m, block):
-            rows = q[begin : begin + block]
-            far = wrap_angle(q[None, :, 0] - rows[:, None, 0]).abs()
-            for j in range(1, n):
-                far = torch.maximum(far, wrap_angle(q[None, :, j] - rows[:, None, j]).abs())
-            far = far / step
-            i, k = ((far <= reach) & (far > 0)).nonzero(as_tuple=True)
-            source.append(i + begin)
-            target.append(k)
-            steps.append(far[i, k])
-        source, target, steps = torch.cat(source), torch.cat(target), torch.cat(steps)
+        source, target, steps = moves_within(q, reach, step)
         clear = torch.ones_like(source, dtype=torch.bool)
         chunk = 1 << 16
         for begin in range(0, source.shape[0], chunk):
@@ -353,7 +368,8 @@ def learn_critic(
     if config.critic in SINGLE_PASS:
         single = single_pass_config(sim, config)
         moves = node_moves(sim, config.reach) if single.graph else None
-        critic = SinglePassCritic(2 * sim.n_joints, single, features, wall_sampler(sim), moves)
+        critic = SinglePassCritic(2 * sim.n_joints, single, features, wall_sampler(sim), moves,
+                                  circles=angle_circles(sim.n_joints))  # fmt: skip
         end = end_values(sim, fractured, config.gamma, rule=config.end_rule)
         info = critic.fit(paths, end, generator=generator)
         if config.dream:

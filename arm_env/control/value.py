@@ -40,6 +40,12 @@ def angle_features(q: Tensor) -> Tensor:
     return torch.cat([q.sin(), q.cos()], -1)
 
 
+def angle_circles(n: int) -> tuple[tuple[int, int], ...]:
+    """The ``(sin, cos)`` pairs of :func:`angle_features` of ``n`` joints (an NNC's
+    ``circles``)."""
+    return tuple((i, n + i) for i in range(n))
+
+
 def tip_speed(sim: ArmSim) -> float:
     """The farthest the tip can travel in one control step (cells): every joint turning by
     ``max_step`` moves the tip by at most ``max_step`` times the joint's reach."""

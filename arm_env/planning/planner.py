@@ -274,7 +274,23 @@ def goal_entry(
     the lattice ``{−lattice … lattice}^n · max_step / lattice`` that ends with the tip in
     the goal and is not blocked?  Returns ``(N,)`` bool and such a move ``(N, n)`` (0 where
     there is none).  Each state's moves into the goal are checked for contact one at a time,
-    in lattice order, until one is clear."""
+    in lattice order, until one is clear; a state whose tip lies farther from the goal than
+    one step can move it (:func:`_tip_reach`) has none, and is not tried."""
+    found = torch.zeros(q.shape[0], dtype=torch.bool, device=sim.device)
+    chosen = q.new_zeros(q.shape)
+    if q.shape[0] == 0:
+        return found, chosen
+    gap = torch.cat([_goal_gap(sim, part, goal) for part in q.split(chunk)])
+    near = (gap <= _tip_reach(sim)).nonzero().squeeze(1)
+    if near.numel():
+        found[near], chosen[near] = _entry_moves(sim, q[near], goal, lattice, chunk)
+    return found, chosen
+
+
+def _entry_moves(
+    sim: ArmSim, q: Tensor, goal: Tensor | None, lattice: int, chunk: int
+) -> tuple[Tensor, Tensor]:
+    """:func:`goal_entry` for every state of ``q``, tried."""
     n = sim.n_joints
     offsets = torch.arange(-lattice, lattice + 1, device=sim.device)
     moves = torch.cartesian_prod(*[offsets] * n).reshape(-1, n)

@@ -23,7 +23,7 @@ forbids, how states are sampled, what a path ending short is worth) comes in as 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -49,6 +49,7 @@ from torchfuzzy.control.values import (
     value_samples,
 )
 from torchfuzzy.distributed import World
+from torchfuzzy.neighbours import check_circles
 from torchfuzzy.nnc import NNC
 
 #: single-pass value assignment's variants (§8.3.3–8.3.4)
@@ -127,6 +128,9 @@ class SinglePassCritic(nn.Module):
             ``config.walls > 0``).
         node_moves: node states ``(M, S)`` → the moves the plant can make between them,
             ``(source, target, steps)`` (needed when ``config.graph``).
+        circles: pairs of features that hold an angle's ``(sin, cos)``: the NNC's
+            neighbour search runs over the angle (:class:`~torchfuzzy.nnc.NNC`'s
+            ``circles``; speed only).
     """
 
     def __init__(
@@ -136,6 +140,7 @@ class SinglePassCritic(nn.Module):
         features: Callable[[Tensor], Tensor] | None = None,
         wall_states: Sampler | None = None,
         node_moves: NodeMoves | None = None,
+        circles: Sequence[tuple[int, int]] = (),
     ) -> None:
         super().__init__()
         if config.walls and wall_states is None:
@@ -144,6 +149,7 @@ class SinglePassCritic(nn.Module):
             raise ValueError("config.graph needs node_moves (the moves between node states)")
         self.in_features, self.config = int(in_features), config
         self.features, self.wall_states, self.node_moves = features, wall_states, node_moves
+        self.circles = check_circles(circles, self.in_features)
         self.function: NNC | None = None
         self._samples: tuple[Tensor, Tensor, Tensor] | None = None  # states, values, path
         self._traps: Tensor | None = None
@@ -223,14 +229,15 @@ class SinglePassCritic(nn.Module):
         x = self._x(states).to(states.dtype)
         mode = "max" if cfg.variant == "antq" else "mean"
         bias = 0.0 if cfg.variant == "plain" else cfg.bias
-        nnc = NNC(self.in_features, 1, cfg.radius, cfg.sigma, mode=mode, bias=bias)
+        nnc = NNC(self.in_features, 1, cfg.radius, cfg.sigma, mode=mode, bias=bias,
+                  circles=self.circles)  # fmt: skip
         nnc = nnc.to(device=states.device, dtype=states.dtype)
         nnc.fit(x, values[:, None])
         info: dict[str, Any] = {"nodes": nnc.n_nodes, "samples": int(x.shape[0])}
         if mode == "max":  # Ant-Q: continue from the higher node values, then learn those
             node = nnc.nearest(x)
             continued, sweeps = ant_q_values(values, node, path, cfg.gamma)
-            nnc.fit(x, continued[:, None])  # the same nodes (they depend on x alone)
+            nnc.refit_values(continued[:, None])  # the same nodes: they depend on x alone
             info.update(antq_sweeps=sweeps, antq_raised=float((continued > values).double().mean()))
             if cfg.graph:
                 info.update(self._continue_over_moves(nnc, states, x, node))
