@@ -6,6 +6,10 @@ python benchmarks/anfis.py [--quick] [--device cpu|cuda] [--epochs E]
 
 from __future__ import annotations
 
+import experiment_tools.threads  # noqa: F401  (first: OpenMP waits without spinning)
+
+# isort: split
+
 import torch
 
 from experiment_tools.benchmark import median_seconds, parse_args, report

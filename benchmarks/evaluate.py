@@ -10,6 +10,10 @@ benchmark times the harness, not the controller's quality.  The loop evaluates
 
 from __future__ import annotations
 
+import experiment_tools.threads  # noqa: F401  (first: OpenMP waits without spinning)
+
+# isort: split
+
 import statistics
 
 import torch

@@ -12,6 +12,10 @@ Both runs use the same simulator, warmed up before the timing starts.
 
 from __future__ import annotations
 
+import experiment_tools.threads  # noqa: F401  (first: OpenMP waits without spinning)
+
+# isort: split
+
 import statistics
 
 import torch

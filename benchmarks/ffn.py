@@ -5,6 +5,10 @@ python benchmarks/ffn.py [--quick] [--device cpu|cuda] [--batch B] [--rules R]
 
 from __future__ import annotations
 
+import experiment_tools.threads  # noqa: F401  (first: OpenMP waits without spinning)
+
+# isort: split
+
 import torch
 
 from experiment_tools.benchmark import median_seconds, parse_args, report

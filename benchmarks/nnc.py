@@ -15,6 +15,10 @@ nodes against the sum over every node (``NNC.forward_dense``), same outputs with
 
 from __future__ import annotations
 
+import experiment_tools.threads  # noqa: F401  (first: OpenMP waits without spinning)
+
+# isort: split
+
 import math
 
 import torch

@@ -11,6 +11,10 @@ with fewer cores than ranks the ratio measures the oversubscription, not the sca
 
 from __future__ import annotations
 
+import experiment_tools.threads  # noqa: F401  (first: OpenMP waits without spinning)
+
+# isort: split
+
 import json
 import os
 import statistics

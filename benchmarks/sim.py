@@ -8,6 +8,10 @@ python benchmarks/sim.py [--quick] [--device cpu|cuda]
 
 from __future__ import annotations
 
+import experiment_tools.threads  # noqa: F401  (first: OpenMP waits without spinning)
+
+# isort: split
+
 import os
 import resource
 import subprocess

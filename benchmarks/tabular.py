@@ -24,6 +24,10 @@ PyTSK settings, our fit time over that setting's, and over the fastest setting's
 
 from __future__ import annotations
 
+import experiment_tools.threads  # noqa: F401  (first: OpenMP waits without spinning)
+
+# isort: split
+
 import argparse
 import copy
 import json

@@ -33,6 +33,7 @@ except ImportError as err:  # pragma: no cover - exercised only without the extr
         "pip install 'torchfuzzy-control[train]'"
     ) from err
 
+from experiment_tools.threads import set_threads
 from torchfuzzy._validation import check_interval, parse_interval
 from torchfuzzy.distributed import BlockCheckpoints, WorkQueue, World, single_process_env
 
@@ -77,6 +78,10 @@ class RunArgs:
     seed: int = option(0, "random seed")
     logdir: str = option("", "TensorBoard folder")
     summary_json: str = option("", "write the final figures here")
+    threads: int = option(
+        0, "threads for torch, the numba kernels and BLAS (0: torch's default, one per core)",
+        interval="[0, inf)",
+    )  # fmt: skip
 
     def cap(self, **limits: int | float) -> None:
         """What ``--quick`` does: each named option at most its limit (a smaller value the
@@ -130,8 +135,9 @@ def parse(args_type: type, description: str, argv: list[str] | None = None):
     return args
 
 
-#: options a resumed run takes from the command line, never from the run folder
-_NOT_RESUMED = ("resume", "logdir", "summary_json")
+#: options a resumed run takes from the command line, never from the run folder (a run may
+#: go on on another machine, with its own count of threads)
+_NOT_RESUMED = ("resume", "logdir", "summary_json", "threads")
 
 
 def resume_into(args, checkpoints: str, what: str) -> None:
@@ -223,6 +229,8 @@ def start_run(experiment: str, args, world: World | None = None) -> tuple[Summar
     its writer, hyper-parameters first.  In a world of several ranks, rank 0's folder on
     every rank and a :class:`DiscardingWriter` on the others."""
     torch.manual_seed(args.seed)
+    if getattr(args, "threads", 0):
+        set_threads(args.threads)
     world = world or World()
     if not world.is_main:
         return DiscardingWriter(), Path(world.broadcast(None))

@@ -15,7 +15,9 @@ fi
 # shellcheck disable=SC1091
 source .venv/bin/activate
 stamp=.venv/.torchfuzzy-installed
-if ! python -c "import torch" >/dev/null 2>&1; then
+# (found without importing it: an import takes seconds, and every run sources this file)
+installed() { python -c "import importlib.util, sys; sys.exit(importlib.util.find_spec('$1') is None)"; }
+if ! installed torch; then
     python -m pip install --quiet --upgrade pip
     python -m pip install --quiet "${TORCH_SPEC:-torch==2.13.0}"
 fi
@@ -26,6 +28,6 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
 fi
 # pyfuzzylite (the FLL interop tests run against it) declares numpy<2 but runs with numpy 2:
 # installed without its dependencies, so that it never downgrades the project's numpy.
-if ! python -c "import fuzzylite" >/dev/null 2>&1; then
+if ! installed fuzzylite; then
     python -m pip install --quiet --no-deps "pyfuzzylite==8.0.6"
 fi

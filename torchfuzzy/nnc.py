@@ -54,6 +54,14 @@ def _softmax_kernel():
 
 
 _KERNEL = None
+_UNTRACED: dict = {}
+
+
+def _untraced(function):
+    """``function`` wrapped by :func:`torch.compiler.disable`, made once."""
+    if function not in _UNTRACED:
+        _UNTRACED[function] = torch.compiler.disable(function)
+    return _UNTRACED[function]
 
 
 def squared_distances(a: Tensor, b: Tensor) -> Tensor:
@@ -566,10 +574,16 @@ class NNC(RuleText, Function):
                                              points.dtype)  # fmt: skip
         return cached[1][dtype]
 
-    # the searches and the numba kernels are not traceable: under torch.compile this path
-    # runs as it is, between the compiled parts (a graph break)
-    @torch.compiler.disable
     def _forward_local(self, x: Tensor) -> Tensor:
+        # the searches and the numba kernels are not traceable: under torch.compile this
+        # path runs as it is, between the compiled parts (a graph break).  The untraced
+        # wrapper is made on first need: making it imports torch._dynamo, 1.7 s of every
+        # start otherwise
+        if torch.compiler.is_compiling():
+            return _untraced(NNC._local_sum)(self, x)
+        return self._local_sum(x)
+
+    def _local_sum(self, x: Tensor) -> Tensor:
         """Eq 2.11 over the nodes within ``cutoff · max σ`` of each query (see ``cutoff`` in
         the class docstring), found by :meth:`_search` (or the dense sum, where a probe of
         the queries finds more than an eighth of the nodes near each).  Where no gradient

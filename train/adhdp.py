@@ -43,6 +43,10 @@ uninterrupted run would have.
 
 from __future__ import annotations
 
+import experiment_tools.threads  # noqa: F401  (first: OpenMP waits without spinning)
+
+# isort: split
+
 import time
 from dataclasses import dataclass
 

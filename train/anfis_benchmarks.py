@@ -18,6 +18,10 @@ summary JSON holds ``train_rmse``, ``check_rmse``, ``ndei`` and ``seconds`` at t
 
 from __future__ import annotations
 
+import experiment_tools.threads  # noqa: F401  (first: OpenMP waits without spinning)
+
+# isort: split
+
 import time
 from dataclasses import dataclass
 from pathlib import Path

@@ -26,6 +26,10 @@ comparison without redoing them.
 
 from __future__ import annotations
 
+import experiment_tools.threads  # noqa: F401  (first: OpenMP waits without spinning)
+
+# isort: split
+
 import json
 import time
 from dataclasses import dataclass

@@ -8,6 +8,10 @@ Target: f(x1, x2) = sin(x1) cos(x2) on [-π, π]².
 
 from __future__ import annotations
 
+import experiment_tools.threads  # noqa: F401  (first: OpenMP waits without spinning)
+
+# isort: split
+
 import math
 import time
 from dataclasses import dataclass

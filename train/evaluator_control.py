@@ -30,6 +30,10 @@ and the summary (``world_size`` in it).
 
 from __future__ import annotations
 
+import experiment_tools.threads  # noqa: F401  (first: OpenMP waits without spinning)
+
+# isort: split
+
 import time
 from dataclasses import dataclass, fields
 

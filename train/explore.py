@@ -24,6 +24,10 @@ towards a random target point, Euclidean distance.
 
 from __future__ import annotations
 
+import experiment_tools.threads  # noqa: F401  (first: OpenMP waits without spinning)
+
+# isort: split
+
 import math
 import time
 from dataclasses import dataclass

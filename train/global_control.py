@@ -16,6 +16,10 @@ that no test sample comes from a path the model was trained on.
 
 from __future__ import annotations
 
+import experiment_tools.threads  # noqa: F401  (first: OpenMP waits without spinning)
+
+# isort: split
+
 import math
 import time
 from dataclasses import dataclass

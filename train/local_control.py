@@ -17,6 +17,10 @@ medium network trained on every sample the exploration gave.
 
 from __future__ import annotations
 
+import experiment_tools.threads  # noqa: F401  (first: OpenMP waits without spinning)
+
+# isort: split
+
 import math
 import time
 from dataclasses import dataclass

@@ -30,6 +30,10 @@ Gymnasium's dynamics step for step); every controller is judged on Gymnasium's o
 
 from __future__ import annotations
 
+import experiment_tools.threads  # noqa: F401  (first: OpenMP waits without spinning)
+
+# isort: split
+
 import time
 from collections.abc import Callable
 from dataclasses import dataclass

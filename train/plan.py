@@ -6,6 +6,10 @@ optimal path from a random start (the physical-limit baseline of thesis ch. 3).
 
 from __future__ import annotations
 
+import experiment_tools.threads  # noqa: F401  (first: OpenMP waits without spinning)
+
+# isort: split
+
 from dataclasses import dataclass
 
 import torch

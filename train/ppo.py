@@ -14,6 +14,10 @@ clipped to the bound by SB3).
 
 from __future__ import annotations
 
+import experiment_tools.threads  # noqa: F401  (first: OpenMP waits without spinning)
+
+# isort: split
+
 import time
 from dataclasses import dataclass
 

@@ -17,6 +17,10 @@ saved under ``RUN_DIR/rows/``: ``--resume RUN_DIR`` (same settings) runs only th
 
 from __future__ import annotations
 
+import experiment_tools.threads  # noqa: F401  (first: OpenMP waits without spinning)
+
+# isort: split
+
 import time
 from dataclasses import dataclass
 from pathlib import Path

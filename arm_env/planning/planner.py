@@ -273,9 +273,9 @@ def goal_entry(
     """Can one control step from ``q`` ``(N, n)`` put the tip in the goal cell — some move of
     the lattice ``{−lattice … lattice}^n · max_step / lattice`` that ends with the tip in
     the goal and is not blocked?  Returns ``(N,)`` bool and such a move ``(N, n)`` (0 where
-    there is none).  Each state's moves into the goal are checked for contact one at a time,
-    in lattice order, until one is clear; a state whose tip lies farther from the goal than
-    one step can move it (:func:`_tip_reach`) has none, and is not tried."""
+    there is none): the first clear move in lattice order of those into the goal.  A state
+    whose tip lies farther from the goal than one step can move it (:func:`_tip_reach`) has
+    none, and is not tried."""
     found = torch.zeros(q.shape[0], dtype=torch.bool, device=sim.device)
     chosen = q.new_zeros(q.shape)
     if q.shape[0] == 0:
@@ -301,17 +301,18 @@ def _entry_moves(
     for start in range(0, q.shape[0], rows):
         part = q[start : start + rows]
         inside = sim.reached(wrap_angle(part[:, None] + moves), goal)  # (P, K)
-        tried = torch.zeros_like(inside)
-        while True:  # the next untried move into the goal of every state not yet found
-            todo = inside & ~tried & ~found[start : start + rows, None]
-            live = todo.any(1).nonzero()[:, 0]
-            if live.numel() == 0:
-                break
-            k = todo[live].double().argmax(1)
-            tried[live, k] = True
-            clear = ~sim.blocked(part[live], moves[k])
-            found[start + live[clear]] = True
-            chosen[start + live[clear]] = moves[k[clear]]
+        # every move into the goal checked at once (at most `chunk` of them), then each
+        # state's first clear one in lattice order: the one a check move by move finds
+        state, k = inside.nonzero(as_tuple=True)  # by state, then in lattice order
+        if state.numel() == 0:
+            continue
+        clear = ~sim.blocked(part[state], moves[k])
+        pair = clear.nonzero().squeeze(1)
+        first = torch.full((part.shape[0],), state.numel(), device=sim.device)
+        first = first.scatter_reduce(0, state[pair], pair, "amin")
+        hit = (first < state.numel()).nonzero().squeeze(1)
+        found[start + hit] = True
+        chosen[start + hit] = moves[k[first[hit]]]
     return found, chosen
 
 
