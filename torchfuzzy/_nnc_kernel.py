@@ -95,7 +95,6 @@ def softmax_rows(
     return torch.from_numpy(out).to(x.dtype), torch.from_numpy(kept).to(x.dtype)
 
 
-
 # ---------------------------------------------------------------- the neighbour grid
 # A uniform grid of cells over G coordinates of the inputs: an angle per declared circle
 # (``atan2`` of its pair of inputs, periodic) and each other input as it is (its first and
@@ -230,7 +229,8 @@ def _gather(key, grid, points, r2, lists, terms, lengths, counter, candidates, n
                 nearest = min(nearest, terms[last, c])
             if least + nearest > r2:
                 continue
-            for p in range(starts[base + lists[last, first]], starts[base + lists[last, stop - 1] + 1]):
+            begin = starts[base + lists[last, first]]
+            for p in range(begin, starts[base + lists[last, stop - 1] + 1]):
                 candidates[count] = p
                 for f in range(points.shape[0]):
                     nearby[f, count] = points[f, p]

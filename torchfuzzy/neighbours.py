@@ -70,7 +70,9 @@ def check_circles(circles, in_features: int) -> tuple[tuple[int, int], ...]:
             raise ValueError(f"each circle is a pair of inputs (sin, cos), got {pair}")
         for i in pair:
             if not 0 <= i < in_features:
-                raise ValueError(f"circle {pair} names input {i}; the inputs are 0..{in_features - 1}")
+                raise ValueError(
+                    f"circle {pair} names input {i}; the inputs are 0..{in_features - 1}"
+                )
             if i in seen:
                 raise ValueError(f"input {i} is in two circles (or twice in one): {pairs}")
             seen.add(i)

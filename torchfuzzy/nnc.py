@@ -18,8 +18,8 @@ from torchfuzzy._validation import (
     choose,
     is_traced,
 )
-from torchfuzzy.neighbours import BallTreeSearch, GridSearch, check_circles, radius_search
 from torchfuzzy.function import Function
+from torchfuzzy.neighbours import BallTreeSearch, GridSearch, check_circles, radius_search
 from torchfuzzy.rules import (
     ParsedRules,
     RuleText,
@@ -372,7 +372,9 @@ class NNC(RuleText, Function):
         not depend on the order the samples come in; the means of the other modes do, at
         the last bit).  Returns ``self``."""
         if self.mode != "max":
-            raise ValueError(f"refit_values keeps mode 'max' exact; this NNC's mode is {self.mode!r}")
+            raise ValueError(
+                f"refit_values keeps mode 'max' exact; this NNC's mode is {self.mode!r}"
+            )
         assigned = getattr(self, "assigned", None)
         if assigned is None or bool(self.fixed.any()):
             raise NotFittedError("refit_values needs a fit (and no fixed nodes added since)")
@@ -694,7 +696,8 @@ class NNC(RuleText, Function):
         index = torch.from_numpy(index)
         loose = torch.from_numpy(~(best >= -(self.cutoff**2))).nonzero().squeeze(1)
         if loose.numel():
-            index[loose] = torch.cat([self.node_logits(b).argmax(1) for b in self._blocks(x[loose])])
+            rows = x[loose]
+            index[loose] = torch.cat([self.node_logits(b).argmax(1) for b in self._blocks(rows)])
         return index
 
     # --------------------------------------------------------------------- rules

@@ -126,3 +126,31 @@ def test_cached_plan_loads_what_it_solved_and_resolves_a_bad_file(tmp_path):
     files[0].write_bytes(b"garbage")
     solved = cached_plan(sim, directory=tmp_path)
     assert torch.equal(solved.steps, first.steps)
+
+
+def test_goal_entry_finds_the_first_clear_move_into_the_goal_in_lattice_order():
+    from arm_env.planning.planner import ENTRY_LATTICE, goal_entry
+
+    sim = ArmSim(from_text(SMALL_MAP))
+    g = torch.Generator().manual_seed(0)
+    q = sim.sample_free(4000, g)
+    # keep the states within two steps of the tip's reach of the goal, and some far ones
+    tip_reach = sim.max_step * sum((i + 1) * L for i, L in enumerate(sim.params.lengths))
+    from arm_env.planning.planner import _goal_gap
+
+    gap = _goal_gap(sim, q, None)
+    near = q[gap <= 2 * tip_reach][:80]
+    q = torch.cat([near, q[gap > 2 * tip_reach][:20]])
+    found, chosen = goal_entry(sim, q)
+    steps = range(-ENTRY_LATTICE, ENTRY_LATTICE + 1)
+    lattice = [v for v in itertools.product(steps, repeat=sim.n_joints) if any(v)]
+    moves = torch.tensor(lattice, dtype=sim.dtype) * (sim.max_step / ENTRY_LATTICE)
+    expected_found = torch.zeros_like(found)
+    expected = torch.zeros_like(chosen)
+    for i in range(q.shape[0]):  # move by move into the goal, in lattice order
+        for k in sim.reached(wrap_angle(q[i] + moves)).nonzero().squeeze(1).tolist():
+            if not bool(sim.blocked(q[i, None], moves[k, None])[0]):
+                expected_found[i], expected[i] = True, moves[k]
+                break
+    assert 0 < int(expected_found.sum()) < near.shape[0]  # some enter, some cannot
+    assert torch.equal(found, expected_found) and torch.equal(chosen, expected)

@@ -123,6 +123,27 @@ def test_node_moves_are_the_clear_straight_moves_within_reach(solved):
         node_moves(sim, reach=-1.0)
 
 
+@pytest.mark.parametrize("reach", [0.5, 2.0, 6.0])
+def test_moves_within_are_every_pair_within_reach_to_the_bit(reach):
+    from arm_env.control.critics import moves_within
+
+    g = torch.Generator().manual_seed(6)
+    q = (torch.rand(2500, 3, generator=g, dtype=torch.float64) * 2 - 1) * math.pi
+    q[:40] = q[40:80] + 1e-3  # close pairs, and pairs across the wrap at ±π
+    q[80:120, 0] = math.pi - 1e-3
+    q[120:160, 0] = -math.pi + 1e-3
+    step = 2 * math.pi / 40
+    source, target, steps = moves_within(q, reach, step)
+    # every ordered pair at once, as node_moves measured them before the search
+    far = wrap_angle(q[None, :, 0] - q[:, None, 0]).abs()
+    for j in range(1, 3):
+        far = torch.maximum(far, wrap_angle(q[None, :, j] - q[:, None, j]).abs())
+    far = far / step
+    i, k = ((far <= reach) & (far > 0)).nonzero(as_tuple=True)
+    assert i.numel() > 100
+    assert torch.equal(source, i) and torch.equal(target, k) and torch.equal(steps, far[i, k])
+
+
 def test_value_error_is_zero_for_the_exact_value_and_the_rms_for_zero(solved):
     sim, p = solved
     exact = value_error(p, lambda q: p.value(q))

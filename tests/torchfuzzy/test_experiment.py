@@ -2,6 +2,9 @@ import re
 import sys
 from dataclasses import dataclass, field
 
+import pytest
+import torch
+
 from experiment_tools.experiment import RunArgs, finish_run, option, parse, start_run
 
 
@@ -56,3 +59,52 @@ def test_finish_run_logs_the_settings_with_the_final_figures(tmp_path, monkeypat
     assert "final/bad" not in events.Tags()["scalars"]  # NaN is no metric
     plugin = events.summary_metadata["_hparams_/session_start_info"].plugin_data.content
     assert b"rate" in plugin and b"critic" in plugin
+
+
+def test_scripts_make_openmp_wait_without_spinning_before_torch_loads():
+    import ast
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    for script in sorted([*root.glob("train/*.py"), *root.glob("benchmarks/*.py")]):
+        body = ast.parse(script.read_text()).body
+        imports = [n for n in body if isinstance(n, ast.Import)
+                   or isinstance(n, ast.ImportFrom) and n.module != "__future__"]  # fmt: skip
+        first = imports[0]
+        first_name = first.names[0].name if isinstance(first, ast.Import) else None
+        assert first_name == "experiment_tools.threads", (
+            f"{script.name} must import experiment_tools.threads before anything else"
+        )
+    code = (
+        "import experiment_tools.threads as t, os; "
+        "print(os.environ['OMP_WAIT_POLICY'], t.TORCH_FIRST)"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
+
+    def run(env):
+        done = subprocess.run([sys.executable, "-c", code], env=env, cwd=root,
+                              capture_output=True, text=True, check=True)  # fmt: skip
+        return done.stdout.split()
+
+    assert run(env) == ["PASSIVE", "False"]
+    assert run({**env, "OMP_WAIT_POLICY": "ACTIVE"}) == ["ACTIVE", "False"]  # a user's choice stays
+
+
+def test_set_threads_sets_torchs_threads_and_refuses_nonsense():
+    from experiment_tools.threads import set_threads
+
+    before = torch.get_num_threads()
+    try:
+        set_threads(1)
+        assert torch.get_num_threads() == 1
+        from torchfuzzy._numba import threads
+
+        assert threads() == 1  # the numba kernels follow torch
+    finally:
+        torch.set_num_threads(before)
+    for bad in (0, -2, 1.5):
+        with pytest.raises(ValueError, match="threads"):
+            set_threads(bad)
