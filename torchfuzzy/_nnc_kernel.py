@@ -1,7 +1,8 @@
-"""The local sum of :class:`~torchfuzzy.NNC` inference (eq 2.11 over each query's nearby
-nodes) as one numba kernel, queries in parallel: the softmax of every query over the nodes
-scikit-learn's ball tree found near it, read from the neighbour graph's CSR arrays, with
-no ``(neighbours, features)`` tensors in between.  It computes in float64 the expressions
+"""The compiled kernels of :class:`~torchfuzzy.NNC` inference (eq 2.11 over each query's
+nearby nodes), queries in parallel: the softmax of every query over the nodes a neighbour
+search found near it, read from the neighbour graph's CSR arrays (:func:`softmax_rows`),
+and the grid search of :class:`~torchfuzzy.neighbours.GridSearch`, which finds the
+neighbours and can sum them as it goes — no ``(neighbours, features)`` tensors in between.  It computes in float64 the expressions
 of :meth:`NNC._forward_local <torchfuzzy.NNC._forward_local>`'s torch path (kept as the
 reference and for other devices), which it matches to float32 rounding (tested).
 

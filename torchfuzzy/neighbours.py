@@ -118,7 +118,7 @@ class GridSearch:
     CELLS = 2
 
     def __init__(self, centers: np.ndarray, radius: float, circles=(), dtype=np.float64) -> None:
-        from torchfuzzy import _nnc_kernel as kernel
+        import torchfuzzy._nnc_kernel as kernel
 
         self.kernel = kernel
         m, d = centers.shape

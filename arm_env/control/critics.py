@@ -41,7 +41,6 @@ from arm_env.planning.planner import Plan
 from arm_env.world.sim import ArmSim, wrap_angle
 from torchfuzzy import ANFIS, MLP, RBF, GaussianFFN
 from torchfuzzy._validation import check_interval, check_positive, check_size, choose
-from torchfuzzy.neighbours import radius_search
 from torchfuzzy.control import (
     EvaluatorControl,
     Paths,
@@ -56,6 +55,7 @@ from torchfuzzy.control import (
 from torchfuzzy.control.blocks import SEARCH_SCORES, SEARCH_STEPS
 from torchfuzzy.distributed import World, block_generator
 from torchfuzzy.function import Function
+from torchfuzzy.neighbours import radius_search
 
 #: every critic of evaluator-based control, all learning ``V = 100 · γ^k`` (``k`` control
 #: steps to the goal) on ``(sin q, cos q)``
