@@ -41,9 +41,16 @@ def test_demo_writes_curves_rules_and_summary(tmp_path):
 
 
 def test_benchmarks_print_the_json_convention():
-    for name in ("nnc", "ffn", "anfis", "sim", "explore", "evaluate", "ranks"):
-        last = _run(f"benchmarks/{name}.py", "--quick", "--repeats", "1").strip().splitlines()[-1]
-        result = json.loads(last)
+    from concurrent.futures import ThreadPoolExecutor
+
+    names = ("nnc", "ffn", "anfis", "sim", "explore", "evaluate", "ranks")
+    # two at a time: each spends seconds starting up (what is checked is the output, not
+    # the times, which two side by side stretch)
+    with ThreadPoolExecutor(2) as pool:
+        outputs = pool.map(lambda name: _run(f"benchmarks/{name}.py", "--quick", "--repeats", "1"),
+                           names)  # fmt: skip
+    for name, out in zip(names, outputs):
+        result = json.loads(out.strip().splitlines()[-1])
         assert result["benchmark"] == name and result["ratio"] > 0 and result["device"] == "cpu"
         if name == "sim":  # both backends, measured side by side, on the same motions
             assert set(result["compiled_vs_eager"]) == {"64", "512"}

@@ -205,7 +205,7 @@ def main() -> None:
     if unknown or not names:
         raise SystemExit(f"--controllers: unknown {unknown}; valid: {', '.join(CONTROLLERS)}")
     if args.quick:
-        args.cap(episodes=4, adhdp_rounds=2, td_rounds=2, td_dreams=16, td_steps=20)
+        args.cap(episodes=4, adhdp_rounds=1, td_rounds=2, td_dreams=16, td_steps=20)
         args.cap(ppo_steps=4096, sac_steps=300)
     begin = time.perf_counter()
     writer, logdir = start_run("pendulum", args)
