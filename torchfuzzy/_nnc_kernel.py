@@ -2,9 +2,10 @@
 nearby nodes), queries in parallel: the softmax of every query over the nodes a neighbour
 search found near it, read from the neighbour graph's CSR arrays (:func:`softmax_rows`),
 and the grid search of :class:`~torchfuzzy.neighbours.GridSearch`, which finds the
-neighbours and can sum them as it goes — no ``(neighbours, features)`` tensors in between.  It computes in float64 the expressions
-of :meth:`NNC._forward_local <torchfuzzy.NNC._forward_local>`'s torch path (kept as the
-reference and for other devices), which it matches to float32 rounding (tested).
+neighbours and can sum them as it goes — no ``(neighbours, features)`` tensors in between.
+The sums compute in float64 the expressions of :meth:`NNC._local_sum
+<torchfuzzy.NNC._local_sum>`'s torch path (kept as the reference and for other devices),
+which they match to float32 rounding (tested).
 
 Importing this module imports numba; the kernel compiles on first use and is cached on disk.
 """
