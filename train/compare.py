@@ -76,9 +76,18 @@ CONTROLLERS: dict[str, tuple[str, tuple[str, ...]]] = {
     "ppo": ("ppo.py", ()),
 }
 ONLINE = ("adhdp.py", "ppo.py")
-#: the order the rows are handed out in (the longest first, so that the last row to finish
-#: is a short one): PPO (about 10 min here), ADHDP (4 min), then the rest
-LONGEST_FIRST = {"ppo.py": 0, "adhdp.py": 1}
+#: the order the rows are handed out in: the longest first, so that the rows that finish
+#: last are short ones and the two slots end together.  Each row's seconds as measured here
+#: (2 cores, two rows at a time, one thread each); a row not listed goes last.  Only the
+#: order depends on it, never a row's result
+ROW_SECONDS = {
+    "ppo": 391, "adhdp-stable": 166, "adhdp-paper": 49, "evaluator-td-rbf": 47,
+    "evaluator-td-ffn": 45, "evaluator-td-anfis": 45, "evaluator-td-mlp": 35,
+    "evaluator-nnc-antq-walls-dream": 35, "global-rbf": 15, "evaluator-nnc": 14,
+    "local-ffn": 12, "evaluator-nnc-biased": 11, "evaluator-nnc-antq": 10,
+    "evaluator-nnc-antq-walls": 10, "global-nnc": 9, "global-nnc-wta": 7, "global-mlp": 6,
+    "evaluator-exact": 5, "local-flc": 3,
+}  # fmt: skip
 COLUMNS = (
     "success_rate",
     "mean_final_distance",
@@ -166,7 +175,7 @@ def main() -> None:
     # the rows not finished yet, from one queue, the longest first
     rows = run_rows(
         world, logdir / "rows", {**settings, "controllers": names}, len(names), run_row,
-        order=lambda i: LONGEST_FIRST.get(CONTROLLERS[names[i]][0], len(LONGEST_FIRST)),
+        order=lambda i: -ROW_SECONDS.get(names[i], 0),
         jobs=table.jobs,
     )  # fmt: skip
     if rows is None:
