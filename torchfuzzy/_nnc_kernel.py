@@ -54,9 +54,16 @@ def _softmax_row(i, x, centers, square, shift, values, bias, indptr, indices, ou
         total += g
         for o in range(outputs):
             out[i, o] += g * values[node, o]
+    _finish_row(i, total, top, bias, out, kept)
+
+
+@njit(cache=True, error_model="numpy")
+def _finish_row(i, total, top, bias, out, kept):
+    """Row ``i``'s weighted sum ``out[i]`` over its neighbours' total activation ``total``
+    (shifted by ``top``) plus the bias node, and the neighbours' unshifted total."""
     denominator = total + bias * math.exp(-top)
     denominator = denominator if denominator > 0.0 else 1.0
-    for o in range(outputs):
+    for o in range(out.shape[1]):
         out[i, o] /= denominator
     kept[i] = total * math.exp(top)
 
@@ -318,11 +325,7 @@ def _cells_block(first, stop, group_starts, group_keys, queries, x, grid, points
                 total += g
                 for o in range(outputs):
                     out[i, o] += g * values[found[j], o]
-            denominator = total + bias * math.exp(-top)
-            denominator = denominator if denominator > 0.0 else 1.0
-            for o in range(outputs):
-                out[i, o] /= denominator
-            kept[i] = total * math.exp(top)
+            _finish_row(i, total, top, bias, out, kept)
 
 
 @njit(cache=True, error_model="numpy")

@@ -195,24 +195,30 @@ class GridSearch:
                                             keys)  # fmt: skip
         return keys
 
-    def _call(self, points: np.ndarray, indptr=None, values=None, square=None, shift=None,
-              bias: float = 0.0, best: bool = False):  # fmt: skip
-        """One pass of the kernel over the queries ``points``: neighbour counts always;
-        node indices into the CSR rows ``indptr``; the best logit with ``best``; the sum of
-        eq 2.11 with ``values``.  ``square``, ``shift``, ``values``: per node, node order."""
-        from torchfuzzy._numba import LOCK
-
-        n = points.shape[0]
+    def _plan(self, points: np.ndarray) -> tuple:
+        """What a pass over the queries ``points`` needs: the kernel's ``grid`` tuple (their
+        reach), and the queries cell by cell — their order, where each cell's run of them
+        starts, and the cells' keys."""
         off = max(self.off_circle, off_circle(points, self.sines, self.cosines))
         grid = (self.sines, self.cosines, self.linear, self.lows, self.sides, self.cells,
                 self.strides, self.starts, self._reach(off, points),
                 (1.0 - min(off, 0.5)) ** 2 * (1.0 - 1e-6))  # fmt: skip
-        # the queries cell by cell
         keys = self._keys(points)
         queries = np.argsort(keys, kind="stable")
         sorted_keys = keys[queries]
         group_starts = np.flatnonzero(np.diff(sorted_keys, prepend=-1, append=-2)).astype(np.int64)
-        group_keys = sorted_keys[group_starts[:-1]]
+        return grid, queries, group_starts, sorted_keys[group_starts[:-1]]
+
+    def _call(self, points: np.ndarray, plan=None, indptr=None, values=None, square=None,
+              shift=None, bias: float = 0.0, best: bool = False):  # fmt: skip
+        """One pass of the kernel over the queries ``points`` (``plan``: their
+        :meth:`_plan`, made here if not given): neighbour counts always; node indices into
+        the CSR rows ``indptr``; the best logit with ``best``; the sum of eq 2.11 with
+        ``values``.  ``square``, ``shift``, ``values``: per node, node order."""
+        from torchfuzzy._numba import LOCK
+
+        n = points.shape[0]
+        grid, queries, group_starts, group_keys = plan or self._plan(points)
         per_node = lambda a: np.ascontiguousarray(a[self.order], np.float64)  # noqa: E731
         empty, none = np.zeros(0), np.zeros(0, dtype=np.int64)
         indptr = none if indptr is None else indptr
@@ -245,9 +251,10 @@ class GridSearch:
 
     def rows(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """CSR rows of each query's neighbours (node indices, in the grid's order)."""
+        plan = self._plan(points)  # one for both passes: the counts, then the indices
         indptr = np.zeros(points.shape[0] + 1, dtype=np.int64)
-        np.cumsum(self.counts(points), out=indptr[1:])
-        return indptr, self._call(points, indptr)["indices"]
+        np.cumsum(self._call(points, plan)["counts"], out=indptr[1:])
+        return indptr, self._call(points, plan, indptr)["indices"]
 
     def nearest(
         self, points: np.ndarray, square: np.ndarray | None = None,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 
 import numpy as np
@@ -54,14 +55,12 @@ def _softmax_kernel():
 
 
 _KERNEL = None
-_UNTRACED: dict = {}
 
 
+@functools.cache
 def _untraced(function):
     """``function`` wrapped by :func:`torch.compiler.disable`, made once."""
-    if function not in _UNTRACED:
-        _UNTRACED[function] = torch.compiler.disable(function)
-    return _UNTRACED[function]
+    return torch.compiler.disable(function)
 
 
 def squared_distances(a: Tensor, b: Tensor) -> Tensor:
@@ -375,7 +374,7 @@ class NNC(RuleText, Function):
             raise ValueError(
                 f"refit_values keeps mode 'max' exact; this NNC's mode is {self.mode!r}"
             )
-        assigned = getattr(self, "assigned", None)
+        assigned = self.assigned
         if assigned is None or bool(self.fixed.any()):
             raise NotFittedError("refit_values needs a fit (and no fixed nodes added since)")
         y = check_finite(check_input(y, self.out_features, "y", self.dtype, self.device), "y")
@@ -675,10 +674,11 @@ class NNC(RuleText, Function):
         x = self.check_input(x)
         flat = x.reshape(-1, self.in_features)
         local = self._nearest_local(flat)
-        if local is not None:
-            return local.reshape(x.shape[:-1])
-        best = [self.node_logits(b).argmax(1) for b in self._blocks(flat)]
-        return torch.cat(best).reshape(x.shape[:-1])
+        return (self._nearest_dense(flat) if local is None else local).reshape(x.shape[:-1])
+
+    def _nearest_dense(self, x: Tensor) -> Tensor:
+        """:meth:`nearest` over every node, block by block."""
+        return torch.cat([self.node_logits(b).argmax(1) for b in self._blocks(x)])
 
     def _nearest_local(self, x: Tensor) -> Tensor | None:
         """:meth:`nearest` among each row's nodes within ``cutoff · max σ`` (the grid's
@@ -696,8 +696,7 @@ class NNC(RuleText, Function):
         index = torch.from_numpy(index)
         loose = torch.from_numpy(~(best >= -(self.cutoff**2))).nonzero().squeeze(1)
         if loose.numel():
-            rows = x[loose]
-            index[loose] = torch.cat([self.node_logits(b).argmax(1) for b in self._blocks(rows)])
+            index[loose] = self._nearest_dense(x[loose])
         return index
 
     # --------------------------------------------------------------------- rules
