@@ -807,7 +807,7 @@ class ANFIS(RuleText, Function):
             self.rule_layer.term_index.cpu(),
             self.consequent.constants,
             self.consequent.coefficients,
-            and_=self.rule_layer.t_norm_name,
+            conjunction=self.rule_layer.t_norm_name,
             dtype=self.dtype,
         )
 

@@ -19,18 +19,22 @@ from __future__ import annotations
 
 import functools
 import math
+import re
 import warnings
+from collections.abc import Mapping, Sequence
 
 import torch
 from torch import Tensor, nn
 
-from torchfuzzy._validation import check_finite, choose, is_traced
+from torchfuzzy._validation import check_finite, check_size, choose, is_traced
 from torchfuzzy.fis_text import (
     INTEGRATIONS,
+    KEYWORDS,
     MAMDANI_DEFUZZ,
     SUGENO_DEFUZZ,
     Clause,
     Connective,
+    FISDefinition,
     FuzzyRule,
     Range,
     Term,
@@ -71,6 +75,26 @@ R8: IF next_joint_angle IS large AND tip_angle IS positive AND tip_radius IS far
 """  # noqa: E501
 
 
+# the most points a Mamdani output's universe may have: a forward holds
+# (batch, rules, resolution) memberships, and beyond this the quadrature error is far below
+# float32's rounding
+MAX_RESOLUTION = 100_000
+
+
+def _names(names: Sequence[str], what: str) -> list[str]:
+    """Variable names: a non-empty sequence of distinct identifiers that are not keywords."""
+    if isinstance(names, str) or not isinstance(names, Sequence) or not names:
+        raise TypeError(f"{what} must be a non-empty list of names, got {names!r}")
+    for name in names:
+        if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z_]\w*", name):
+            raise ValueError(f"{what}: variable name {name!r} must be an identifier")
+        if name.upper() in KEYWORDS:
+            raise ValueError(f"{what}: variable name {name!r} is a keyword")
+    if len(set(names)) != len(names):
+        raise ValueError(f"{what} name a variable twice: {list(names)}")
+    return list(names)
+
+
 # --------------------------------------------------------------------------- the system
 @register_rule_model("FIS", reader="from_text")
 class FIS(Function):
@@ -85,7 +109,13 @@ class FIS(Function):
     :math:`\sum_r w_r f_r(x)` (``wtsum``).  Where no rule concluding an output fires, that
     output is the header's ``default``.
 
-    Build it with :meth:`from_text` (syntax in the module docstring) or :meth:`from_fll`.
+    Build it from rule text (:meth:`from_text`, syntax in :mod:`torchfuzzy.fis_text`), from
+    FLL (:meth:`from_fll`), or directly from the records the parsers produce
+    (:class:`~torchfuzzy.fis_text.Term`, :class:`~torchfuzzy.fis_text.FuzzyRule`,
+    :class:`~torchfuzzy.fis_text.Range`): ``inputs`` and ``outputs`` name the variables;
+    the keyword settings are the rule-text header's (``conjunction`` and ``disjunction`` are
+    its ``and=`` and ``or=``; ``defuzzification`` defaults to ``centroid`` for Mamdani and
+    ``wtaver`` for Sugeno; ``resolution`` is at most :data:`MAX_RESOLUTION`).
     With ``trainable=True`` the membership parameters (and a Sugeno system's linear
     consequents) are :class:`~torch.nn.Parameter`\ s, so a hand-written rule base can be tuned
     by gradient descent and printed back with :meth:`to_text`; otherwise they are buffers.
@@ -99,65 +129,74 @@ class FIS(Function):
         >>> fis = FIS.from_text(JOINT_CONTROL_RULES)
         >>> fis(torch.tensor([[0.5, 0.8, 0.3]])).sign()
         tensor([[-1.]])
+        >>> from torchfuzzy.fis_text import Clause, FuzzyRule, Term
+        >>> terms = [Term("x", "low", "gaussian", {"c": 0.0, "sigma": 1.0}),
+        ...          Term("y", "one", None, constant=1.0)]
+        >>> rule = FuzzyRule("R1", Clause("x", "low"), [Clause("y", "one")])
+        >>> FIS(["x"], ["y"], terms, [rule], type="sugeno")(torch.tensor([[0.3]]))
+        tensor([[1.]])
     """
 
     def __init__(
         self,
-        settings: dict[str, str],
-        terms: list[Term],
-        ranges: dict[str, Range],
-        rules: list[FuzzyRule],
+        inputs: Sequence[str],
+        outputs: Sequence[str],
+        terms: Sequence[Term],
+        rules: Sequence[FuzzyRule],
+        ranges: Mapping[str, Range] | None = None,
+        *,
+        type: str = "mamdani",
+        conjunction: str = "min",
+        disjunction: str = "max",
+        implication: str = "min",
+        aggregation: str = "max",
+        defuzzification: str | None = None,
+        integration: str = "trapezoid",
+        resolution: int = 1001,
+        default: float = math.nan,
         device=None,
         dtype=None,
         trainable: bool = False,
     ) -> None:
-        self.input_names = settings["inputs"].split(",")
-        self.output_names = settings["outputs"].split(",")
+        self.input_names, self.output_names = _names(inputs, "inputs"), _names(outputs, "outputs")
+        if set(self.input_names) & set(self.output_names):
+            raise ValueError("a variable is named both as an input and as an output")
         super().__init__(len(self.input_names), len(self.output_names))
-        options = {
-            key: value.lower()
-            for key, value in settings.items()
-            if key not in ("inputs", "outputs")
-        }
-        self.type = options.get("type", "mamdani")
+        self.type = type
         choose(self.type, dict.fromkeys(("mamdani", "sugeno")), "FIS type")
-        self.and_name = options.get("and", "min")
-        self.or_name = options.get("or", "max")
+        self.and_name, self.or_name = conjunction, disjunction
         # names only on the instance (the functions are looked up when used), so that a
         # FIS pickles: torch.save(fis), spawn multiprocessing
-        choose(self.and_name, T_PAIRS, "T-norm (and=)")
-        choose(self.or_name, S_PAIRS, "S-norm (or=)")
+        choose(self.and_name, T_PAIRS, "T-norm (conjunction, and=)")
+        choose(self.or_name, S_PAIRS, "S-norm (disjunction, or=)")
         defuzz = SUGENO_DEFUZZ if self.type == "sugeno" else MAMDANI_DEFUZZ
-        self.defuzzification = options.get("defuzzification", defuzz[0])
+        self.defuzzification = defuzzification or defuzz[0]
         choose(self.defuzzification, dict.fromkeys(defuzz), f"{self.type} defuzzification")
-        self.implication_name = options.get("implication", "min")
+        self.implication_name = implication
         choose(self.implication_name, T_PAIRS, "implication")
-        self.aggregation_name = options.get("aggregation", "max")
+        self.aggregation_name = aggregation
         if self.aggregation_name == "sum":
             raise ValueError(
                 "aggregation=sum is ambiguous: write bounded_sum for min(1, Σ) (what 'sum' "
                 "meant before) or unbounded_sum for Σ"
             )
         choose(self.aggregation_name, S_PAIRS, "aggregation")
-        self.integration = options.get("integration", "trapezoid")
+        self.integration = integration
         choose(self.integration, dict.fromkeys(INTEGRATIONS), "integration")
-        try:
-            self.resolution = int(options.get("resolution", "1001"))
-        except ValueError:
+        self.resolution = check_size(resolution, "resolution", minimum=2)
+        if self.resolution > MAX_RESOLUTION:
+            # a forward holds (batch, rules, resolution) memberships: refuse before allocating
             raise ValueError(
-                f"resolution= must be an integer, got {settings['resolution']!r}"
-            ) from None
-        if self.resolution < 2:
-            raise ValueError(f"resolution= must be at least 2, got {self.resolution}")
-        try:
-            self.default = float(options.get("default", "nan"))
-        except ValueError:
-            raise ValueError(
-                f"default= must be a number or nan, got {settings['default']!r}"
-            ) from None
+                f"resolution must be at most {MAX_RESOLUTION} points, got {self.resolution}"
+            )
+        if isinstance(default, bool) or not isinstance(default, (int, float)):
+            raise TypeError(f"default must be a number (or nan), got {default!r}")
+        self.default = float(default)
+        ranges = {} if ranges is None else ranges
         self._warned = False
         self.trainable = bool(trainable)
         self.ranges, self.rule_list = dict(ranges), list(rules)
+        terms, rules = list(terms), self.rule_list
         kw = {"device": device, "dtype": dtype or torch.get_default_dtype()}
         for variable in ranges:
             if variable not in self.input_names + self.output_names:
@@ -295,7 +334,7 @@ class FIS(Function):
             names = [header[k].split(",") if k in header else None for k in ("inputs", "outputs")]
             fis = model.to_fis(*names)
             return cls.from_text(fis.to_text(), device, dtype, trainable) if trainable else fis
-        return cls(*parse_fis_text(text), device=device, dtype=dtype, trainable=trainable)
+        return cls._build(parse_fis_text(text), device, dtype, trainable)
 
     def rules_text(self) -> str:
         """The rule base as text (:meth:`to_text`); :func:`~torchfuzzy.from_rules_text`
@@ -307,7 +346,14 @@ class FIS(Function):
         """Build a system from pyfuzzylite's FLL text (see :mod:`torchfuzzy.fll`)."""
         from torchfuzzy.fll import parse_fll
 
-        return cls(*parse_fll(text), device=device, dtype=dtype, trainable=trainable)
+        return cls._build(parse_fll(text), device, dtype, trainable)
+
+    @classmethod
+    def _build(cls, d: FISDefinition, device, dtype, trainable: bool) -> FIS:
+        return cls(
+            d.inputs, d.outputs, d.terms, d.rules, d.ranges, **d.options,
+            device=device, dtype=dtype, trainable=trainable,
+        )  # fmt: skip
 
     def to_fll(self, name: str = "torchfuzzy") -> str:
         """This system in pyfuzzylite's FLL format (see :mod:`torchfuzzy.fll`)."""
@@ -544,7 +590,7 @@ def sugeno_fis(
     rule_terms: Tensor,
     constants: Tensor,
     coefficients: Tensor | None = None,
-    and_: str = "product",
+    conjunction: str = "product",
     dtype=None,
 ) -> FIS:
     """A Sugeno system (weighted average, one rule per row) from a learnt model's tensors:
@@ -571,11 +617,7 @@ def sugeno_fis(
             terms.append(Term(output, f"r{r + 1}", None, {}, float(constants[r, o]), coefs))
             consequents.append(Clause(output, f"r{r + 1}"))
         rules.append(FuzzyRule(f"R{r + 1}", antecedent, consequents))
-    settings = {
-        "type": "sugeno",
-        "inputs": ",".join(input_names),
-        "outputs": ",".join(output_names),
-        "and": and_,
-        "defuzzification": "wtaver",
-    }
-    return FIS(settings, terms, {}, rules, dtype=dtype)
+    return FIS(
+        input_names, output_names, terms, rules, type="sugeno", conjunction=conjunction,
+        defuzzification="wtaver", dtype=dtype,
+    )  # fmt: skip

@@ -67,6 +67,7 @@ import math
 import re
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 from torchfuzzy.membership import HEDGES
 from torchfuzzy.rules import (
@@ -151,15 +152,71 @@ class FuzzyRule:
         return found
 
 
+@dataclass
+class FISDefinition:
+    """Everything a :class:`~torchfuzzy.FIS` is built from, as the rule-text and FLL parsers
+    read it: ``FIS(d.inputs, d.outputs, d.terms, d.rules, d.ranges, **d.options)``.
+    ``options`` are the constructor's keyword settings, already typed (``resolution`` an
+    ``int``, ``default`` a ``float``)."""
+
+    inputs: list[str]
+    outputs: list[str]
+    terms: list[Term]
+    rules: list[FuzzyRule]
+    ranges: dict[str, Range]
+    options: dict[str, Any]
+
+
+# header key -> the FIS constructor's keyword
+_OPTION_NAMES = {
+    "type": "type",
+    "and": "conjunction",
+    "or": "disjunction",
+    "implication": "implication",
+    "aggregation": "aggregation",
+    "defuzzification": "defuzzification",
+    "integration": "integration",
+}
+
+
+def header_options(settings: dict[str, str]) -> dict[str, Any]:
+    """A header's ``key=value`` settings (``inputs`` and ``outputs`` aside) as the
+    :class:`~torchfuzzy.FIS` constructor's typed keyword arguments; names are lower-cased,
+    ``resolution`` read as an integer and ``default`` as a number (or ``nan``)."""
+    options: dict[str, Any] = {}
+    for key, value in settings.items():
+        if key in _OPTION_NAMES:
+            options[_OPTION_NAMES[key]] = value.lower()
+        elif key == "resolution":
+            try:
+                options["resolution"] = int(value)
+            except ValueError:
+                raise ValueError(f"resolution= must be an integer, got {value!r}") from None
+        elif key == "default":
+            try:
+                options["default"] = float(value)
+            except ValueError:
+                raise ValueError(f"default= must be a number or nan, got {value!r}") from None
+        elif key not in ("inputs", "outputs"):
+            raise ValueError(f"unknown setting {key!r}; known: {', '.join(SETTINGS)}")
+    return options
+
+
+def fis_definition(
+    settings: dict[str, str], terms: list[Term], ranges: dict[str, Range], rules: list[FuzzyRule]
+) -> FISDefinition:
+    """The definition a parser hands over, from its header settings and records."""
+    inputs, outputs = settings["inputs"].split(","), settings["outputs"].split(",")
+    return FISDefinition(inputs, outputs, terms, rules, ranges, header_options(settings))
+
+
 # --------------------------------------------------------------------------- the parser
 # the tokens are the library's one rule language (torchfuzzy.rules); the grammar here adds
 # what a hand-written rule base needs: TERM and RANGE lines, OR, hedges, parentheses
 
 
-def parse_fis_text(
-    text: str,
-) -> tuple[dict[str, str], list[Term], dict[str, Range], list[FuzzyRule]]:
-    """Parse rule-base text into header settings, terms, ranges and rules."""
+def parse_fis_text(text: str) -> FISDefinition:
+    """Parse rule-base text into the definition of a :class:`~torchfuzzy.FIS`."""
     if not isinstance(text, str):
         raise TypeError(f"text must be a str, got {type(text).__name__}")
     settings: dict[str, str] | None = None
@@ -220,7 +277,7 @@ def parse_fis_text(
         raise ValueError("rule text has no '# torchfuzzy FIS inputs=… outputs=…' header line")
     if not rules:
         raise ValueError("rule text holds no rules")
-    return settings, terms, ranges, rules
+    return fis_definition(settings, terms, ranges, rules)
 
 
 def _check_header(raw: str, line_no: int, settings: dict[str, str]) -> dict[str, str]:

@@ -48,7 +48,15 @@ from __future__ import annotations
 import math
 import warnings
 
-from torchfuzzy.fis_text import Range, Term, format_expression, format_number, parse_rule
+from torchfuzzy.fis_text import (
+    FISDefinition,
+    Range,
+    Term,
+    fis_definition,
+    format_expression,
+    format_number,
+    parse_rule,
+)
 from torchfuzzy.function import Function
 from torchfuzzy.membership import MEMBERSHIPS, check_params
 from torchfuzzy.rules import Line
@@ -176,8 +184,8 @@ class FllError(ValueError):
         super().__init__(f"FLL line {line_no}: {message}\n  {line.strip()}")
 
 
-def parse_fll(text: str):
-    """FLL text → the ``(settings, terms, ranges, rules)`` a :class:`~torchfuzzy.FIS` takes."""
+def parse_fll(text: str) -> FISDefinition:
+    """FLL text → the definition a :class:`~torchfuzzy.FIS` is built from."""
     if not isinstance(text, str):
         raise TypeError(f"text must be a str, got {type(text).__name__}")
     inputs: list[str] = []
@@ -255,7 +263,7 @@ def parse_fll(text: str):
             )
     if not rules:
         raise ValueError("FLL text holds no rules")
-    return settings, terms, ranges, rules
+    return fis_definition(settings, terms, ranges, rules)
 
 
 def _variable_line(key, value, variable, section, line_no, raw, terms, ranges, per_output):

@@ -10,6 +10,8 @@ from torchfuzzy import FIS, RuleSyntaxError
 from torchfuzzy.fis import JOINT_CONTROL_RULES, defuzzify
 from torchfuzzy.reference import MEMBERSHIP_PARAMS, membership_reference
 
+F64 = torch.float64
+
 # Table 8.2: (next joint angle > π/2, tip angle > 0, tip radius > 0.8) → command
 TABLE_8_2 = {
     (0, 0, 0): -1,
@@ -132,7 +134,7 @@ def test_configuration_errors():
     text = FIS_TEXT.format(type="mamdani", and_="product", outputs=MAMDANI_OUTPUTS)
     with pytest.raises(ValueError, match=r"RANGE line: missing for \['v'\]"):
         FIS.from_text(text.replace("RANGE v: -1 1\n", ""))
-    with pytest.raises(ValueError, match="unknown T-norm \\(and=\\) 'yager'"):
+    with pytest.raises(ValueError, match="unknown T-norm \\(conjunction, and=\\) 'yager'"):
         FIS.from_text(text.replace("and=product", "and=yager"))
     with pytest.raises(ValueError, match="aggregation=sum is ambiguous: write bounded_sum"):
         FIS.from_text(text.replace("and=product", "and=product aggregation=sum"))
@@ -141,6 +143,35 @@ def test_configuration_errors():
     fis = FIS.from_text(text)
     with pytest.raises(TypeError, match="floating-point"):
         fis(torch.zeros(3, 3, dtype=torch.long))
+
+
+def test_typed_constructor_equals_the_rule_text():
+    """FIS(...) from the parser's records and typed settings is the system from_text builds
+    from the same text, and the constructor refuses bad settings by name."""
+    from torchfuzzy.fis_text import parse_fis_text
+
+    text = FIS_TEXT.format(type="mamdani", and_="product", outputs=MAMDANI_OUTPUTS)
+    d = parse_fis_text(text)
+    assert d.options["conjunction"] == "product" and d.options["type"] == "mamdani"
+    built = FIS(d.inputs, d.outputs, d.terms, d.rules, d.ranges, **d.options, dtype=F64)
+    x = torch.rand(64, built.in_features, dtype=F64, generator=torch.Generator().manual_seed(0))
+    assert torch.equal(built(x), FIS.from_text(text, dtype=F64)(x))
+    assert built.to_text() == FIS.from_text(text, dtype=F64).to_text()
+    args = (d.inputs, d.outputs, d.terms, d.rules, d.ranges)
+    with pytest.raises(TypeError, match="resolution must be an int"):
+        FIS(*args, resolution=10.5)
+    with pytest.raises(ValueError, match="resolution must be at most 100000 points"):
+        FIS(*args, resolution=10**9)
+    with pytest.raises(TypeError, match="inputs must be a non-empty list of names"):
+        FIS("x,y,z", *args[1:])
+    with pytest.raises(ValueError, match="outputs name a variable twice"):
+        FIS(d.inputs, ["u", "u"], *args[2:])
+    with pytest.raises(ValueError, match="'IF' is a keyword"):
+        FIS(["IF", *d.inputs[1:]], *args[1:])
+    with pytest.raises(TypeError, match="default must be a number"):
+        FIS(*args, default="0")
+    with pytest.raises(ValueError, match="unknown mamdani defuzzification 'wtaver'"):
+        FIS(*args, defuzzification="wtaver")
 
 
 # A two-rule base whose terms have vertical edges on either side (closed: the edge point is
