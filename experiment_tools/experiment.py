@@ -34,22 +34,36 @@ except ImportError as err:  # pragma: no cover - exercised only without the extr
     ) from err
 
 from experiment_tools.threads import set_threads
-from torchfuzzy._validation import check_interval, parse_interval
+from torchfuzzy._validation import check_interval, option  # option: shared with the libraries
 from torchfuzzy.distributed import BlockCheckpoints, WorkQueue, World, single_process_env
 
 
-def option(default, help: str, choices=None, interval: str | None = None):
-    """A field of a script's ``Args`` dataclass: its default, its help, and what
-    :func:`parse` checks before the script does any work — ``choices`` (a collection of
-    allowed values) or ``interval`` (``"(0, 1]"``, ``"[1, inf)"``: brackets closed,
-    parentheses open)."""
-    metadata: dict[str, Any] = {"help": help}
-    if choices is not None:
-        metadata["choices"] = tuple(choices)
-    if interval is not None:
-        parse_interval(interval)  # a malformed interval is the script's bug: fail at import
-        metadata["interval"] = interval
-    return dataclasses.field(default=default, metadata=metadata)
+def options_of(config: type) -> type:
+    """A script's options made from a library config dataclass: the same fields, defaults,
+    help and checks (its :func:`option` metadata), as a mixin an ``Args`` dataclass extends,
+    so that a script does not restate them.  (Not the config itself: configs are frozen,
+    and a script's ``Args`` is not — ``--quick`` and ``--resume`` change it.)"""
+    return dataclasses.make_dataclass(
+        f"{config.__name__}Options",
+        [
+            (f.name, f.type, dataclasses.field(default=f.default, metadata=f.metadata))
+            for f in dataclasses.fields(config)
+        ],
+    )
+
+
+def _sizes(text: str) -> tuple[int, ...]:
+    """An argparse ``type`` for ``tuple[int, ...]`` fields: ``"64,64"`` → ``(64, 64)``."""
+    try:
+        sizes = tuple(int(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected sizes such as 64,64, got {text}") from None
+    if not sizes or min(sizes) < 1:
+        raise argparse.ArgumentTypeError(f"sizes must be at least 1, got {text}")
+    return sizes
+
+
+_sizes.__name__ = "sizes"
 
 
 def _bounded(kind: type, interval: str):
@@ -119,15 +133,18 @@ def parse(args_type: type, description: str, argv: list[str] | None = None):
                 flag, action=argparse.BooleanOptionalAction, default=f.default, help=help_
             )
             continue
-        kind = {"int": int, "float": float, "str": str}.get(f.type, f.type)
+        kind = {"int": int, "float": float, "str": str, "tuple[int, ...]": _sizes}.get(
+            f.type, f.type
+        )
         extra: dict[str, Any] = {}
         if "choices" in f.metadata:
             extra["choices"] = f.metadata["choices"]
         if "interval" in f.metadata:
             kind = _bounded(kind, f.metadata["interval"])
             help_ = f"{help_}, in {f.metadata['interval']}"
+        shown = ",".join(map(str, f.default)) if isinstance(f.default, tuple) else f.default
         parser.add_argument(
-            flag, type=kind, default=f.default, help=f"{help_} (default: {f.default})", **extra
+            flag, type=kind, default=f.default, help=f"{help_} (default: {shown})", **extra
         )
     args = args_type(**vars(parser.parse_args(argv)))
     if args.device.startswith("cuda") and not torch.cuda.is_available():
@@ -163,6 +180,8 @@ def resume_into(args, checkpoints: str, what: str) -> None:
         if f.name in _NOT_RESUMED or f.name not in saved:
             continue
         value, theirs = getattr(args, f.name), saved[f.name]
+        if isinstance(f.default, tuple) and isinstance(theirs, list):
+            theirs = tuple(theirs)  # JSON keeps a tuple as a list
         if value == f.default:
             setattr(args, f.name, theirs)
         elif value != theirs:

@@ -3,6 +3,7 @@ bad input gets one consistent, actionable error (argument, expected, actual)."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 from collections.abc import Mapping
@@ -56,6 +57,49 @@ def check_interval(value: Any, interval: str, name: str) -> Any:
     if not (above and below) or value != value:
         raise ValueError(f"{name} must lie in {interval.strip()}, got {value}")
     return value
+
+
+def option(default, help: str, choices=None, interval: str | None = None):
+    """A field of a settings dataclass: its default, a one-line help, and what
+    :func:`check_options` (and a script's command line) checks — ``choices`` (a collection
+    of allowed values) or ``interval`` (:func:`parse_interval`).  One definition serves the
+    library's configs and the scripts' options built from them."""
+    metadata: dict[str, Any] = {"help": help}
+    if choices is not None:
+        metadata["choices"] = tuple(choices)
+    if interval is not None:
+        parse_interval(interval)  # a malformed interval is a bug in the code: fail at import
+        metadata["interval"] = interval
+    return dataclasses.field(default=default, metadata=metadata)
+
+
+# the annotations a settings field may have (as written: configs use postponed annotations)
+_KINDS = {"bool": bool, "int": int, "float": (int, float), "str": str}
+
+
+def check_options(settings: Any) -> None:
+    """Check every :func:`option` field of a dataclass instance against its annotation
+    (``bool``, ``int``, ``float``, ``str`` or ``tuple[int, ...]``), its ``choices`` and its
+    ``interval``; the first bad field raises, naming it."""
+    for f in dataclasses.fields(settings):
+        if "help" not in f.metadata:
+            continue
+        value, kind = getattr(settings, f.name), f.type if isinstance(f.type, str) else None
+        if kind == "tuple[int, ...]":
+            if not isinstance(value, tuple) or not value:
+                raise TypeError(f"{f.name} must be a non-empty tuple of ints, got {value!r}")
+            for item in value:
+                check_size(item, f"{f.name} (each size)")
+            continue
+        if kind in _KINDS:
+            expected = _KINDS[kind]
+            if (isinstance(value, bool) and kind != "bool") or not isinstance(value, expected):
+                raise TypeError(f"{f.name} must be {kind}, got {type(value).__name__}")
+        if "choices" in f.metadata and value not in f.metadata["choices"]:
+            valid = ", ".join(repr(c) for c in f.metadata["choices"])
+            raise ValueError(f"unknown {f.name} {value!r}; valid: {valid}")
+        if "interval" in f.metadata:
+            check_interval(value, f.metadata["interval"], f.name)
 
 
 def choose(value: str, registry: Mapping[str, Any], name: str) -> Any:

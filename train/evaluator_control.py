@@ -40,9 +40,9 @@ from dataclasses import dataclass, fields
 import torch
 
 from arm_env import ArmSim
-from arm_env.control.critics import CRITICS, SCORES, ArmCriticConfig, arm_controller, learn_critic
+from arm_env.control.critics import ArmCriticConfig, arm_controller, learn_critic
 from arm_env.control.plant import with_map_goal
-from arm_env.control.value import END_RULES, value_error, value_reference, value_slice_image
+from arm_env.control.value import value_error, value_reference, value_slice_image
 from arm_env.harness.breakdown import step_breakdown
 from arm_env.harness.evaluate import evaluate
 from arm_env.pictures.render import log_image, save_png
@@ -54,8 +54,14 @@ from experiment_tools.arm_runs import (
     finish_evaluation,
     harness_generator,
 )
-from experiment_tools.experiment import option, parse, report_phase, run_main, start_run
-from torchfuzzy.control.blocks import SEARCH_STEPS
+from experiment_tools.experiment import (
+    option,
+    options_of,
+    parse,
+    report_phase,
+    run_main,
+    start_run,
+)
 from torchfuzzy.distributed import World, block_generator
 
 # the thesis's figures on its own map (ours differs): 100 trials, 50 steps
@@ -65,50 +71,16 @@ THESIS = {
     "nnc-antq": {"success_rate": 0.80, "mean_final_distance": 2.58},
     "nnc-antq-walls": {"success_rate": 0.88, "mean_final_distance": 1.41},
 }
-POSITIVE, SHARE = "(0, inf)", "[0, 1]"
 
 
 @dataclass
-class Args(ControlArgs, ExplorationArgs):
-    critic: str = option("nnc-antq-walls", "the critic", choices=CRITICS)
-    gamma: float = option(0.97, "discount per control step", interval="(0, 1]")
-    end_rule: str = option("zero", "value where a GA path ends short", choices=END_RULES)
+class Args(ControlArgs, ExplorationArgs, options_of(ArmCriticConfig)):
+    """The run's options; the critic's and the search's are :class:`ArmCriticConfig`'s."""
+
     quiet: bool = option(False, "print no progress (no bars, no phase lines): the summary only")
-    radius: float = option(0.5, "NNC radius, in control steps", interval=POSITIVE)
-    sigma: float = option(0.5, "NNC σ, in control steps", interval=POSITIVE)
-    bias: float = option(0.01, "biased activation (nnc-biased on)", interval=SHARE)
-    walls: int = option(100, "wall nodes (nnc-antq-walls)", interval="[0, inf)")
-    wall_sigma: float = option(0.5, "wall nodes' σ, in control steps", interval=POSITIVE)
-    reach: float = option(
-        2.0,
-        "Ant-Q: values continued between nodes this many steps apart (0: off)",
-        interval="[0, inf)",
-    )
-    box: float = option(2.0, "search box half-width, control steps", interval=POSITIVE)
-    candidates: int = option(64, "search candidates per round", interval="[1, inf)")
-    rounds: int = option(3, "search rounds (>1: cross-entropy)", interval="[1, inf)")
-    check: bool = option(True, "reject candidates whose move collides")
-    step: str = option("box", "search step toward its target", choices=SEARCH_STEPS)
-    score: str = option("auto", "what the search values a candidate by", choices=SCORES)
-    lattice: bool = option(True, "add the lattice of steps to the candidates")
-    interpolate: bool = option(True, "exact: steps interpolated between grid states")
-    dream: int = option(0, "NNC: rounds of dreamt paths learnt too", interval="[0, inf)")
-    dream_arms: int = option(500, "arms per dreaming round", interval="[1, inf)")
-    lam: float = option(0.8, "TD(λ) trace decay", interval=SHARE)
-    td_epochs: int = option(40, "TD passes over the GA paths", interval="[0, inf)")
-    td_online: int = option(6, "TD online rounds of dreams", interval="[0, inf)")
-    td_arms: int = option(256, "arms per online round", interval="[1, inf)")
-    td_online_epochs: int = option(5, "TD passes per online round", interval="[1, inf)")
-    epsilon: float = option(0.2, "random-action share when online", interval=SHARE)
-    hidden: str = option("64,64", "td-mlp hidden layer sizes")
-    units: int = option(200, "td-rbf / td-ffn units", interval="[1, inf)")
-    lr: float = option(3e-3, "TD Adam learning rate", interval=POSITIVE)
 
     def critic_config(self) -> ArmCriticConfig:
-        names = {f.name for f in fields(ArmCriticConfig)} - {"hidden", "steps"}
-        hidden = tuple(int(v) for v in self.hidden.split(",") if v)
-        chosen = {name: getattr(self, name) for name in names}
-        return ArmCriticConfig(**chosen, hidden=hidden, steps=self.horizon)
+        return ArmCriticConfig(**{f.name: getattr(self, f.name) for f in fields(ArmCriticConfig)})
 
 
 def main() -> None:

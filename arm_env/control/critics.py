@@ -40,7 +40,7 @@ from arm_env.exploration.explore import Fractured
 from arm_env.planning.planner import Plan
 from arm_env.world.sim import ArmSim, wrap_angle
 from torchfuzzy import ANFIS, MLP, RBF, GaussianFFN
-from torchfuzzy._validation import check_interval, check_positive, check_size, choose
+from torchfuzzy._validation import check_options, check_positive, option
 from torchfuzzy.control import (
     EvaluatorControl,
     Paths,
@@ -76,10 +76,18 @@ SINGLE_PASS = {"nnc": "plain", "nnc-biased": "biased", "nnc-antq": "antq", "nnc-
 STUCK_STEPS = 5
 
 
+#: what the search values a candidate by: ``auto`` picks by critic (:class:`ArmCriticConfig`)
+SCORES = {"auto": "by critic: step for exact, target for a learnt one", **SEARCH_SCORES}
+_POSITIVE, _SHARE = "(0, inf)", "[0, 1]"
+
+
 @dataclass(frozen=True)
 class ArmCriticConfig:
     """A critic of :data:`CRITICS` and the search that controls with it; lengths in control
-    steps.  The defaults are the main job's but for ``dream`` (it dreams five rounds).
+    steps.  The defaults are the main job's but for ``dream`` (it dreams five rounds).  Each
+    field is an :func:`~torchfuzzy._validation.option` (a default, a help line, its choices
+    or interval): the constructor checks them, and ``train/evaluator_control.py``'s command
+    line is built from them.
 
     Attributes:
         critic: a name of :data:`CRITICS`.
@@ -91,7 +99,8 @@ class ArmCriticConfig:
             many control steps between nodes (:func:`node_moves`,
             :func:`~torchfuzzy.control.graph_continuation`); 0: the thesis's Ant-Q alone.
         dream, dream_arms: rounds of dreaming (NNC critics) and arms per round.
-        steps: control steps per dream and online rollout.
+        horizon: control steps per dream and online rollout (and per trial of the
+            harness that judges it, in the scripts).
         box, candidates, rounds, check: the search box's half-width, candidates per
             round, rounds (>1: cross-entropy), candidates whose move collides rejected.
         step, score, lattice: the search's step rule, what it values a candidate by and
@@ -107,46 +116,44 @@ class ArmCriticConfig:
         seed: the TD function's initial placement.
     """
 
-    critic: str = "nnc-antq-walls"
-    gamma: float = 0.97
-    end_rule: str = "zero"
-    radius: float = 0.5
-    sigma: float = 0.5
-    bias: float = 0.01
-    walls: int = 100
-    wall_sigma: float = 0.5
-    reach: float = 2.0
-    dream: int = 0
-    dream_arms: int = 500
-    steps: int = 50
-    box: float = 2.0
-    candidates: int = 64
-    rounds: int = 3
-    check: bool = True
-    step: str = "box"
-    score: str = "auto"
-    lattice: bool = True
-    interpolate: bool = True
-    lam: float = 0.8
-    td_epochs: int = 40
-    td_online: int = 6
-    td_arms: int = 256
-    td_online_epochs: int = 5
-    epsilon: float = 0.2
-    lr: float = 3e-3
-    hidden: tuple[int, ...] = (64, 64)
-    units: int = 200
-    seed: int = 0
+    critic: str = option("nnc-antq-walls", "the critic", choices=CRITICS)
+    gamma: float = option(0.97, "discount per control step", interval="(0, 1]")
+    end_rule: str = option("zero", "value where a GA path ends short", choices=END_RULES)
+    radius: float = option(0.5, "NNC radius, in control steps", interval=_POSITIVE)
+    sigma: float = option(0.5, "NNC σ, in control steps", interval=_POSITIVE)
+    bias: float = option(0.01, "biased activation (nnc-biased on)", interval=_SHARE)
+    walls: int = option(100, "wall nodes (nnc-antq-walls)", interval="[0, inf)")
+    wall_sigma: float = option(0.5, "wall nodes' σ, in control steps", interval=_POSITIVE)
+    reach: float = option(
+        2.0,
+        "Ant-Q: values continued between nodes this many steps apart (0: off)",
+        interval="[0, inf)",
+    )
+    dream: int = option(0, "NNC: rounds of dreamt paths learnt too", interval="[0, inf)")
+    dream_arms: int = option(500, "arms per dreaming round", interval="[1, inf)")
+    horizon: int = option(50, "control steps per trial, dream and online rollout",
+                          interval="[1, inf)")  # fmt: skip
+    box: float = option(2.0, "search box half-width, control steps", interval=_POSITIVE)
+    candidates: int = option(64, "search candidates per round", interval="[1, inf)")
+    rounds: int = option(3, "search rounds (>1: cross-entropy)", interval="[1, inf)")
+    check: bool = option(True, "reject candidates whose move collides")
+    step: str = option("box", "search step toward its target", choices=SEARCH_STEPS)
+    score: str = option("auto", "what the search values a candidate by", choices=SCORES)
+    lattice: bool = option(True, "add the lattice of steps to the candidates")
+    interpolate: bool = option(True, "exact: steps interpolated between grid states")
+    lam: float = option(0.8, "TD(λ) trace decay", interval=_SHARE)
+    td_epochs: int = option(40, "TD passes over the GA paths", interval="[0, inf)")
+    td_online: int = option(6, "TD online rounds of dreams", interval="[0, inf)")
+    td_arms: int = option(256, "arms per online round", interval="[1, inf)")
+    td_online_epochs: int = option(5, "TD passes per online round", interval="[1, inf)")
+    epsilon: float = option(0.2, "random-action share when online", interval=_SHARE)
+    lr: float = option(3e-3, "TD Adam learning rate", interval=_POSITIVE)
+    hidden: tuple[int, ...] = option((64, 64), "td-mlp hidden layer sizes")
+    units: int = option(200, "td-rbf / td-ffn units", interval="[1, inf)")
+    seed: int = option(0, "random seed (the TD function's initial placement)")
 
     def __post_init__(self) -> None:
-        choose(self.critic, CRITICS, "critic")
-        choose(self.end_rule, dict.fromkeys(END_RULES), "end rule")
-        choose(self.step, SEARCH_STEPS, "step")
-        choose(self.score, SCORES, "score")
-        check_interval(self.gamma, "(0, 1]", "gamma")
-        check_size(self.dream, "dream", minimum=0)
-        check_positive(self.box, "box")
-        check_positive(self.reach, "reach", allow_zero=True)
+        check_options(self)
 
 
 class ExactValue(nn.Module):
@@ -252,10 +259,6 @@ def free_starts(sim: ArmSim, generator: torch.Generator | None) -> Callable[[int
 def wall_sampler(sim: ArmSim) -> Callable[[int, torch.Generator | None], Tensor]:
     """``(count, generator) → (count, n + 2)`` random colliding states (the wall nodes)."""
     return lambda count, generator: with_map_goal(sim, collision_states(sim, count, generator))
-
-
-#: what the search values a candidate by: ``auto`` picks by critic (:class:`ArmCriticConfig`)
-SCORES = {"auto": "by critic: step for exact, target for a learnt one", **SEARCH_SCORES}
 
 
 def search_score(config: ArmCriticConfig) -> str:
@@ -376,7 +379,7 @@ def learn_critic(
             controller = arm_controller(sim, critic, config, generator)
             info = learn_by_dreaming(
                 critic, controller, free_starts(sim, generator), config.dream,
-                config.dream_arms, config.steps, generator, writer, show=show and world.is_main,
+                config.dream_arms, config.horizon, generator, writer, show=show and world.is_main,
             )  # fmt: skip
         return critic, info
     x = features(paths.transitions.state)
@@ -389,7 +392,7 @@ def learn_critic(
         epochs=config.td_epochs,
         online_rounds=config.td_online,
         online_batch=config.td_arms,
-        online_steps=config.steps,
+        online_steps=config.horizon,
         online_epochs=config.td_online_epochs,
         epsilon=config.epsilon,
         bound=sim.max_step,

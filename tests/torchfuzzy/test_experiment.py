@@ -108,3 +108,47 @@ def test_set_threads_sets_torchs_threads_and_refuses_nonsense():
     for bad in (0, -2, 1.5):
         with pytest.raises(ValueError, match="threads"):
             set_threads(bad)
+
+
+def test_a_scripts_critic_options_are_the_configs_own(monkeypatch, tmp_path):
+    """evaluator_control's command line is built from ArmCriticConfig (options_of): the same
+    defaults and checks; the config refuses what the command line refuses; a tuple option
+    survives args.json and --resume."""
+    import dataclasses
+    import json
+
+    from arm_env.control.critics import ArmCriticConfig
+    from experiment_tools.experiment import options_of, resume_into
+
+    options = options_of(ArmCriticConfig)
+    config_fields = {f.name: f for f in dataclasses.fields(ArmCriticConfig)}
+    assert {f.name: f.default for f in dataclasses.fields(options)} == {
+        name: f.default for name, f in config_fields.items()
+    }
+
+    @dataclass
+    class Args(RunArgs, options):
+        resume: str = option("", "a run folder")
+
+    monkeypatch.setattr(sys, "argv", ["x", "--hidden", "32,16", "--gamma", "0.9"])
+    args = parse(Args, "test")
+    assert args.hidden == (32, 16) and args.gamma == 0.9
+    monkeypatch.setattr(sys, "argv", ["x", "--gamma", "1.5"])
+    with pytest.raises(SystemExit):
+        parse(Args, "test")
+    for bad, message in (
+        ({"gamma": 1.5}, r"gamma must lie in \(0, 1\]"),
+        ({"critic": "nnx"}, "unknown critic 'nnx'"),
+        ({"hidden": (64, 0)}, "hidden"),
+        ({"dream": 2.5}, "dream must be int"),
+        ({"check": 1}, "check must be bool"),
+    ):
+        with pytest.raises((TypeError, ValueError), match=message):
+            ArmCriticConfig(**bad)
+    run = tmp_path / "run"
+    (run / "blocks").mkdir(parents=True)
+    (run / "blocks" / "manifest.pt").write_bytes(b"")
+    (run / "args.json").write_text(json.dumps(dataclasses.asdict(Args(hidden=(32, 16)))))
+    resumed = Args(resume=str(run), hidden=(32, 16))
+    resume_into(resumed, "blocks", "test")  # the stored list is the same tuple: no conflict
+    assert resumed.hidden == (32, 16)
