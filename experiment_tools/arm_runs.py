@@ -24,7 +24,7 @@ from typing import Any
 
 import torch
 
-from arm_env.exploration.explore import Fractured, explore_and_save, load_dataset
+from arm_env.exploration.explore import Fractured, explore_and_save, load_exploration
 from arm_env.harness.evaluate import HEADLINE_KEYS, Evaluation
 from arm_env.harness.replay import trajectory_digest, trajectory_fingerprint, trajectory_settings
 from arm_env.harness.report import log_evaluation
@@ -83,8 +83,7 @@ def exploration_data(
     and the seconds the exploration took (0 for a saved one).  ``progress``: the
     exploration's bar of starts (``None``: on a terminal only, ``False``: never)."""
     if args.dataset:
-        data = load_dataset(args.dataset, sim)
-        return Fractured.from_dict(data["fractured"]).to(sim.device), 0.0
+        return load_exploration(args.dataset, sim).fractured, 0.0
     begin = time.perf_counter()
     fractured = explore_and_save(
         sim, args.starts, logdir / "exploration.pt", args.seed, args.ga_trials,

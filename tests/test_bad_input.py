@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from arm_env import ArmEpisodes, ArmSim, evaluate
-from arm_env.exploration.dataset import DatasetError, load_dataset
+from arm_env.exploration.dataset import DatasetError, load_exploration
 from torchfuzzy import MLP, NNC, from_rules_text
 from torchfuzzy.control import ADHDP, Paths, StateSearch, TDCritic, Transitions, lambda_returns
 from torchfuzzy.control.values import path_values
@@ -167,10 +167,10 @@ def test_a_dataset_with_a_nan_row_or_cut_short_names_the_file(tmp_path):
     data["fractured"]["transitions"]["state"][4, 1] = math.nan
     torch.save(data, tmp_path / "nan.pt")
     with pytest.raises(DatasetError, match=r"nan.pt: fractured.transitions.state row 4"):
-        load_dataset(tmp_path / "nan.pt")
+        load_exploration(tmp_path / "nan.pt", ArmSim("wall"))
     (tmp_path / "cut.pt").write_bytes((run / "exploration.pt").read_bytes()[:300])
     with pytest.raises(DatasetError, match="cut.pt is not a readable"):
-        load_dataset(tmp_path / "cut.pt")
+        load_exploration(tmp_path / "cut.pt", ArmSim("wall"))
     # the headline script refuses it before any training, naming the row
     logdir = tmp_path / "control"
     done = subprocess.run(

@@ -27,7 +27,7 @@ import datetime
 import math
 import os
 import threading
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -74,6 +74,13 @@ class World:
     @property
     def distributed(self) -> bool:
         return self.size > 1
+
+    def rank_stream(self, seed: int, stream: torch.Generator) -> torch.Generator:
+        """The random stream of what each rank draws on its own (its share of dreams, arms,
+        searches): ``stream`` itself in a world of one, so that one process runs as it
+        always has; rank ``r``'s own :func:`block_generator` ``(seed, r + 1)`` in a job of
+        several (block 0 is left to what all ranks draw together)."""
+        return block_generator(seed, self.rank + 1) if self.distributed else stream
 
     @classmethod
     def from_env(cls, device: str = "cpu", timeout_minutes: float = 120.0) -> World:
@@ -179,11 +186,23 @@ def atomic_save(obj: Any, path: str | Path) -> Path:
     """``torch.save(obj, path)`` through a temporary file in the same folder and an atomic
     rename: a reader (or a resumed run after a kill) sees the old file or the whole new
     one, never a part."""
+    return _atomic(path, lambda tmp: torch.save(obj, tmp))
+
+
+def atomic_write(path: str | Path, data: str | bytes) -> Path:
+    """Write text or bytes to ``path`` as :func:`atomic_save` writes (the old file or the
+    whole new one, never a part)."""
+    if isinstance(data, str):
+        return _atomic(path, lambda tmp: tmp.write_text(data))
+    return _atomic(path, lambda tmp: tmp.write_bytes(data))
+
+
+def _atomic(path: str | Path, write: Callable[[Path], Any]) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
-        torch.save(obj, tmp)
+        write(tmp)
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)

@@ -62,7 +62,7 @@ from experiment_tools.arm_runs import ControlArgs, finish_evaluation, harness_ge
 from experiment_tools.experiment import option, parse, resume_into, run_main, start_run
 from torchfuzzy import ANFIS, MLP, GaussianFFN
 from torchfuzzy.control import ADHDP, FORMS, Mocca, Rewarder
-from torchfuzzy.distributed import BlockCheckpoints, World, block_generator
+from torchfuzzy.distributed import BlockCheckpoints, World
 
 ACTORS = ("mlp", "ffn", "anfis")
 CRITICS = ("mlp", "ffn")
@@ -134,7 +134,7 @@ def main() -> None:
     init_stream = torch.Generator().manual_seed(args.seed)  # the networks' initialisation
     # the arms' starts, exploration and replay: one stream per rank (the same one in one
     # process)
-    rank_stream = block_generator(args.seed, world.rank + 1) if world.distributed else init_stream
+    rank_stream = world.rank_stream(args.seed, init_stream)
     arms = len(world.share(range(args.arms)))
     if arms == 0:
         raise SystemExit(f"--arms {args.arms} is fewer than the {world.size} ranks")

@@ -37,7 +37,7 @@ from pathlib import Path
 
 from arm_env import ArmSim, load_map
 from arm_env.control.critics import CRITICS
-from arm_env.exploration.explore import explore_and_save, load_dataset
+from arm_env.exploration.explore import explore_and_save, load_exploration
 from experiment_tools.arm_runs import ArmRunArgs, ExplorationArgs, script_argv
 from experiment_tools.experiment import (
     finish_table,
@@ -48,7 +48,7 @@ from experiment_tools.experiment import (
     run_script,
     start_table,
 )
-from torchfuzzy.distributed import atomic_save
+from torchfuzzy.distributed import atomic_write
 
 HERE = Path(__file__).resolve().parent
 #: name → (script, its arguments); local controllers learn on the open map and are judged
@@ -144,9 +144,11 @@ def main() -> None:
                 timing.write_text(json.dumps(explore_seconds))
         # rank 0's dataset where every rank's scripts can read it (no shared filesystem
         # needed: a rank that does not see the file writes the copy it is sent)
-        data = world.broadcast(load_dataset(path, sim) if world.is_main else None)
+        if world.is_main:
+            load_exploration(path, sim)  # a bad dataset is refused here, before any row runs
+        data = world.broadcast(path.read_bytes() if world.is_main else None)
         if not path.exists():
-            atomic_save(data, path)
+            atomic_write(path, data)
         dataset = str(path)
         if world.is_main:
             print(f"explored {args.starts} starts in {explore_seconds:.0f} s", flush=True)

@@ -62,7 +62,7 @@ from experiment_tools.experiment import (
     run_main,
     start_run,
 )
-from torchfuzzy.distributed import World, block_generator
+from torchfuzzy.distributed import World
 
 # the thesis's figures on its own map (ours differs): 100 trials, 50 steps
 THESIS = {
@@ -115,7 +115,7 @@ def main() -> None:
     nodes = f", {info['nodes']} nodes" if "nodes" in info else ""
     report_phase("critic", f"{args.critic}{nodes}", critic_seconds, show)
     # the controller's search draws from this rank's stream (the run's in one process)
-    rank_stream = block_generator(args.seed, world.rank + 1) if world.distributed else stream
+    rank_stream = world.rank_stream(args.seed, stream)
     controller = arm_controller(sim, critic, config, rank_stream)
     control_begin = time.perf_counter()
     evaluation = evaluate(

@@ -38,14 +38,13 @@ import torch
 from arm_env import ArmSim
 from arm_env.exploration.explore import (
     BLOCK_SIZE,
-    Fractured,
     consistency,
     default_ga,
     explore_global,
     explore_local,
     explore_sharded,
     fracture,
-    load_dataset,
+    load_exploration,
     save_dataset,
 )
 from arm_env.pictures.render import log_image, render, save_png
@@ -163,7 +162,8 @@ def main() -> None:
         shown = slice(0, args.pictures)
         fractured = fracture(sim, solutions.starts[shown], solutions.actions[shown])
         pictures = [
-            render(sim, q=path[-1], trajectory=path, cell_pixels=16) for path in fractured.paths()
+            render(sim, q=path[-1], trajectory=path, cell_pixels=16)
+            for path in fractured.sequences()
         ]
     picture = None
     if pictures:
@@ -184,7 +184,7 @@ def main() -> None:
     )
     # the fractured control steps are what a controller learns from: they must end where the
     # solutions end (the simulator executes a solution as exactly these steps)
-    saved = Fractured.from_dict(load_dataset(dataset, sim)["fractured"])
+    saved = load_exploration(dataset, sim).fractured.to("cpu")
     last = torch.cumsum(saved.lengths, 0) - 1
     end_gap = wrap_angle(saved.next_state[last] - solutions.states[:, -1].cpu()).abs()
     summary = {
@@ -211,7 +211,8 @@ def main() -> None:
         "picture": str(picture),
     }
     if not args.local:  # reaching the map's goal (local runs aim at targets instead)
-        summary["fractured_reached_fraction"] = float(saved.reached[last].float().mean())
+        reached_at_end = saved.transitions.terminated[saved.ends]
+        summary["fractured_reached_fraction"] = float(reached_at_end.float().mean())
     finish_run(writer, logdir, summary, args.summary_json or None)
     world.close()
 

@@ -39,7 +39,7 @@ from arm_env.exploration.explore import (
     default_ga,
     explore_local,
     fracture,
-    load_dataset,
+    load_exploration,
     save_dataset,
 )
 from arm_env.harness.evaluate import evaluate
@@ -78,9 +78,10 @@ def random_targets(sim: ArmSim, count: int, g: torch.Generator) -> torch.Tensor:
 def local_data(sim, args, g, logdir):
     """Fractured local solutions as (Table 8.3 inputs, control step) samples, with paths."""
     if args.dataset:
-        data = load_dataset(args.dataset, sim)
-        starts, actions = data["starts"], data["actions"]
-        targets = data["targets"]
+        solutions = load_exploration(args.dataset, sim).solutions
+        starts, actions, targets = solutions.starts, solutions.actions, solutions.targets
+        if targets is None:
+            raise SystemExit(f"--dataset {args.dataset}: a global exploration has no targets")
     else:
         starts = sim.sample_free(args.starts, g)
         cells = random_targets(sim, args.starts, g)

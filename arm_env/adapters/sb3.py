@@ -33,6 +33,7 @@ from arm_env.adapters.gym_env import arm_spaces
 from arm_env.control.episode import ArmEpisodes
 from arm_env.world.maps import GridMap
 from arm_env.world.sim import ArmSim
+from torchfuzzy._validation import check_size
 
 
 class ArmSB3VecEnv(VecEnv):
@@ -56,8 +57,7 @@ class ArmSB3VecEnv(VecEnv):
         device=None,
         seed: int = 0,
     ) -> None:
-        if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
-            raise ValueError(f"num_envs must be a positive int, got {num_envs!r}")
+        check_size(num_envs, "num_envs", minimum=1)
         self.sim = sim if sim is not None else ArmSim(map, device=device)
         if self.sim.goal is None:
             raise ValueError(f"map {self.sim.map.name!r} has no goal cell; the env needs one")

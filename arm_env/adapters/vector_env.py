@@ -30,6 +30,7 @@ from arm_env.adapters.gym_env import arm_spaces
 from arm_env.control.episode import ArmEpisodes
 from arm_env.world.maps import GridMap
 from arm_env.world.sim import ArmSim
+from torchfuzzy._validation import check_size
 
 
 class ArmVectorEnv(VectorEnv):
@@ -54,8 +55,7 @@ class ArmVectorEnv(VectorEnv):
         device=None,
         render_mode: str | None = None,
     ) -> None:
-        if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
-            raise ValueError(f"num_envs must be a positive int, got {num_envs!r}")
+        check_size(num_envs, "num_envs", minimum=1)
         if max_episode_steps < 1:
             raise ValueError(f"max_episode_steps must be >= 1, got {max_episode_steps}")
         self.sim = sim if sim is not None else ArmSim(map, device=device)

@@ -53,7 +53,7 @@ from torchfuzzy.control import (
     train_td,
 )
 from torchfuzzy.control.blocks import SEARCH_SCORES, SEARCH_STEPS
-from torchfuzzy.distributed import World, block_generator
+from torchfuzzy.distributed import World
 from torchfuzzy.function import Function
 from torchfuzzy.neighbours import radius_search
 
@@ -201,7 +201,7 @@ def arm_paths(sim: ArmSim, fractured: Fractured) -> Paths:
     """The fractured GA paths in the plant's state form (joint angles and the map's goal),
     the form every critic learns and judges."""
     goal = lambda q: with_map_goal(sim, q.to(device=sim.device, dtype=sim.dtype))  # noqa: E731
-    return Paths(fractured.transitions, fractured.path).map_states(goal)
+    return fractured.map_states(goal)
 
 
 def moves_within(q: Tensor, reach: float, step: float) -> tuple[Tensor, Tensor, Tensor]:
@@ -355,7 +355,7 @@ def learn_critic(
     - ``exact``: the planner's value (``plan`` needed, or solved here).
 
     ``generator`` draws wall nodes, dreams and minibatches; under ``torchrun`` each rank
-    dreams its TD share with its own stream (``block_generator(seed, rank + 1)``).
+    dreams its TD share with its own stream (:meth:`~torchfuzzy.distributed.World.rank_stream`).
     ``writer`` takes the learning curves; ``value_reference``
     (:func:`arm_env.control.value.value_reference`) adds ``td/value_rmse`` to them.
     ``show``: the dreaming rounds' bar or lines (on rank 0; False: silent)."""
@@ -387,7 +387,7 @@ def learn_critic(
         td_function(sim, config, x), features, config.gamma, config.lam, lr=config.lr,
         world=world,
     )  # fmt: skip
-    stream = block_generator(config.seed, world.rank + 1) if world.distributed else generator
+    stream = world.rank_stream(config.seed, generator)
     td = TDConfig(
         epochs=config.td_epochs,
         online_rounds=config.td_online,

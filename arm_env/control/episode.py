@@ -24,6 +24,7 @@ import torch
 from torch import Tensor
 
 from arm_env.world.sim import ArmSim
+from torchfuzzy._validation import check_size
 from torchfuzzy.records import TensorRecord
 
 #: the reward's goal bonus and contact penalty (:func:`progress_reward`)
@@ -100,10 +101,8 @@ class ArmEpisodes:
     """
 
     def __init__(self, sim: ArmSim, horizon: int | None = 50) -> None:
-        if horizon is not None and (
-            isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1
-        ):
-            raise ValueError(f"horizon must be a positive int or None, got {horizon!r}")
+        if horizon is not None:
+            check_size(horizon, "horizon (an int, or None for no limit)")
         self.sim, self.horizon = sim, horizon
 
     @property
@@ -125,8 +124,7 @@ class ArmEpisodes:
         """``batch`` episodes from uniformly random collision-free states with the tip
         outside the goal cell (or from ``q``: finite, free, outside the goal), goals ``goal``
         ``(batch, 2)`` (default the map's)."""
-        if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
-            raise ValueError(f"batch must be a positive int, got {batch!r}")
+        check_size(batch, "batch")
         goal = self.default_goal(batch) if goal is None else self._check_goal(goal, batch)
         if q is None:
             q = self._sample_outside(goal, generator)

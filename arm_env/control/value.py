@@ -29,6 +29,7 @@ from torch import Tensor
 from arm_env.exploration.explore import Fractured
 from arm_env.planning.planner import Plan
 from arm_env.world.sim import ArmSim, wrap_angle
+from torchfuzzy._validation import check_size
 from torchfuzzy.control.values import path_ends, path_values, value_samples
 
 #: states whose arm lies within this many cells of an obstacle count as near obstacles
@@ -120,8 +121,7 @@ def path_dataset(
 
 def collision_states(sim: ArmSim, count: int, generator: torch.Generator | None = None) -> Tensor:
     """``(count, n)`` states drawn uniformly from the colliding configurations."""
-    if isinstance(count, bool) or not isinstance(count, int) or count < 0:
-        raise ValueError(f"count must be a non-negative int, got {count!r}")
+    check_size(count, "count", minimum=0)
     kept, total = [], 0
     for _ in range(1000):
         if total >= count:

@@ -103,11 +103,56 @@ def save_dataset(
     return path
 
 
-def load_dataset(path: str | Path, sim: ArmSim | None = None) -> dict:
-    """Reload a dataset; with ``sim``, refuse one made on another map or arm.  Its
-    ``"fractured"`` entry rebuilds with ``Fractured.from_dict`` and the solutions with
-    ``Solutions.from_dict`` (without the ``format`` and ``provenance`` keys)."""
+@dataclass
+class Exploration:
+    """A saved exploration as :func:`load_exploration` reads it: the GA's solutions, their
+    fractured control steps (on the simulator's device) and where they came from."""
+
+    solutions: Solutions
+    fractured: Fractured
+    provenance: Provenance
+
+
+def load_exploration(path: str | Path, sim: ArmSim) -> Exploration:
+    """Reload a dataset written by :func:`save_dataset` for ``sim``: refused with a
+    :class:`DatasetError` naming the file when it is unreadable, of another format, made on
+    another map or arm, malformed or holding a non-finite value."""
     path = Path(path)
+    data = _read(path)
+    try:
+        provenance = Provenance(
+            **{**data["provenance"], "lengths": tuple(data["provenance"]["lengths"])}
+        )
+    except (KeyError, TypeError) as error:
+        raise DatasetError(f"{path}: its provenance is malformed ({error})") from None
+    if provenance.map_text != sim.map.to_text():
+        raise DatasetError(
+            f"{path} was explored on map {provenance.map_name!r}, not on {sim.map.name!r} "
+            "(the maps differ)"
+        )
+    if provenance.lengths != tuple(sim.params.lengths) or not math.isclose(
+        provenance.max_step, sim.max_step
+    ):
+        raise DatasetError(
+            f"{path} was explored with lengths {provenance.lengths}, "
+            f"max_step {provenance.max_step}; "
+            f"this arm has {tuple(sim.params.lengths)}, {sim.max_step}"
+        )
+    records = {k: v for k, v in data.items() if k not in ("format", "provenance", "fractured")}
+    try:
+        solutions = Solutions.from_dict(records)
+        fractured = Fractured.from_dict(data["fractured"])
+    except (KeyError, TypeError, ValueError, AttributeError) as error:
+        raise DatasetError(f"{path}: its records are malformed ({error})") from None
+    if fractured.n_paths != solutions.batch_size:
+        raise DatasetError(
+            f"{path}: {fractured.n_paths} fractured paths for {solutions.batch_size} solutions"
+        )
+    return Exploration(solutions, fractured.to(sim.device), provenance)
+
+
+def _read(path: Path) -> dict:
+    """A dataset file's contents, of this format and finite, or a :class:`DatasetError`."""
     try:
         data = torch.load(path, weights_only=True)
     except Exception as error:  # torch raises several types for a truncated or foreign file
@@ -121,20 +166,5 @@ def load_dataset(path: str | Path, sim: ArmSim | None = None) -> dict:
             f"{path} is an exploration dataset in format {data['format']!r}; this version "
             f"reads {DATASET_FORMAT!r} (explore again to rebuild it)"
         )
-    if sim is not None:
-        prov = data["provenance"]
-        if prov["map_text"] != sim.map.to_text():
-            raise DatasetError(
-                f"{path} was explored on map {prov['map_name']!r}, not on {sim.map.name!r} "
-                "(the maps differ)"
-            )
-        if tuple(prov["lengths"]) != tuple(sim.params.lengths) or not math.isclose(
-            prov["max_step"], sim.max_step
-        ):
-            raise DatasetError(
-                f"{path} was explored with lengths {tuple(prov['lengths'])}, "
-                f"max_step {prov['max_step']}; "
-                f"this arm has {tuple(sim.params.lengths)}, {sim.max_step}"
-            )
     _check_finite(path, {k: v for k, v in data.items() if k not in ("format", "provenance")})
     return data

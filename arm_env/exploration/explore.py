@@ -24,7 +24,13 @@ from pathlib import Path
 import torch
 from torch import Tensor
 
-from arm_env.exploration.dataset import DATASET_FORMAT, Provenance, load_dataset, save_dataset
+from arm_env.exploration.dataset import (
+    DATASET_FORMAT,
+    Exploration,
+    Provenance,
+    load_exploration,
+    save_dataset,
+)
 from arm_env.exploration.fracture import Fractured, fracture
 from arm_env.exploration.records import Solutions
 from arm_env.world.motion import execute, move
@@ -40,10 +46,10 @@ from torchfuzzy.distributed import (
 from torchfuzzy.ga import GAResult, GeneticAlgorithm
 
 __all__ = [  # the exploration's names, and those of its fracturing and datasets
-    "BLOCK_SIZE", "DATASET_FORMAT", "DISTANCE_WEIGHT", "Fractured", "Provenance",
+    "BLOCK_SIZE", "DATASET_FORMAT", "DISTANCE_WEIGHT", "Exploration", "Fractured", "Provenance",
     "consistency", "default_ga", "effort", "explore_and_save", "explore_block",
     "explore_global", "explore_local", "explore_sharded", "exploration_manifest",
-    "fitness_value", "fracture", "load_dataset", "save_dataset",
+    "fitness_value", "fracture", "load_exploration", "save_dataset",
 ]  # fmt: skip
 
 DISTANCE_WEIGHT = 8.0  # eq 7.2

@@ -11,16 +11,16 @@ import torch
 from torch import Tensor
 
 from arm_env.world.sim import ArmSim
-from torchfuzzy.control import Transitions
+from torchfuzzy.control import Paths, Transitions
 from torchfuzzy.control.values import path_ends
-from torchfuzzy.records import TensorRecord
 
 
 @dataclass
-class Fractured(TensorRecord):
-    """Every solution's actions as control steps (§7.2.3), flattened over paths: the
-    :class:`~torchfuzzy.control.Transitions` that critics and replay learn from, with
-    where each came from.
+class Fractured(Paths):
+    """Every solution's actions as control steps (§7.2.3): the
+    :class:`~torchfuzzy.control.Paths` that critics and replay learn from (path ``p`` is
+    solution ``p``), with what each step measured.  What :class:`~torchfuzzy.control.Paths`
+    does to them (``select``, ``map_states``, ``cat`` of mixed kinds) gives plain paths.
 
     Attributes:
         transitions: ``(T, ...)`` ``state``, ``action`` (the commanded step), ``reward``
@@ -33,12 +33,20 @@ class Fractured(TensorRecord):
         blocked: ``(T,)`` the step stopped short.
     """
 
-    transitions: Transitions
-    path: Tensor
     index: Tensor
     distance: Tensor
     next_distance: Tensor
     blocked: Tensor
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        n = self.path.shape[0]
+        for name in ("index", "distance", "next_distance", "blocked"):
+            if getattr(self, name).shape != (n,):
+                raise ValueError(
+                    f"{name} must have shape ({n},) like path, got "
+                    f"{tuple(getattr(self, name).shape)}"
+                )
 
     @property
     def state(self) -> Tensor:
@@ -51,23 +59,6 @@ class Fractured(TensorRecord):
     @property
     def next_state(self) -> Tensor:
         return self.transitions.next_state
-
-    @property
-    def reached(self) -> Tensor:
-        return self.transitions.terminated
-
-    @property
-    def lengths(self) -> Tensor:
-        """``(P,)`` steps per path (every path has at least one step per action)."""
-        return torch.bincount(self.path)
-
-    def paths(self) -> list[Tensor]:
-        """Each path's state sequence ``(steps + 1, n)``."""
-        out = []
-        for p in range(self.lengths.shape[0]):
-            mine = self.path == p
-            out.append(torch.cat([self.state[mine][:1], self.next_state[mine]]))
-        return out
 
 
 def fracture(sim: ArmSim, starts: Tensor, actions: Tensor, goal: Tensor | None = None) -> Fractured:

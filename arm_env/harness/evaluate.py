@@ -31,6 +31,7 @@ from arm_env.harness.optimal import optimal_steps, planner_controller, planner_s
 from arm_env.harness.replay import TRAJECTORY_FORMAT, replay_trajectories, trajectory_settings
 from arm_env.planning.planner import Plan
 from arm_env.world.sim import ArmSim, wrap_angle
+from torchfuzzy._validation import check_size
 from torchfuzzy.control import rollout
 from torchfuzzy.distributed import World, atomic_save
 from torchfuzzy.records import TensorRecord
@@ -178,8 +179,7 @@ def evaluate(
     same starts, runs every ``world.size``-th trial, and every rank gets the whole
     evaluation back in trial order (the trials are the single-process ones; each rank's
     controller acts with its own random stream)."""
-    if isinstance(trials, bool) or not isinstance(trials, int) or trials < 1:
-        raise ValueError(f"trials must be a positive int, got {trials!r}")
+    check_size(trials, "trials", minimum=1)
     episodes = ArmEpisodes(sim, horizon)
     if generator is None:
         generator = torch.Generator().manual_seed(0)

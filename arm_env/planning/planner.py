@@ -32,6 +32,7 @@ import torch
 from torch import Tensor
 
 from arm_env.world.sim import ArmSim, wrap_angle
+from torchfuzzy._validation import check_size
 
 UNREACHED = -1
 
@@ -120,8 +121,7 @@ class Plan:
 
 
 def _resolution(sim: ArmSim, resolution: float | None, reach: int) -> float:
-    if isinstance(reach, bool) or not isinstance(reach, int) or reach < 1:
-        raise ValueError(f"reach must be a positive int, got {reach!r}")
+    check_size(reach, "reach", minimum=1)
     return float(sim.max_step / reach if resolution is None else resolution)
 
 

@@ -20,6 +20,7 @@ from arm_env.world.ccd import ContinuousCollision, wrap_angle
 from arm_env.world.collision import ObstacleIndex
 from arm_env.world.distance import bfs_distance, corner_table, smooth_distance
 from arm_env.world.maps import GridMap, load_map
+from torchfuzzy._validation import check_size
 from torchfuzzy.records import TensorRecord
 
 
@@ -428,8 +429,7 @@ class ArmSim:
     ) -> Tensor:
         """``(n, joints)`` states drawn uniformly from the collision-free configurations
         (rejection sampling), optionally with the tip outside the goal cell."""
-        if isinstance(n, bool) or not isinstance(n, int) or n < 0:
-            raise ValueError(f"n must be a non-negative int, got {n!r}")
+        check_size(n, "n", minimum=0)
         kept, total, tries = [self.lengths.new_zeros(0, self.n_joints)], 0, 0
         while total < n:
             tries += 1

@@ -83,7 +83,7 @@ def test_batched_evaluation_equals_trials_one_by_one(solved):
 
 def test_bad_controllers_and_arguments_get_clear_errors(solved):
     sim, _ = solved
-    with pytest.raises(ValueError, match="trials must be a positive int"):
+    with pytest.raises(ValueError, match="trials must be >= 1, got 0"):
         evaluate(sim, _still, trials=0)
     with pytest.raises(ValueError, match=r"must return shape \(5, 3\)"):
         evaluate(sim, lambda s: torch.zeros(s.shape[0], 2, dtype=s.dtype), trials=5)
@@ -138,7 +138,7 @@ def test_episodes_terminate_and_truncate_and_the_plant_agrees_with_the_simulator
         q = sim.step(q, action).q
         assert torch.equal(done.next_state[t, :, :3], q)
     assert done.reward.shape == (3, 4) and bool(torch.isfinite(done.reward).all())
-    with pytest.raises(ValueError, match="horizon must be a positive int"):
+    with pytest.raises(ValueError, match=r"horizon \(an int, or None for no limit\) must be >= 1"):
         ArmEpisodes(sim, horizon=0)
     with pytest.raises(ValueError, match="goal cells must lie on"):
         episodes.reset(2, goal=torch.tensor([[50, 1]]))

@@ -4,20 +4,21 @@ import pytest
 import torch
 
 from arm_env import ArmSim
+from arm_env.exploration.dataset import DatasetError
 from arm_env.exploration.explore import (
     Fractured,
-    Solutions,
     default_ga,
     effort,
     explore_global,
     explore_local,
     fitness_value,
     fracture,
-    load_dataset,
+    load_exploration,
     save_dataset,
 )
 from arm_env.world import ccd
 from arm_env.world.motion import execute, move
+from torchfuzzy.control import Paths
 
 
 def test_effort_and_fitness_by_hand():
@@ -66,10 +67,9 @@ def test_fracturing_reproduces_every_solution_exactly(dtype):
     parts = fracture(sim, starts, actions)
     # blocked or not, each path ends where the solution ends, bit for bit, and agrees on
     # reaching the goal
-    ends = torch.stack([p[-1] for p in parts.paths()])
+    ends = torch.stack([p[-1] for p in parts.sequences()])
     assert torch.equal(ends, states[:, -1])
-    last = torch.cumsum(parts.lengths, 0) - 1
-    assert torch.equal(parts.reached[last], sim.reached(states[:, -1]))
+    assert torch.equal(parts.transitions.terminated[parts.ends], sim.reached(states[:, -1]))
     assert int(blocked.any(-1).sum()) > 100  # contacts are part of the test
     # a step is blocked only on paths whose solution was
     assert not bool(parts.blocked[~blocked.any(-1)[parts.path]].any())
@@ -114,34 +114,45 @@ def test_dataset_round_trip_and_provenance_checks(tmp_path):
     solutions = explore_global(sim, starts, ga, g)
     steps = fracture(sim, solutions.starts, solutions.actions)
     path = save_dataset(tmp_path / "run.pt", sim, solutions, steps, ga, seed=5, kind="global")
-    data = load_dataset(path, sim)
-    torch.testing.assert_close(data["actions"], solutions.actions)
-    prov = data["provenance"]
-    assert prov["map_text"] == sim.map.to_text() and prov["seed"] == 5
-    assert prov["ga"]["population"] == 100 and "torchfuzzy" in prov["versions"]
-    # the records come back field by field
-    fractured = Fractured.from_dict(data["fractured"])
+    exploration = load_exploration(path, sim)
+    torch.testing.assert_close(exploration.solutions.actions, solutions.actions)
+    prov = exploration.provenance
+    assert prov.map_text == sim.map.to_text() and prov.seed == 5 and prov.kind == "global"
+    assert prov.ga["population"] == 100 and "torchfuzzy" in prov.versions
+    # the records come back field by field, typed
+    fractured = exploration.fractured
+    assert isinstance(fractured, Fractured) and isinstance(fractured, Paths)
     expected = fracture(sim, solutions.starts, solutions.actions)
     assert torch.equal(fractured.next_state, expected.next_state)
     assert torch.equal(fractured.transitions.truncated, expected.transitions.truncated)
     assert torch.equal(fractured.lengths, expected.lengths)
-    keys = {k: v for k, v in data.items() if k not in ("format", "provenance", "fractured")}
-    assert torch.equal(Solutions.from_dict(keys).trial_actions, solutions.trial_actions)
-    with pytest.raises(ValueError, match="maps differ"):
-        load_dataset(path, ArmSim("open"))
-    with pytest.raises(ValueError, match="lengths"):
-        load_dataset(path, ArmSim("wall", lengths=(3.0, 3.0, 2.0)))
+    assert torch.equal(exploration.solutions.trial_actions, solutions.trial_actions)
+    with pytest.raises(DatasetError, match="maps differ"):
+        load_exploration(path, ArmSim("open"))
+    with pytest.raises(DatasetError, match="lengths"):
+        load_exploration(path, ArmSim("wall", lengths=(3.0, 3.0, 2.0)))
     (tmp_path / "junk.pt").write_bytes(b"not a dataset")
-    with pytest.raises(Exception):  # noqa: B017 - torch's own unpickling error
-        load_dataset(tmp_path / "junk.pt")
+    with pytest.raises(DatasetError, match="junk.pt is not a readable"):
+        load_exploration(tmp_path / "junk.pt", sim)
     old = torch.load(path)
     old["format"] = "arm_env.exploration/1"
     torch.save(old, tmp_path / "old.pt")
-    with pytest.raises(ValueError, match="format 'arm_env.exploration/1'"):
-        load_dataset(tmp_path / "old.pt")
+    with pytest.raises(DatasetError, match="format 'arm_env.exploration/1'"):
+        load_exploration(tmp_path / "old.pt", sim)
     torch.save({"format": "other"}, tmp_path / "other.pt")
-    with pytest.raises(ValueError, match="not an arm_env exploration dataset"):
-        load_dataset(tmp_path / "other.pt")
+    with pytest.raises(DatasetError, match="not an arm_env exploration dataset"):
+        load_exploration(tmp_path / "other.pt", sim)
+    # malformed records and provenance are refused by name, not with a KeyError
+    ragged = torch.load(path)
+    ragged["fractured"]["blocked"] = ragged["fractured"]["blocked"][:-1]
+    torch.save(ragged, tmp_path / "ragged.pt")
+    with pytest.raises(DatasetError, match=r"ragged.pt: its records are malformed.*blocked"):
+        load_exploration(tmp_path / "ragged.pt", sim)
+    bare = torch.load(path)
+    del bare["provenance"]["lengths"]
+    torch.save(bare, tmp_path / "bare.pt")
+    with pytest.raises(DatasetError, match="bare.pt: its provenance is malformed"):
+        load_exploration(tmp_path / "bare.pt", sim)
 
 
 def test_move_from_a_colliding_start_stays_and_is_blocked():

@@ -101,7 +101,7 @@ def test_planner_errors():
         plan(sim, resolution=0.5)
     with pytest.raises(ValueError, match="whole multiple"):
         plan(sim, resolution=0.15, reach=1)
-    with pytest.raises(ValueError, match="reach must be a positive int"):
+    with pytest.raises(ValueError, match="reach must be >= 1, got 0"):
         plan(sim, reach=0)
     solved = plan(ArmSim(from_text(SMALL_MAP), lengths=(1.5, 1.2), max_step=math.pi / 4))
     with pytest.raises(ValueError, match="one state"):

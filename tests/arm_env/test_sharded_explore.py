@@ -15,7 +15,7 @@ import pytest
 import torch
 
 from arm_env import ArmSim
-from arm_env.exploration.explore import default_ga, explore_block, explore_sharded, load_dataset
+from arm_env.exploration.explore import default_ga, explore_block, explore_sharded, load_exploration
 from arm_env.exploration.records import Solutions
 from torchfuzzy.distributed import BlockCheckpoints, CheckpointError, World, block_generator
 
@@ -41,7 +41,8 @@ def _explore(folder: Path, *extra: str, torchrun: int = 0, check: bool = True):
 
 
 def _solutions(folder: Path) -> dict:
-    data = load_dataset(folder / "exploration.pt")
+    load_exploration(folder / "exploration.pt", ArmSim("wall"))  # a dataset of this map
+    data = torch.load(folder / "exploration.pt", weights_only=True)
     return {k: v for k, v in data.items() if isinstance(v, torch.Tensor)} | {
         "fractured": data["fractured"],
         "provenance": data["provenance"],

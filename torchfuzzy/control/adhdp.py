@@ -169,8 +169,7 @@ class ADHDP(nn.Module):
         self.updates = check_size(updates, "updates")
         self.tau, self.policy_delay = float(tau), check_size(policy_delay, "policy_delay")
         self.target_noise, self.noise_clip = float(target_noise), float(noise_clip)
-        if isinstance(warmup, bool) or not isinstance(warmup, int) or warmup < 0:
-            raise ValueError(f"warmup must be a non-negative int, got {warmup!r}")
+        check_size(warmup, "warmup", minimum=0)
         self.warmup, self.control_steps = warmup, 0
         self.generator = generator
         self.actor_optimizer = torch.optim.Adam(actor.parameters(), lr=actor_lr)

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
-from torchfuzzy._validation import choose
+from torchfuzzy._validation import check_size, choose
 from torchfuzzy.control.blocks import (
     AdaptiveModel,
     BoxSearch,
@@ -99,8 +99,7 @@ def rollout(
     into the batch, states, actions and the system's :class:`PlantStep`, whose
     ``info["reward"]`` holds the rewarder's reward when there is a rewarder): the adaptive
     model and online learners (ADHDP) learn there, the harness counts contacts there."""
-    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
-        raise ValueError(f"steps must be a positive int, got {steps!r}")
+    check_size(steps, "steps", minimum=1)
     b = state.shape[0]
     alive = torch.ones(b, dtype=torch.bool, device=state.device)
     rows = []

@@ -85,6 +85,21 @@ class Paths(TensorRecord):
         return int(self.path.max()) + 1 if self.path.numel() else 0
 
     @property
+    def lengths(self) -> Tensor:
+        """``(P,)`` steps per path."""
+        return torch.bincount(self.path, minlength=self.n_paths)
+
+    def sequences(self) -> list[Tensor]:
+        """Each path's states in order, ``(steps + 1, S)``: its first state, then every
+        next state."""
+        bounds = torch.cumsum(self.lengths, 0).tolist()
+        t, out, begin = self.transitions, [], 0
+        for end in bounds:
+            out.append(torch.cat([t.state[begin : begin + 1], t.next_state[begin:end]]))
+            begin = end
+        return out
+
+    @property
     def ends(self) -> Tensor:
         """``(N,)`` bool: the step ends its path."""
         last = torch.ones_like(self.path, dtype=torch.bool)
