@@ -120,7 +120,7 @@ def main() -> None:
     control_begin = time.perf_counter()
     evaluation = evaluate(
         sim, controller.act, args.trials, args.horizon, harness_generator(args.seed),
-        plan=plan, world=world,
+        plan=plan, world=world, progress=progress,
     )  # fmt: skip
     control_seconds = time.perf_counter() - control_begin
     if not world.is_main:  # rank 0 judges the critic and writes the results

@@ -24,6 +24,7 @@ from pathlib import Path
 
 import torch
 from torch import Tensor
+from tqdm import tqdm
 
 from arm_env.control.episode import ArmEpisodes
 from arm_env.control.plant import ArmPlant, Controller, plant_state
@@ -165,6 +166,7 @@ def evaluate(
     goals: Tensor | None = None,
     on_step=None,
     world: World | None = None,
+    progress: bool | None = False,
 ) -> Evaluation:
     """Evaluate ``controller`` (plant state ``(B, n + 2)`` → action ``(B, n)``) on ``sim``'s
     map and goal; see the module docstring.  ``starts`` ``(trials, n)`` replaces the random
@@ -178,7 +180,10 @@ def evaluate(
     ``world`` (several ranks under ``torchrun``) shares the trials: every rank draws the
     same starts, runs every ``world.size``-th trial, and every rank gets the whole
     evaluation back in trial order (the trials are the single-process ones; each rank's
-    controller acts with its own random stream)."""
+    controller acts with its own random stream).
+
+    ``progress``: a bar of control steps (``None``: on a terminal only, on rank 0;
+    ``False``, the default: none)."""
     check_size(trials, "trials", minimum=1)
     episodes = ArmEpisodes(sim, horizon)
     if generator is None:
@@ -195,6 +200,7 @@ def evaluate(
         part = evaluate(
             sim, controller, mine.numel(), horizon, generator, plan, state.q[mine],
             None if goals is None else goals[mine], on_step,
+            progress=progress if world.is_main else False,
         ) if mine.numel() else None  # fmt: skip
         gathered = world.all_gather(None if part is None else (mine.cpu(), part.to("cpu")))
         index = torch.cat([g[0] for g in gathered if g is not None])
@@ -203,13 +209,17 @@ def evaluate(
     n = sim.n_joints
     blocked_steps = torch.zeros(trials, dtype=torch.long, device=sim.device)
 
+    bar = tqdm(total=horizon, desc="control steps", leave=False,
+               disable=True if progress is False else None)  # fmt: skip
+
     def watch(index, live, action, step):
         _check_action(action, index, n)
         blocked_steps.index_add_(0, index, step.info["blocked"].long())
+        bar.update(1)
         if on_step is not None:
             on_step(index, live, action, step)
 
-    with torch.no_grad():  # judging, not training (an on_step hook may enable grad)
+    with torch.no_grad(), bar:  # judging, not training (an on_step hook may enable grad)
         done = rollout(controller, ArmPlant(sim), plant_state(state), horizon, on_step=watch)
     states = torch.cat([done.state[:1], done.next_state])[..., :n]  # (T + 1, N, n)
     moved = wrap_angle(states[1:] - states[:-1]).norm(dim=-1) * done.alive  # (T, N)

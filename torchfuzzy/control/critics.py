@@ -512,7 +512,10 @@ def train_td(
 
     epoch = 0
     if offline is not None:
-        for _ in range(config.epochs):
+        passes = tqdm(
+            range(config.epochs), desc="TD passes", disable=None if world.is_main else True
+        )
+        for _ in passes:
             log("td/return_rmse", critic.fit(offline, generator=generator), epoch)
             log("td/td_error_train", critic.td_error(offline.transitions), epoch)
             if epoch % 10 == 0 and world.is_main and value_error is not None:
