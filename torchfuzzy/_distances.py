@@ -7,7 +7,9 @@ K)`` products and no third dimension, forwards and backwards.  Both sides are fi
 shifted by the centres' mean, so that the expansion loses only about ``ε · |x − c̄|²/s²`` to
 cancellation (``ε`` the dtype's precision) however far the data lie from the origin — far
 below what a fuzzy membership or a radial unit resolves; the result is clamped at 0 so
-that rounding never gives a negative distance.
+that rounding never gives a negative distance.  Under ``torch.no_grad`` the element-wise
+steps after the product work in place (the same numbers, fewer ``(N, K)`` tensors: at a
+search's sizes their allocation, not their arithmetic, was most of the time).
 """
 
 from __future__ import annotations
@@ -44,4 +46,7 @@ def squared_distances_to(x: Tensor, centers: Tensor, scale: Tensor | None = None
         left = torch.cat([x.square(), x, ones_x], 1)
         right = torch.cat([inv2, -2 * centers * inv2,
                            (centers.square() * inv2).sum(1, keepdim=True)], 1)  # fmt: skip
-    return (left @ right.T).clamp_min(0)
+    d2 = left @ right.T
+    # in place where nothing is kept for a backward pass (inference, searches): the same
+    # numbers without a second (N, K) tensor
+    return d2.clamp_min_(0) if not torch.is_grad_enabled() else d2.clamp_min(0)

@@ -89,7 +89,8 @@ class GaussianFFN(RuleText, Function):
 
     def firing_logits(self, x: Tensor) -> Tensor:
         """Log firing strength of every rule: ``(N, in_features)`` → ``(N, n_rules)``."""
-        return -squared_distances_to(x, self.centers, self.sigmas)  # (N, R)
+        d2 = squared_distances_to(x, self.centers, self.sigmas)  # (N, R)
+        return d2.neg_() if not torch.is_grad_enabled() else -d2
 
     def normalised_firing(self, x: Tensor) -> Tensor:
         """Firing strengths normalised to sum 1 over the rules, ``(*, in)`` → ``(*, n_rules)``."""
@@ -98,7 +99,10 @@ class GaussianFFN(RuleText, Function):
         return flat.reshape(*x.shape[:-1], self.n_rules)
 
     def forward_flat(self, x: Tensor) -> Tensor:
-        return self.firing_logits(x).softmax(-1) @ self.consequents  # (N, O)
+        logits = self.firing_logits(x)
+        if not torch.is_grad_enabled():  # in place: the same numbers, no backward to keep
+            return torch.softmax(logits, -1, out=logits) @ self.consequents
+        return logits.softmax(-1) @ self.consequents  # (N, O)
 
     @torch.no_grad()
     def initialize(

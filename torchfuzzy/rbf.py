@@ -126,7 +126,10 @@ class RBF(RuleText, Function):
     def hidden(self, x: Tensor) -> Tensor:
         """Hidden activations ``(N, in_features)`` → ``(N, n_centers)`` (eq 2.7)."""
         d2 = squared_distances_to(x, self.centers)  # (N, K)
-        return torch.exp(d2 * (-0.5 / self.widths.square()))
+        scale = -0.5 / self.widths.square()
+        if not torch.is_grad_enabled():  # the same numbers, in place: no backward to keep
+            return d2.mul_(scale).exp_()
+        return torch.exp(d2 * scale)
 
     def forward_flat(self, x: Tensor) -> Tensor:
         return self.hidden(x) @ self.weight.T + self.bias  # (N, O)

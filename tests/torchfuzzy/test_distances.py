@@ -39,3 +39,26 @@ def test_an_empty_batch_of_inputs_gives_an_empty_result(scale):
          "per-dimension": torch.ones(5, 3, dtype=torch.float64)}[scale]  # fmt: skip
     out = squared_distances_to(torch.zeros(0, 3, dtype=torch.float64), centers, s)
     assert out.shape == (0, 5)
+
+
+def test_inference_in_place_gives_the_numbers_of_the_graph():
+    """Under no_grad the distances, an RBF's hidden layer and a GaussianFFN's softmax work in
+    place: bit for bit what the differentiable path gives, and the inputs left untouched."""
+    from torchfuzzy import RBF, GaussianFFN
+
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(3000, 6, generator=g)
+    y = x.sum(1, keepdim=True)
+    models = [
+        RBF(6, 40, 1).fit(x, y, generator=torch.Generator().manual_seed(1)),
+        GaussianFFN(6, 30, 1).initialize(x, y, generator=torch.Generator().manual_seed(1)),
+    ]
+    for model in models:
+        traced = model(x)
+        with torch.no_grad():
+            assert torch.equal(model(x), traced.detach())
+    centers, scale = torch.randn(9, 6, generator=g), torch.rand(9, 6, generator=g) + 0.5
+    before = x.clone()
+    with torch.no_grad():
+        quiet = squared_distances_to(x, centers, scale)
+    assert torch.equal(quiet, squared_distances_to(x, centers, scale)) and torch.equal(x, before)
