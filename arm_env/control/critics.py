@@ -168,7 +168,7 @@ class ExactValue(nn.Module):
         self.plan, self.gamma, self.interpolate = plan, gamma, bool(interpolate)
 
     def forward(self, state: Tensor) -> Tensor:
-        q = state[:, : self.plan.sim.n_joints]
+        q = plant_angles(self.plan.sim, state)
         if not self.interpolate:
             return self.plan.value(q, self.gamma).to(state.dtype)
         plan, n = self.plan, q.shape[1]
@@ -191,10 +191,23 @@ class ExactValue(nn.Module):
         return torch.where(weights > 0, value, 0.0).to(state.dtype)
 
 
-def arm_features(sim: ArmSim) -> Callable[[Tensor], Tensor]:
-    """A plant state ``(B, n + 2)`` (or joint angles ``(B, n)``) → ``(sin q, cos q)``."""
+def plant_angles(sim: ArmSim, state: Tensor) -> Tensor:
+    """The joint angles ``(B, n)`` of plant states ``(B, n + 2)`` (angles and goal cell):
+    the one state form critics take, checked, so that bare angles are refused instead of
+    read as a state with a goal."""
     n = sim.n_joints
-    return lambda state: angle_features(state[:, :n])
+    if state.dim() != 2 or state.shape[1] != n + 2:
+        raise ValueError(
+            f"a critic takes plant states (B, {n + 2}): {n} joint angles and the goal cell; "
+            f"got shape {tuple(state.shape)} (bare angles: with_map_goal(sim, q))"
+        )
+    return state[:, :n]
+
+
+def arm_features(sim: ArmSim) -> Callable[[Tensor], Tensor]:
+    """A plant state ``(B, n + 2)`` → ``(sin q, cos q)`` (the goal is the map's: the
+    features leave it out)."""
+    return lambda state: angle_features(plant_angles(sim, state))
 
 
 def arm_paths(sim: ArmSim, fractured: Fractured) -> Paths:
@@ -234,11 +247,11 @@ def node_moves(sim: ArmSim, reach: float) -> Callable[[Tensor], tuple[Tensor, Te
     contact (the simulator's continuous collision, as the search checks its candidates):
     ``(source, target, steps)``, ``steps`` fractional."""
     check_positive(reach, "reach")
-    n, step = sim.n_joints, sim.max_step
+    step = sim.max_step
     move_clear = straight_move_clear(sim)  # the search's own check of a candidate's move
 
     def moves(states: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        q = states[:, :n]
+        q = plant_angles(sim, states)
         source, target, steps = moves_within(q, reach, step)
         clear = torch.ones_like(source, dtype=torch.bool)
         chunk = 1 << 16

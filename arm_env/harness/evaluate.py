@@ -9,9 +9,11 @@ trial ends when the tip enters the goal cell (success) or at the horizon.
 With the exact planner (:func:`arm_env.planning.planner.plan`) it also reports which starts can
 reach the goal at all and how many steps an optimal controller needs, bounded from both
 sides (:mod:`arm_env.harness.optimal`): the reference :func:`optimal_steps`, a lower bound no
-controller beats (``path_ratio`` divides by it), and :func:`planner_steps`, the steps of
-the planner's own path, a path the arm can really take (:func:`planner_controller` takes
-it; ``planner_path_ratio`` divides by it).  :mod:`arm_env.harness.report` draws and logs
+controller beats (``path_ratio`` divides by it), and the steps of the planner's own path,
+executed by :func:`planner_controller` in the simulator (``planner_path_ratio`` divides by
+it).  Reachability rests on executed moves only (:func:`certified_reference`): a start is
+reachable where the planner's executed path or the judged trial reaches the goal, never
+on the grid's word alone.  :mod:`arm_env.harness.report` draws and logs
 an evaluation, :mod:`arm_env.harness.replay` checks a saved one; their names are
 re-exported here.
 """
@@ -28,7 +30,12 @@ from tqdm import tqdm
 
 from arm_env.control.episode import ArmEpisodes
 from arm_env.control.plant import ArmPlant, Controller, plant_state
-from arm_env.harness.optimal import optimal_steps, planner_controller, planner_steps
+from arm_env.harness.optimal import (
+    executed_planner_steps,
+    optimal_steps,
+    planner_controller,
+    planner_steps,
+)
 from arm_env.harness.replay import TRAJECTORY_FORMAT, replay_trajectories, trajectory_settings
 from arm_env.planning.planner import Plan
 from arm_env.world.sim import ArmSim, wrap_angle
@@ -70,8 +77,10 @@ class Evaluation(TensorRecord):
         path_length: ``(N,)`` joint-space path length ``Σ ‖Δq‖`` (radians).
         blocked_steps: ``(N,)`` steps that stopped at a contact.
         optimal_steps: ``(N,)`` the reference, a lower bound on the steps to the goal
-            (``inf``: the goal cannot be reached), NaN without a plan.
-        planner_steps: ``(N,)`` the steps of the planner's own path, NaN without a plan.
+            (``inf``: no executed path reaches the goal), NaN without a plan
+            (:func:`certified_reference`).
+        planner_steps: ``(N,)`` the steps of the planner's own path as the simulator
+            executed it (``inf``: it does not reach the goal), NaN without a plan.
     """
 
     q: Tensor
@@ -224,15 +233,16 @@ def evaluate(
     states = torch.cat([done.state[:1], done.next_state])[..., :n]  # (T + 1, N, n)
     moved = wrap_angle(states[1:] - states[:-1]).norm(dim=-1) * done.alive  # (T, N)
     q = states[-1]
+    steps, reached = done.alive.sum(0), done.terminated.any(0)
     if plan is not None and goals is None:
-        optimal, planned = optimal_steps(plan, states[0]), planner_steps(plan, states[0])
+        optimal, planned = certified_reference(plan, states[0], steps, reached)
     else:
         optimal = planned = torch.full((trials,), math.nan, dtype=torch.float64, device=sim.device)
     return Evaluation(
         q=states.transpose(0, 1).contiguous(),
         goal=state.goal,
-        steps=done.alive.sum(0),
-        reached=done.terminated.any(0),
+        steps=steps,
+        reached=reached,
         final_distance=sim.distance(q, state.goal),
         start_distance=sim.distance(states[0], state.goal),
         path_length=moved.sum(0),
@@ -241,6 +251,27 @@ def evaluate(
         planner_steps=planned.double(),
         per_trial_goals=goals is not None,
     )
+
+
+def certified_reference(
+    plan: Plan, starts: Tensor, steps: Tensor, reached: Tensor
+) -> tuple[Tensor, Tensor]:
+    """The reference of the trials from ``starts``, resting only on moves the simulator
+    made: ``(optimal, planned)``, float64 ``(N,)``.
+
+    A start is reachable where the planner's controller, executed from it
+    (:func:`~arm_env.harness.optimal.executed_planner_steps`), reaches the goal, or where
+    the judged trial itself did; elsewhere both are ``inf``, whatever the grid claims.
+    ``planned`` is the executed planner path's steps; ``optimal`` the lower bound
+    (:func:`~arm_env.harness.optimal.optimal_steps`), at most ``planned``, and a trial's
+    own steps where the bound has no finite count for a start that trial reached."""
+    planned = executed_planner_steps(plan, starts)
+    bound = optimal_steps(plan, starts).double()
+    certified = torch.isfinite(planned) | reached
+    optimal = torch.minimum(bound, planned)
+    optimal = torch.where(torch.isfinite(optimal), optimal, steps.double())
+    optimal = torch.where(certified, optimal, math.inf)
+    return optimal, planned
 
 
 def _check_action(action, index: Tensor, n: int) -> None:

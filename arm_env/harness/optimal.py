@@ -13,6 +13,11 @@ fine grid (:mod:`arm_env.planning.planner`).
   goal cell off the grid where that is shorter (:func:`~arm_env.planning.planner.goal_entry`) —
   the path :func:`planner_controller` takes, an upper bound on the limit.
 
+The harness does not take either table's word for reachability: :func:`executed_planner_steps`
+runs :func:`planner_controller` from the starts in the simulator, and a start counts as
+reachable only where that executed path (or the judged controller's own trial) reaches the
+goal — every move of the reference is one the simulator made.
+
 The limit lies between the two: on ``wall`` they differ by 0.8 steps on average (12.7 and
 13.5 over the harness's 500 starts), and the exact critic's search of the step box takes
 13.3 — fewer than the planner's path from a quarter of the starts, fewer than the bound from
@@ -27,9 +32,10 @@ import math
 import torch
 from torch import Tensor
 
-from arm_env.control.plant import Controller, split_state
+from arm_env.control.plant import ArmPlant, Controller, split_state, with_map_goal
 from arm_env.planning.planner import Plan, goal_entry
 from arm_env.world.sim import wrap_angle
+from torchfuzzy.control import rollout
 
 
 def _corners(plan: Plan, q: Tensor) -> Tensor:
@@ -114,3 +120,27 @@ def planner_controller(plan: Plan) -> Controller:
         return torch.where(enters[:, None], move, wrap_angle(target - q))
 
     return control
+
+
+def executed_planner_steps(plan: Plan, q: Tensor) -> Tensor:
+    """The control steps :func:`planner_controller` takes from starts ``q`` ``(N, n)`` when
+    the simulator executes them (``inf`` where its path does not reach the goal; 0 in the
+    goal cell): the planner's reference as the arm makes it, not as the grid claims it.
+    Only starts the table calls reachable (:func:`planner_steps`) are run, for at most
+    twice the table's longest count.  One batched rollout; on ``wall`` 500 starts take
+    about 0.7 s."""
+    sim = plan.sim
+    q = sim.check_state(q)
+    claimed = planner_steps(plan, q)
+    out = torch.where(claimed == 0, 0.0, math.inf).to(torch.float64)
+    rows = (torch.isfinite(claimed) & (claimed > 0)).nonzero().squeeze(1)
+    if rows.numel() == 0:
+        return out
+    horizon = 2 * int(claimed[rows].max())
+    with torch.no_grad():
+        done = rollout(planner_controller(plan), ArmPlant(sim), with_map_goal(sim, q[rows]),
+                       horizon)  # fmt: skip
+    reached = done.terminated.any(0)
+    steps = done.alive.sum(0).double()
+    out[rows] = torch.where(reached, steps, math.inf)
+    return out

@@ -51,3 +51,72 @@ def test_on_the_tunnel_no_controller_beats_the_reference(tunnel, controller):
     reached = ev.reached
     assert bool((ev.steps[reached].double() >= ev.optimal_steps[reached]).all())
     assert s["path_ratio"] >= 1.0
+
+
+# thin (one-cell) bars, the goal behind one of them by its one-cell gap, single cells in the way
+THIN_BARS = """\
+....................
+....................
+.............#......
+.........#...#......
+.............#......
+.............#......
+.....#.......#......
+.....#.......#......
+.....#.......#......
+.....#.........G....
+.....#.......#......
+.....#.......#......
+.....#.......#..#...
+.....#.......#......
+.............#......
+.........#...#......
+.............#......
+....................
+....................
+....................
+"""
+
+
+@pytest.fixture(scope="module")
+def thin_bars():
+    from arm_env.world.maps import from_text
+
+    sim = ArmSim(from_text(THIN_BARS))
+    return sim, plan(sim)
+
+
+@pytest.mark.parametrize("world", ["tunnel", "thin_bars"])
+def test_the_planner_reaches_the_goal_from_every_start_the_reference_calls_reachable(
+    world, request
+):
+    sim, p = request.getfixturevalue(world)
+    ev = evaluate(sim, planner_controller(p), trials=200, horizon=60,
+                  generator=harness_generator(0), plan=p)  # fmt: skip
+    s = ev.summary()
+    assert 0.2 < s["reachable_fraction"]  # starts to judge on both sides of the bars
+    assert s["success_rate"] == s["reachable_fraction"] and s["reachable_success_rate"] == 1.0
+    # and the executed planner takes exactly the steps the table claims for its starts
+    claimed = planner_steps(p, ev.q[:, 0])
+    assert torch.equal(torch.isfinite(claimed), torch.isfinite(ev.planner_steps))
+    finite = torch.isfinite(claimed)
+    assert torch.equal(claimed[finite], ev.planner_steps[finite])
+
+
+def test_a_plan_that_over_claims_is_not_believed(thin_bars):
+    """A plan whose table calls every free grid state a few steps from the goal (a bug, a
+    forged cache): the harness counts only the starts an executed path reaches."""
+    import dataclasses
+
+    sim, p = thin_bars
+    honest = evaluate(sim, planner_controller(p), trials=100, horizon=60,
+                      generator=harness_generator(1), plan=p).summary()  # fmt: skip
+    steps = torch.where(p.free, p.steps.clamp_min(0).clamp_max(3), p.steps)
+    forged = dataclasses.replace(p, steps=steps, bound=steps.clone())
+    claimed = torch.isfinite(planner_steps(forged, sim.sample_free(100, torch.Generator())))
+    assert float(claimed.double().mean()) == 1.0  # the forged table claims every start
+    judged = evaluate(sim, planner_controller(forged), trials=100, horizon=60,
+                      generator=harness_generator(1), plan=forged).summary()  # fmt: skip
+    assert judged["reachable_fraction"] <= honest["reachable_fraction"]
+    assert judged["success_rate"] == judged["reachable_fraction"]
+    assert judged["reachable_fraction"] < 1.0
