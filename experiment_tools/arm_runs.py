@@ -131,9 +131,13 @@ def finish_evaluation(
     (:func:`finish_run`).  Returns the summary."""
     log_evaluation(writer, "evaluation", sim, evaluation, folder=logdir)
     pinned = {"trajectory_fingerprint": trajectory_fingerprint(trajectory_settings(sim))}
+    unsaved = None  # the summary is written even when the trajectories cannot be
     if args.save_trajectories:
-        evaluation.save_trajectories(args.save_trajectories, sim)
-        pinned["trajectory_digest"] = trajectory_digest(evaluation.trajectory_data(sim))
+        try:
+            evaluation.save_trajectories(args.save_trajectories, sim)
+            pinned["trajectory_digest"] = trajectory_digest(evaluation.trajectory_data(sim))
+        except OSError as error:
+            unsaved = error
     harness = evaluation.summary()
     summary = {
         "map": sim.map.name,
@@ -150,4 +154,9 @@ def finish_evaluation(
         "seconds": time.perf_counter() - begin,
     }
     finish_run(writer, logdir, summary, args.summary_json or None)
+    if unsaved is not None:
+        raise SystemExit(
+            f"--save-trajectories {args.save_trajectories}: {unsaved.strerror}; the run's "
+            f"summary is in {logdir / 'summary.json'}"
+        )
     return summary

@@ -34,8 +34,19 @@ except ImportError as err:  # pragma: no cover - exercised only without the extr
     ) from err
 
 from experiment_tools.threads import set_threads
-from torchfuzzy._validation import check_interval, option  # option: shared with the libraries
-from torchfuzzy.distributed import BlockCheckpoints, WorkQueue, World, single_process_env
+from torchfuzzy._validation import (  # option: shared with the libraries' configs
+    _annotation,
+    check_interval,
+    check_options,
+    option,
+)
+from torchfuzzy.distributed import (
+    BlockCheckpoints,
+    WorkQueue,
+    World,
+    atomic_write,
+    single_process_env,
+)
 
 
 def options_of(config: type) -> type:
@@ -126,7 +137,7 @@ def parse(args_type: type, description: str, argv: list[str] | None = None):
     for f in dataclasses.fields(args_type):
         flag = "--" + f.name.replace("_", "-")
         help_ = f.metadata.get("help", "")
-        if f.type in (bool, "bool"):
+        if _annotation(f.type) == "bool":
             # --flag / --no-flag, so that a field whose default is True can be turned off
             # (and is not silently False when the flag is left out)
             parser.add_argument(
@@ -134,7 +145,7 @@ def parse(args_type: type, description: str, argv: list[str] | None = None):
             )
             continue
         kind = {"int": int, "float": float, "str": str, "tuple[int, ...]": _sizes}.get(
-            f.type, f.type
+            _annotation(f.type), f.type
         )
         extra: dict[str, Any] = {}
         if "choices" in f.metadata:
@@ -147,9 +158,25 @@ def parse(args_type: type, description: str, argv: list[str] | None = None):
             flag, type=kind, default=f.default, help=f"{help_} (default: {shown})", **extra
         )
     args = args_type(**vars(parser.parse_args(argv)))
-    if args.device.startswith("cuda") and not torch.cuda.is_available():
-        parser.error("--device cuda asked for, but torch.cuda.is_available() is False")
+    problem = _device_problem(args.device)
+    if problem:
+        parser.error(problem)
     return args
+
+
+def _device_problem(device: str) -> str | None:
+    """Why ``device`` cannot run here (``None``: it can)."""
+    try:
+        torch.device(device)
+    except (RuntimeError, TypeError):
+        return f"--device {device!r} is not a torch device"
+    if str(device).startswith("cuda"):
+        if not torch.cuda.is_available():
+            return "--device cuda asked for, but torch.cuda.is_available() is False"
+        index = torch.device(device).index
+        if index is not None and index >= torch.cuda.device_count():
+            return f"--device {device}: this machine has {torch.cuda.device_count()} GPUs"
+    return None
 
 
 #: options a resumed run takes from the command line, never from the run folder (a run may
@@ -174,7 +201,7 @@ def resume_into(args, checkpoints: str, what: str) -> None:
     saved_path = folder / "args.json"
     if not saved_path.exists():  # a run folder from before args.json: the manifest decides
         return
-    saved = json.loads(saved_path.read_text())
+    saved = _read_settings(saved_path)
     conflicts = []
     for f in dataclasses.fields(args):
         if f.name in _NOT_RESUMED or f.name not in saved:
@@ -192,6 +219,30 @@ def resume_into(args, checkpoints: str, what: str) -> None:
             + "; ".join(conflicts)
             + ". Leave them out to continue the run, or start a new run folder."
         )
+    # the stored settings pass the command line's checks before any work is done
+    try:
+        check_options(args)
+    except (TypeError, ValueError) as error:
+        raise SystemExit(
+            f"--resume {args.resume}: {saved_path} holds a bad setting: {error}"
+        ) from None
+    problem = _device_problem(args.device)
+    if problem:
+        raise SystemExit(f"--resume {args.resume}: {saved_path}: {problem}")
+
+
+def _read_settings(path: Path) -> dict[str, Any]:
+    """A run folder's ``args.json``, or a message naming it when it is torn or foreign."""
+    try:
+        saved = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise SystemExit(
+            f"{path} is not a readable settings file ({error}): it was cut short or is not "
+            "a run's; restore it, or start a new run folder"
+        ) from None
+    if not isinstance(saved, dict):
+        raise SystemExit(f"{path} does not hold a run's settings (a JSON object)")
+    return saved
 
 
 def write_table(
@@ -199,14 +250,13 @@ def write_table(
 ) -> None:
     """A table script's outputs: ``<kind>.md`` and the table in TensorBoard, printed, then
     ``<kind>.json`` (the figures and every row; also at ``summary_json``) and the summary."""
-    (logdir / f"{kind}.md").write_text(table)
+    atomic_write(logdir / f"{kind}.md", table)
     writer.add_text(f"{kind}/table", table)
     print(table)
     document = json.dumps({**figures, "rows": rows}, indent=2)
-    (logdir / f"{kind}.json").write_text(document)
+    atomic_write(logdir / f"{kind}.json", document)
     if summary_json:
-        Path(summary_json).parent.mkdir(parents=True, exist_ok=True)
-        Path(summary_json).write_text(document)
+        atomic_write(summary_json, document)
     finish_run(writer, logdir, figures, None)
 
 
@@ -243,6 +293,109 @@ def _new_run_folder(experiment: str, args) -> Path:
     return folder
 
 
+#: options that name a file a run writes at its end: checked before any work
+OUTPUT_OPTIONS = ("summary_json", "save_trajectories")
+
+
+def check_outputs(args) -> None:
+    """Every output path the run was given (:data:`OUTPUT_OPTIONS`) can be written: not a
+    folder, and in a folder that exists (or can be made) and is writable — checked before
+    any work, so that a run never ends after all of it with nowhere to put its result."""
+    for name in OUTPUT_OPTIONS:
+        value = getattr(args, name, "")
+        if not value:
+            continue
+        path, flag = Path(value), "--" + name.replace("_", "-")
+        if path.is_dir():
+            raise SystemExit(f"{flag} {value} is a folder; give a file name")
+        if path.exists() and not os.access(path, os.W_OK):
+            raise SystemExit(f"{flag} {value} cannot be written (permission denied)")
+        parent = path.parent
+        while not parent.exists() and parent != parent.parent:
+            parent = parent.parent
+        if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
+            raise SystemExit(f"{flag} {value}: cannot write into {parent}")
+
+
+#: the file that marks a run folder as one process's (its pid and host)
+LOCK_NAME = ".lock"
+
+
+def claim_folder(folder: Path) -> None:
+    """Claim ``folder`` for this process (``folder/.lock`` holds its pid and host): a folder
+    held by another live process on this host is refused, naming it; a lock whose owner is
+    gone is taken over.  Released when the process exits."""
+    import atexit
+    import socket
+
+    lock, me = folder / LOCK_NAME, f"{os.getpid()} {socket.gethostname()}"
+    for _ in range(2):
+        try:
+            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        except FileExistsError:
+            owner = lock.read_text(errors="replace").strip() if lock.exists() else ""
+            if owner == me:
+                return  # this process's already (a second start in one process)
+            if _alive(owner):
+                raise SystemExit(
+                    f"{folder} is in use by process {owner} (its {LOCK_NAME}); wait for that "
+                    "run to end, or choose another --logdir"
+                ) from None
+            lock.unlink(missing_ok=True)  # its owner is gone: a killed run's
+            continue
+        with os.fdopen(fd, "w") as file:
+            file.write(me)
+        atexit.register(_release, lock, me)
+        return
+    raise SystemExit(f"{folder}: could not claim it ({lock} keeps reappearing)")
+
+
+def _alive(owner: str) -> bool:
+    """Is ``"<pid> <host>"`` a live process?  (Another host's: assumed alive.)"""
+    import socket
+
+    pid, _, host = owner.partition(" ")
+    if not pid.isdigit():
+        return False  # a torn or foreign lock file
+    if host and host != socket.gethostname():
+        return True
+    try:
+        os.kill(int(pid), 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _release(lock: Path, me: str) -> None:
+    try:
+        if lock.read_text().strip() == me:
+            lock.unlink()
+    except OSError:
+        pass
+
+
+def _same_run(folder: Path, args) -> None:
+    """A folder that already holds a run (its ``args.json``) takes only that run again — the
+    same settings, or ``--resume``: another run's settings are refused before anything in
+    the folder is touched."""
+    path = folder / "args.json"
+    if not path.exists() or getattr(args, "resume", ""):
+        return
+    saved = _read_settings(path)
+    ours = json.loads(json.dumps(dataclasses.asdict(args)))  # as JSON keeps it
+    ignored = {*_NOT_RESUMED, "resume"}
+    differ = sorted(k for k in set(saved) | set(ours) if k not in ignored
+                    and saved.get(k) != ours.get(k))  # fmt: skip
+    if differ:
+        shown = "; ".join(f"{k}: {saved.get(k)!r} there, {ours.get(k)!r} now" for k in differ)
+        raise SystemExit(
+            f"{folder} holds a run with other settings ({shown}); continue it with --resume "
+            f"{folder} where the script has one, or choose another --logdir"
+        )
+
+
 def start_run(experiment: str, args, world: World | None = None) -> tuple[SummaryWriter, Path]:
     """Seed torch, make the run folder (``args.logdir`` or ``runs/<experiment>/<run>``) and
     its writer, hyper-parameters first.  In a world of several ranks, rank 0's folder on
@@ -253,11 +406,17 @@ def start_run(experiment: str, args, world: World | None = None) -> tuple[Summar
     world = world or World()
     if not world.is_main:
         return DiscardingWriter(), Path(world.broadcast(None))
+    check_outputs(args)
     logdir = Path(args.logdir) if args.logdir else _new_run_folder(experiment, args)
-    logdir.mkdir(parents=True, exist_ok=True)
+    try:
+        logdir.mkdir(parents=True, exist_ok=True)
+        claim_folder(logdir)
+        _same_run(logdir, args)
+        # the settings, so that --resume RUN_DIR alone continues with them
+        atomic_write(logdir / "args.json", json.dumps(dataclasses.asdict(args), indent=2))
+    except OSError as error:
+        raise SystemExit(f"cannot write the run folder {logdir}: {error.strerror}") from None
     world.broadcast(str(logdir))
-    # the settings, so that --resume RUN_DIR alone continues with them
-    (logdir / "args.json").write_text(json.dumps(dataclasses.asdict(args), indent=2))
     writer = SummaryWriter(str(logdir))
     table = "\n".join(f"|{k}|{v}|" for k, v in dataclasses.asdict(args).items())
     writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + table)
@@ -304,11 +463,10 @@ def finish_run(
     ]
     text = "\n".join(lines)
     print(text)
-    (logdir / "summary.txt").write_text(text + "\n")
-    (logdir / "summary.json").write_text(json.dumps(summary, indent=2))
+    atomic_write(logdir / "summary.txt", text + "\n")
+    atomic_write(logdir / "summary.json", json.dumps(summary, indent=2))
     if summary_json:
-        Path(summary_json).parent.mkdir(parents=True, exist_ok=True)
-        Path(summary_json).write_text(json.dumps(summary, indent=2))
+        atomic_write(summary_json, json.dumps(summary, indent=2))
     print(f"TensorBoard logs in {logdir}  (view with: tensorboard --logdir runs)")
 
 

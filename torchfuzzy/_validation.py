@@ -77,6 +77,13 @@ def option(default, help: str, choices=None, interval: str | None = None):
 _KINDS = {"bool": bool, "int": int, "float": (int, float), "str": str}
 
 
+def _annotation(kind: Any) -> str:
+    """A field's annotation as written (``"int"``, ``"tuple[int, ...]"``), postponed or not."""
+    if isinstance(kind, str):
+        return kind
+    return kind.__name__ if isinstance(kind, type) else str(kind)
+
+
 def check_options(settings: Any) -> None:
     """Check every :func:`option` field of a dataclass instance against its annotation
     (``bool``, ``int``, ``float``, ``str`` or ``tuple[int, ...]``), its ``choices`` and its
@@ -84,7 +91,7 @@ def check_options(settings: Any) -> None:
     for f in dataclasses.fields(settings):
         if "help" not in f.metadata:
             continue
-        value, kind = getattr(settings, f.name), f.type if isinstance(f.type, str) else None
+        value, kind = getattr(settings, f.name), _annotation(f.type)
         if kind == "tuple[int, ...]":
             if not isinstance(value, tuple) or not value:
                 raise TypeError(f"{f.name} must be a non-empty tuple of ints, got {value!r}")

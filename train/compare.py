@@ -141,7 +141,7 @@ def main() -> None:
                              world, logdir / "exploration-checkpoints")  # fmt: skip
             explore_seconds = world.broadcast(time.perf_counter() - start)  # rank 0's time
             if world.is_main:
-                timing.write_text(json.dumps(explore_seconds))
+                atomic_write(timing, json.dumps(explore_seconds))
         # rank 0's dataset where every rank's scripts can read it (no shared filesystem
         # needed: a rank that does not see the file writes the copy it is sent)
         if world.is_main:

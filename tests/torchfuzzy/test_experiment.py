@@ -152,3 +152,115 @@ def test_a_scripts_critic_options_are_the_configs_own(monkeypatch, tmp_path):
     resumed = Args(resume=str(run), hidden=(32, 16))
     resume_into(resumed, "blocks", "test")  # the stored list is the same tuple: no conflict
     assert resumed.hidden == (32, 16)
+
+
+@dataclass
+class _ResumableArgs(RunArgs):
+    backend: str = option("auto", "a choice", choices=("auto", "eager"))
+    count: int = option(4, "a count", interval="[1, inf)")
+    resume: str = option("", "a run folder")
+
+
+def _finished_run(tmp_path, monkeypatch):
+    import json
+
+    monkeypatch.chdir(tmp_path)
+    run = tmp_path / "run"
+    writer, logdir = start_run("exp", _ResumableArgs(logdir=str(run)))
+    writer.close()
+    (run / "blocks").mkdir()
+    (run / "blocks" / "manifest.pt").write_bytes(b"")
+    return run, json.loads((run / "args.json").read_text())
+
+
+def test_resume_checks_the_stored_settings_and_names_a_torn_file(tmp_path, monkeypatch):
+    import json
+
+    from experiment_tools.experiment import resume_into
+
+    run, saved = _finished_run(tmp_path, monkeypatch)
+    for bad, message in (
+        ({"backend": "bogus"}, "unknown backend 'bogus'"),
+        ({"count": -3}, r"count must lie in \[1, inf\)"),
+        ({"device": "cuda:7"}, "cuda"),
+        ({"count": "four"}, "count must be int"),
+    ):
+        (run / "args.json").write_text(json.dumps({**saved, **bad}))
+        with pytest.raises(SystemExit, match=message):
+            resume_into(_ResumableArgs(resume=str(run)), "blocks", "test")
+    (run / "args.json").write_text(json.dumps(saved)[:40])  # a write cut short
+    with pytest.raises(SystemExit, match=r"args.json is not a readable settings file"):
+        resume_into(_ResumableArgs(resume=str(run)), "blocks", "test")
+
+
+def test_a_refused_run_leaves_the_folder_as_it_was(tmp_path, monkeypatch):
+    run, _ = _finished_run(tmp_path, monkeypatch)
+    before = (run / "args.json").read_text()
+    events = sorted(p.name for p in run.iterdir())
+    with pytest.raises(SystemExit, match=r"holds a run with other settings \(seed: 0 there, 1 now"):
+        start_run("exp", _ResumableArgs(logdir=str(run), seed=1))
+    assert (run / "args.json").read_text() == before
+    assert sorted(p.name for p in run.iterdir()) == events  # no new event file either
+    writer, _ = start_run("exp", _ResumableArgs(logdir=str(run)))  # the same run again: fine
+    writer.close()
+
+
+def test_a_second_run_in_a_held_folder_is_refused_naming_the_owner(tmp_path, monkeypatch):
+    import os
+    import socket
+    import subprocess
+
+    from experiment_tools.experiment import claim_folder
+
+    monkeypatch.chdir(tmp_path)
+    held = tmp_path / "held"
+    held.mkdir()
+    owner = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time; from pathlib import Path; "
+         "from experiment_tools.experiment import claim_folder; "
+         f"claim_folder(Path({str(held)!r})); print('held', flush=True); time.sleep(60)"],
+        stdout=subprocess.PIPE, text=True, cwd=os.getcwd(),
+        env={**os.environ, "PYTHONPATH": str(__import__("pathlib").Path(__file__).parents[2])},
+    )  # fmt: skip
+    try:
+        assert owner.stdout.readline().strip() == "held"
+        with pytest.raises(SystemExit, match=rf"in use by process {owner.pid} "):
+            start_run("exp", _ResumableArgs(logdir=str(held)))
+    finally:
+        owner.kill()
+        owner.wait()
+    # its owner gone, the lock is stale: taken over
+    assert (held / ".lock").read_text().startswith(str(owner.pid))
+    writer, _ = start_run("exp", _ResumableArgs(logdir=str(held)))
+    writer.close()
+    assert (held / ".lock").read_text() == f"{os.getpid()} {socket.gethostname()}"
+    claim_folder(held)  # this process's own claim again: no refusal
+
+
+def test_outputs_are_checked_before_any_work_and_writes_are_atomic(tmp_path, monkeypatch):
+    import os
+
+    from torchfuzzy.distributed import atomic_write
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "folder").mkdir()
+    (tmp_path / "a_file").write_text("x")
+    for bad, message in (
+        (str(tmp_path / "folder"), "is a folder"),
+        (str(tmp_path / "a_file" / "s.json"), "cannot write into"),
+    ):
+        with pytest.raises(SystemExit, match=message):
+            start_run("exp", _ResumableArgs(logdir=str(tmp_path / "r"), summary_json=bad))
+        assert not (tmp_path / "r").exists()  # refused before the folder was made
+    # a write interrupted before its rename leaves the old file whole, and no temporary
+    target = tmp_path / "args.json"
+    target.write_text('{"seed": 0}')
+
+    def killed(*args):
+        raise KeyboardInterrupt  # as a kill between the write and the rename
+
+    monkeypatch.setattr(os, "replace", killed)
+    with pytest.raises(KeyboardInterrupt):
+        atomic_write(target, '{"seed": 1, "half')
+    assert target.read_text() == '{"seed": 0}'
+    assert [p.name for p in tmp_path.iterdir() if p.name.endswith(".tmp")] == []
