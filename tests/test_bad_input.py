@@ -184,6 +184,34 @@ def test_a_dataset_with_a_nan_row_or_cut_short_names_the_file(tmp_path):
     assert "Traceback" not in done.stderr
     assert not (tmp_path / "s.json").exists() and not (logdir / "critic.pt").exists()
 
+    # a fabricated dataset — every path's last step jumps into the goal — is refused with the
+    # step named, by the loader and by the script that learns from it
+    sim = ArmSim("wall")
+    fake = torch.load(run / "exploration.pt", weights_only=True)
+    t, path = fake["fractured"]["transitions"], fake["fractured"]["path"]
+    last = torch.cat([path[1:] != path[:-1], torch.tensor([True])])
+    inside = sim.sample_free(4000, torch.Generator().manual_seed(0))
+    inside = inside[sim.reached(inside)][:1]
+    t["next_state"][last] = inside.to(t["next_state"])
+    t["terminated"][last], t["truncated"][last] = True, False
+    torch.save(fake, tmp_path / "fake.pt")
+    first_end = int(last.nonzero()[0])
+    with pytest.raises(DatasetError, match=rf"fake.pt: fractured step {first_end} is not what"):
+        load_exploration(tmp_path / "fake.pt", sim)
+    done = subprocess.run(
+        [sys.executable, "train/global_control.py", "--quick", "--dataset",
+         str(tmp_path / "fake.pt"), "--logdir", str(tmp_path / "global")],
+        cwd=root, capture_output=True, text=True,
+    )  # fmt: skip
+    assert done.returncode == 1 and "Traceback" not in done.stderr
+    assert "is not what the simulator does" in done.stderr
+    # a step cut off its path (the chain broken) is refused too
+    cut = torch.load(run / "exploration.pt", weights_only=True)
+    cut["fractured"]["transitions"]["state"][3] += 0.05
+    torch.save(cut, tmp_path / "cut_chain.pt")
+    with pytest.raises(DatasetError, match=r"step 3 does not start where step 2 ends"):
+        load_exploration(tmp_path / "cut_chain.pt", sim)
+
 
 def test_a_binary_map_file_and_a_map_too_large_for_float32_say_so(tmp_path):
     from arm_env import MapFormatError, load_map, random_map

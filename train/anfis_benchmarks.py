@@ -29,7 +29,7 @@ from pathlib import Path
 import torch
 from tqdm import tqdm
 
-from experiment_tools.experiment import RunArgs, finish_run, option, parse, start_run
+from experiment_tools.experiment import RunArgs, finish_run, option, parse, run_main, start_run
 from torchfuzzy import ANFIS
 from torchfuzzy import datasets as jang
 from torchfuzzy.anfis import rmse
@@ -141,4 +141,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main)

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import torch
 from tqdm import tqdm
 
-from experiment_tools.experiment import RunArgs, finish_run, option, parse, start_run
+from experiment_tools.experiment import RunArgs, finish_run, option, parse, run_main, start_run
 from torchfuzzy import NNC, GaussianFFN
 
 
@@ -99,4 +99,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main)

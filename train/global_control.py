@@ -39,7 +39,7 @@ from experiment_tools.arm_runs import (
     finish_evaluation,
     harness_generator,
 )
-from experiment_tools.experiment import option, parse, start_run
+from experiment_tools.experiment import option, parse, run_main, start_run
 from torchfuzzy import MLP, NNC, RBF
 from torchfuzzy.control import AdaptiveModel, Mocca, Policy
 
@@ -181,4 +181,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main)

@@ -45,7 +45,7 @@ from arm_env.exploration.explore import (
 from arm_env.harness.evaluate import evaluate
 from arm_env.planning.planner import cached_plan
 from experiment_tools.arm_runs import ControlArgs, finish_evaluation, harness_generator
-from experiment_tools.experiment import option, parse, start_run
+from experiment_tools.experiment import option, parse, run_main, start_run
 from torchfuzzy import FIS, MLP, GaussianFFN
 from torchfuzzy.control import Mocca, Policy
 from torchfuzzy.fis import JOINT_CONTROL_RULES
@@ -250,4 +250,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main)

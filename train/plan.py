@@ -18,7 +18,7 @@ from arm_env import ArmSim
 from arm_env.pictures.render import log_image, render, save_png
 from arm_env.planning.planner import plan
 from arm_env.world.ccd import BACKENDS
-from experiment_tools.experiment import RunArgs, finish_run, option, parse, start_run
+from experiment_tools.experiment import RunArgs, finish_run, option, parse, run_main, start_run
 
 
 @dataclass
@@ -65,4 +65,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main)

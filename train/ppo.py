@@ -30,7 +30,7 @@ from arm_env.control.plant import split_state
 from arm_env.harness.evaluate import evaluate
 from arm_env.planning.planner import cached_plan
 from experiment_tools.arm_runs import ControlArgs, finish_evaluation, harness_generator
-from experiment_tools.experiment import option, parse, start_run
+from experiment_tools.experiment import option, parse, run_main, start_run
 
 
 @dataclass
@@ -92,4 +92,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main)

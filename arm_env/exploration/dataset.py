@@ -12,7 +12,7 @@ import torch
 
 from arm_env.exploration.fracture import Fractured
 from arm_env.exploration.records import Solutions
-from arm_env.world.sim import ArmSim
+from arm_env.world.sim import ArmSim, wrap_angle
 from torchfuzzy._validation import InputError
 from torchfuzzy.distributed import atomic_save
 from torchfuzzy.ga import GeneticAlgorithm
@@ -116,7 +116,9 @@ class Exploration:
 def load_exploration(path: str | Path, sim: ArmSim) -> Exploration:
     """Reload a dataset written by :func:`save_dataset` for ``sim``: refused with a
     :class:`DatasetError` naming the file when it is unreadable, of another format, made on
-    another map or arm, malformed or holding a non-finite value."""
+    another map or arm, malformed, holding a non-finite value, or holding a step the
+    simulator does not make (:func:`_check_transitions`: a fabricated or edited dataset is
+    refused with the step named)."""
     path = Path(path)
     data = _read(path)
     try:
@@ -148,7 +150,63 @@ def load_exploration(path: str | Path, sim: ArmSim) -> Exploration:
         raise DatasetError(
             f"{path}: {fractured.n_paths} fractured paths for {solutions.batch_size} solutions"
         )
-    return Exploration(solutions, fractured.to(sim.device), provenance)
+    fractured = fractured.to(sim.device)
+    _check_transitions(path, sim, fractured, solutions.starts.to(sim.device))
+    return Exploration(solutions, fractured, provenance)
+
+
+#: how far a re-executed step may end from the recorded one, radians per joint (a dataset
+#: explored with the other collision backend, or on another device, differs by rounding)
+STEP_ATOL = 1e-5
+
+
+def _check_transitions(path: Path, sim: ArmSim, fractured: Fractured, starts) -> None:
+    """Every recorded control step is one the simulator makes: each path starts at its
+    solution's start and chains (a step starts where the last one ended), every step is
+    within ``±max_step`` per joint, and executed from its state it ends within
+    :data:`STEP_ATOL` of the recorded next state, blocked and in the goal exactly where the
+    record says.  All of them, in one batched step (the main job's 400 paths: about 6 000
+    steps, a few milliseconds)."""
+    n, t = sim.n_joints, fractured.transitions
+    for name in ("state", "action", "next_state"):
+        value = getattr(t, name)
+        if value.dim() != 2 or value.shape[1] != n or not value.is_floating_point():
+            raise DatasetError(
+                f"{path}: fractured {name} must be floating (steps, {n}), got "
+                f"{value.dtype} {tuple(value.shape)}"
+            )
+    state, action, nxt = (getattr(t, k).to(sim.dtype) for k in ("state", "action", "next_state"))
+    first = ~torch.cat([torch.zeros(1, dtype=torch.bool, device=state.device),
+                        fractured.path[1:] == fractured.path[:-1]])  # fmt: skip
+    gap = wrap_angle(state[first] - starts.to(state)).abs().amax(-1)
+    if bool((gap > STEP_ATOL).any()):
+        row = int(first.nonzero()[int(gap.argmax())])
+        raise DatasetError(f"{path}: fractured step {row} does not start at its solution's start")
+    chain = wrap_angle(state[1:] - nxt[:-1]).abs().amax(-1) > STEP_ATOL
+    chain &= ~first[1:]
+    if bool(chain.any()):
+        row = int(chain.nonzero()[0]) + 1
+        raise DatasetError(f"{path}: fractured step {row} does not start where step {row - 1} ends")
+    large = (action.abs() > sim.max_step * (1 + 1e-6)).any(-1)
+    if bool(large.any()):
+        raise DatasetError(
+            f"{path}: fractured step {int(large.nonzero()[0])} is larger than max_step"
+        )
+    result = sim.step(state, action)
+    off = wrap_angle(result.q - nxt).abs().amax(-1)
+    wrong = (
+        (off > STEP_ATOL)
+        | (result.blocked != fractured.blocked.to(result.blocked.device))
+        | (result.reached != t.terminated.to(result.reached.device))
+    )
+    if bool(wrong.any()):
+        row = int(wrong.nonzero()[0])
+        raise DatasetError(
+            f"{path}: fractured step {row} is not what the simulator does from its state "
+            f"(ends {float(off[row]):.3g} rad from the record; blocked "
+            f"{bool(result.blocked[row])}, in the goal {bool(result.reached[row])} — the "
+            f"record says {bool(fractured.blocked[row])}, {bool(t.terminated[row])})"
+        )
 
 
 def _read(path: Path) -> dict:

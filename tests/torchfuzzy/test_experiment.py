@@ -264,3 +264,19 @@ def test_outputs_are_checked_before_any_work_and_writes_are_atomic(tmp_path, mon
         atomic_write(target, '{"seed": 1, "half')
     assert target.read_text() == '{"seed": 0}'
     assert [p.name for p in tmp_path.iterdir() if p.name.endswith(".tmp")] == []
+
+
+def test_every_training_script_ends_refused_input_with_a_message():
+    """Each train/ script runs its main through run_main, which turns a refused input (a
+    dataset that breaks the simulator's rules, a tampered file) into its message, status 1."""
+    import ast
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    for script in sorted(root.glob("train/*.py")):
+        tree = ast.parse(script.read_text())
+        guards = [
+            n for n in tree.body if isinstance(n, ast.If) and "__main__" in ast.unparse(n.test)
+        ]
+        assert guards, f"{script.name} has no __main__ guard"
+        assert ast.unparse(guards[-1].body[0]).strip() == "run_main(main)", script.name
