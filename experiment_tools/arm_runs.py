@@ -22,8 +22,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import torch
-
 from arm_env.exploration.explore import Fractured, explore_and_save, load_exploration
 from arm_env.harness.evaluate import HEADLINE_KEYS, Evaluation
 from arm_env.harness.replay import trajectory_digest, trajectory_fingerprint, trajectory_settings
@@ -32,14 +30,6 @@ from arm_env.world.ccd import BACKENDS
 from arm_env.world.sim import ArmSim
 from experiment_tools.experiment import RunArgs, finish_run, option
 from torchfuzzy.distributed import World
-
-#: the harness's stream is the run's seed plus this (the run's own stream is the seed)
-HARNESS_SEED_OFFSET = 1
-
-
-def harness_generator(seed: int) -> torch.Generator:
-    """The evaluation's random stream for a run of ``seed`` (its trials' start states)."""
-    return torch.Generator().manual_seed(seed + HARNESS_SEED_OFFSET)
 
 
 @dataclass
@@ -148,6 +138,8 @@ def finish_evaluation(
         "blocked_step_fraction": harness["blocked_step_fraction"],
         "trials": args.trials,
         "horizon": args.horizon,
+        "seed": args.seed,  # with the map's goal, replay draws the starts again from it
+        "goals": "per-trial" if evaluation.per_trial_goals else "map",
         "world_size": (world or World()).size,
         **figures,
         **pinned,

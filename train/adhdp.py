@@ -56,9 +56,9 @@ from tqdm import tqdm
 from arm_env import ArmSim
 from arm_env.control.plant import ArmPlant, arm_reward, with_map_goal
 from arm_env.control.value import angle_features
-from arm_env.harness.evaluate import evaluate
+from arm_env.harness.evaluate import evaluate, harness_generator
 from arm_env.planning.planner import cached_plan
-from experiment_tools.arm_runs import ControlArgs, finish_evaluation, harness_generator
+from experiment_tools.arm_runs import ControlArgs, finish_evaluation
 from experiment_tools.experiment import option, parse, resume_into, run_main, start_run
 from torchfuzzy import ANFIS, MLP, GaussianFFN
 from torchfuzzy.control import ADHDP, FORMS, Mocca, Rewarder

@@ -44,7 +44,7 @@ from arm_env.control.critics import ArmCriticConfig, arm_controller, learn_criti
 from arm_env.control.plant import with_map_goal
 from arm_env.control.value import value_error, value_reference, value_slice_image
 from arm_env.harness.breakdown import step_breakdown
-from arm_env.harness.evaluate import evaluate
+from arm_env.harness.evaluate import evaluate, harness_generator
 from arm_env.pictures.render import log_image, save_png
 from arm_env.planning.planner import cached_plan
 from experiment_tools.arm_runs import (
@@ -52,7 +52,6 @@ from experiment_tools.arm_runs import (
     ExplorationArgs,
     exploration_data,
     finish_evaluation,
-    harness_generator,
 )
 from experiment_tools.experiment import (
     option,

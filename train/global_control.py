@@ -28,7 +28,7 @@ import torch
 
 from arm_env import ArmSim, wrap_angle
 from arm_env.control.plant import ArmPlant
-from arm_env.harness.evaluate import evaluate
+from arm_env.harness.evaluate import evaluate, harness_generator
 from arm_env.pictures.charts import line_chart
 from arm_env.pictures.render import log_image, save_png
 from arm_env.planning.planner import cached_plan
@@ -37,7 +37,6 @@ from experiment_tools.arm_runs import (
     ExplorationArgs,
     exploration_data,
     finish_evaluation,
-    harness_generator,
 )
 from experiment_tools.experiment import option, parse, run_main, start_run
 from torchfuzzy import MLP, NNC, RBF

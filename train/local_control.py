@@ -42,9 +42,9 @@ from arm_env.exploration.explore import (
     load_exploration,
     save_dataset,
 )
-from arm_env.harness.evaluate import evaluate
+from arm_env.harness.evaluate import evaluate, harness_generator
 from arm_env.planning.planner import cached_plan
-from experiment_tools.arm_runs import ControlArgs, finish_evaluation, harness_generator
+from experiment_tools.arm_runs import ControlArgs, finish_evaluation
 from experiment_tools.experiment import option, parse, run_main, start_run
 from torchfuzzy import FIS, MLP, GaussianFFN
 from torchfuzzy.control import Mocca, Policy

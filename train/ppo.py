@@ -27,9 +27,9 @@ import torch
 from arm_env import ArmSim
 from arm_env.control.episode import ArmEpisodes, ArmState
 from arm_env.control.plant import split_state
-from arm_env.harness.evaluate import evaluate
+from arm_env.harness.evaluate import evaluate, harness_generator
 from arm_env.planning.planner import cached_plan
-from experiment_tools.arm_runs import ControlArgs, finish_evaluation, harness_generator
+from experiment_tools.arm_runs import ControlArgs, finish_evaluation
 from experiment_tools.experiment import option, parse, run_main, start_run
 
 

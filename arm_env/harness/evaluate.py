@@ -36,7 +36,12 @@ from arm_env.harness.optimal import (
     planner_controller,
     planner_steps,
 )
-from arm_env.harness.replay import TRAJECTORY_FORMAT, replay_trajectories, trajectory_settings
+from arm_env.harness.replay import (
+    TRAJECTORY_FORMAT,
+    harness_generator,
+    replay_trajectories,
+    trajectory_settings,
+)
 from arm_env.planning.planner import Plan
 from arm_env.world.sim import ArmSim, wrap_angle
 from torchfuzzy._validation import check_size
@@ -45,7 +50,7 @@ from torchfuzzy.distributed import World, atomic_save
 from torchfuzzy.records import TensorRecord
 
 __all__ = [  # the harness, and the names of its reference and replay
-    "HEADLINE_KEYS", "Controller", "Evaluation", "evaluate", "optimal_steps",
+    "HEADLINE_KEYS", "Controller", "Evaluation", "evaluate", "harness_generator", "optimal_steps",
     "planner_controller", "planner_steps", "replay_trajectories",
 ]  # fmt: skip
 

@@ -26,6 +26,25 @@ TRAJECTORY_FORMAT = "arm_env.trajectories/2"
 REPLAY_ATOL = 1e-5
 #: what a trajectory file must hold
 KEYS = {"format", "settings", "goals", "q", "steps", "reached", "goal"}
+#: the dtypes a run's states are kept in (the simulator's): the rounding allowance follows
+#: the run's declared dtype, never a file's own
+DTYPES = {"float32": torch.float32, "float64": torch.float64}
+#: the most saved angles a file may hold (trials × (horizon + 1) × joints), checked before
+#: anything is computed from them: 10⁸ is 100 000 trials of horizon 300
+MAX_ANGLES = 10**8
+#: the summary's fields replay compares with the file
+SUMMARY_KEYS = ("trajectory_fingerprint", "trajectory_digest", "map", "seed", "goals",
+                "trials", "horizon", "success_rate")  # fmt: skip
+
+
+#: the harness's stream is the run's seed plus this (the run's own stream is the seed)
+HARNESS_SEED_OFFSET = 1
+
+
+def harness_generator(seed: int) -> torch.Generator:
+    """The evaluation's random stream for a run of ``seed`` (its trials' start states): the
+    scripts judge with it, and replay draws a run's starts again from it."""
+    return torch.Generator().manual_seed(seed + HARNESS_SEED_OFFSET)
 
 
 class TrajectoryError(InputError):
@@ -97,6 +116,23 @@ def _check_shapes(
             f"{path}: q must be a floating (trials, horizon + 1, {n}) tensor, got "
             f"{q.dtype} {tuple(q.shape)}"
         )
+    declared = DTYPES.get(str(data["settings"].get("dtype")))
+    if declared is None:
+        raise TrajectoryError(
+            f"{path}: its settings declare dtype {data['settings'].get('dtype')!r}; a run keeps "
+            f"its states in one of {', '.join(DTYPES)}"
+        )
+    if q.dtype != declared:
+        raise TrajectoryError(
+            f"{path}: q is {str(q.dtype).removeprefix('torch.')} but the run declared "
+            f"{str(declared).removeprefix('torch.')}: the states were converted after the run"
+        )
+    if q.shape[0] == 0:
+        raise TrajectoryError(f"{path}: it holds no trials")
+    if q.numel() > MAX_ANGLES:
+        raise TrajectoryError(
+            f"{path}: {tuple(q.shape)} is {q.numel()} angles, more than replay takes ({MAX_ANGLES})"
+        )
     trials = q.shape[0]
     if steps.is_floating_point() or steps.dtype == torch.bool or steps.shape != (trials,):
         raise TrajectoryError(f"{path}: steps must be ({trials},) integers, got {steps.dtype} "
@@ -127,11 +163,25 @@ def replay_trajectories(
     - a trial's tip is in the goal cell at its last step and at no earlier one, exactly
       where ``reached`` says.
 
-    With ``summary`` (the run's summary: :func:`experiment_tools.arm_runs.finish_evaluation` writes
-    ``trajectory_fingerprint`` and ``trajectory_digest``) the file must also be the one that
-    run wrote: its settings' fingerprint and its content's digest must match, and so must
-    its trials and success rate.  Returns the replayed figures; a violation is a
-    :class:`TrajectoryError` (a ``ValueError``) naming the file and the trial."""
+    - the states are in the dtype the run declares (``float32`` or ``float64``, the
+      simulator's): the rounding allowance is that dtype's, never one a file chooses by
+      converting its states.
+
+    With ``summary`` (the run's summary: :func:`experiment_tools.arm_runs.finish_evaluation`
+    writes the fields of :data:`SUMMARY_KEYS`) the file must also be the one that run wrote:
+    its settings' fingerprint and its content's digest must match, and so must its trials,
+    horizon, goal kind and success rate; the map the summary names (a shipped map or a file
+    that exists) must be the file's map; and with the map's goal, every trial must start
+    where the harness of the run's seed starts it (:func:`harness_generator`, drawn again).
+
+    What a file and a summary edited together can still claim: the fingerprint and digest
+    are unkeyed hashes, so they guard against corruption and against editing one of the
+    two, not both.  Replay establishes that every trial is a path the simulator makes from
+    the harness's own starts to where the file says; it cannot establish *which* controller
+    produced the paths (a planner's trials in place of a learnt controller's pass), nor,
+    for per-trial goals, that the goals and starts are the ones a script drew.  Returns the
+    replayed figures; a violation is a :class:`TrajectoryError` (a ``ValueError``) naming
+    the file and the trial."""
     path = Path(path)
     if not (isinstance(atol, (int, float)) and 0 < atol < 0.1):
         raise ValueError(f"atol must lie in (0, 0.1) radians, got {atol!r}")
@@ -220,9 +270,13 @@ def replay_trajectories(
 
 
 def _check_summary(path: Path, data: dict[str, Any], summary: dict[str, Any]) -> None:
-    expected = summary.get("trajectory_fingerprint")
-    if expected is None:
-        raise TrajectoryError("the summary has no trajectory_fingerprint to check the file by")
+    missing = [k for k in SUMMARY_KEYS if k not in summary]
+    if missing:
+        raise TrajectoryError(
+            f"the summary lacks {missing}, which replay checks the file by (a run's "
+            "summary.json holds them)"
+        )
+    expected = summary["trajectory_fingerprint"]
     if trajectory_fingerprint(data["settings"]) != expected:
         raise TrajectoryError(
             f"{path}: its settings (map, arm, max_step, collision, version) are not the run's "
@@ -230,6 +284,59 @@ def _check_summary(path: Path, data: dict[str, Any], summary: dict[str, Any]) ->
         )
     if trajectory_digest(data) != summary.get("trajectory_digest"):
         raise TrajectoryError(f"{path}: its trials are not the ones the run saved (digest differs)")
+    # what the file and the summary could both have been edited to agree on: checked against
+    # what neither holds (the shipped map, the harness's own draw of the starts)
+    q = data["q"]
+    if data["goals"] != summary["goals"]:
+        raise TrajectoryError(
+            f"{path}: its goals are {data['goals']!r}; the run's summary says {summary['goals']!r}"
+        )
+    if q.shape[1] - 1 != summary["horizon"]:
+        raise TrajectoryError(
+            f"{path}: its trials run for {q.shape[1] - 1} steps; the run's horizon was "
+            f"{summary['horizon']}"
+        )
+    named = _named_map(str(summary["map"]))
+    if named is not None and named.to_text() != data["settings"]["map_text"]:
+        raise TrajectoryError(
+            f"{path}: its map is not {summary['map']!r}, the map the summary names (the "
+            "obstacles or the goal differ)"
+        )
+    if summary["goals"] == "map":
+        _check_starts(path, data, int(summary["seed"]))
+
+
+def _named_map(name: str):
+    """The map a summary names (a shipped one or a file that exists), or ``None``."""
+    from arm_env.world.maps import MAPS_DIR, load_map
+
+    if (MAPS_DIR / f"{name}.txt").is_file() or Path(name).is_file():
+        try:
+            return load_map(name)
+        except (OSError, ValueError):
+            return None
+    return None
+
+
+def _check_starts(path: Path, data: dict[str, Any], seed: int) -> None:
+    """A run with the map's goal starts its trials where the harness of its ``seed`` draws
+    them (:func:`harness_generator`): drawn again here, in the
+    run's own dtype, and compared."""
+    from arm_env.control.episode import ArmEpisodes
+
+    settings, q = data["settings"], data["q"]
+    sim = ArmSim(
+        from_text(settings["map_text"]), settings["lengths"], settings["max_step"],
+        dtype=DTYPES[settings["dtype"]], contact_tolerance=settings["contact_tolerance"],
+    )  # fmt: skip
+    drawn = ArmEpisodes(sim, q.shape[1] - 1).reset(q.shape[0], harness_generator(seed)).q.cpu()
+    off = (drawn != q[:, 0]).any(-1)
+    if bool(off.any()):
+        raise TrajectoryError(
+            f"{path}: trial {int(off.nonzero()[0])} does not start where the harness of seed "
+            f"{seed} starts it ({int(off.sum())} of {q.shape[0]} trials differ): the starts "
+            "were chosen, not drawn"
+        )
 
 
 def _check_goals(path: Path, sim: ArmSim, kind: str, goal: Tensor) -> None:

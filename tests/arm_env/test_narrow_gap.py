@@ -11,9 +11,14 @@ import torch
 
 from arm_env import ArmSim, load_map
 from arm_env.control.critics import ArmCriticConfig, ExactValue, arm_controller
-from arm_env.harness.evaluate import evaluate, optimal_steps, planner_controller, planner_steps
+from arm_env.harness.evaluate import (
+    evaluate,
+    harness_generator,
+    optimal_steps,
+    planner_controller,
+    planner_steps,
+)
 from arm_env.planning.planner import plan
-from experiment_tools.arm_runs import harness_generator
 
 TUNNEL = Path(__file__).resolve().parents[2] / "benchmarks" / "maps" / "tunnel.txt"
 

@@ -10,11 +10,14 @@ from arm_env import ArmSim, evaluate, planner_controller
 from arm_env.harness.replay import (
     REPLAY_ATOL,
     TrajectoryError,
+    harness_generator,
     replay_trajectories,
     trajectory_digest,
     trajectory_fingerprint,
 )
 from arm_env.planning.planner import cached_plan
+
+SEED = 2  # the run's seed: its harness draws the starts from harness_generator(SEED)
 
 
 @pytest.fixture(scope="module")
@@ -23,13 +26,17 @@ def run(tmp_path_factory):
     on 12 trials, a shortened horizon so that some trials end short of the goal."""
     sim = ArmSim("wall")
     plan = cached_plan(sim)
-    evaluation = evaluate(sim, planner_controller(plan), 12, 12,
-                          torch.Generator().manual_seed(3), plan=plan)  # fmt: skip
+    evaluation = evaluate(sim, planner_controller(plan), 12, 12, harness_generator(SEED),
+                          plan=plan)  # fmt: skip
     folder = tmp_path_factory.mktemp("replay")
     path = evaluation.save_trajectories(folder / "t.pt", sim)
     data = torch.load(path, weights_only=True)
     summary = {
+        "map": "wall",
+        "seed": SEED,
+        "goals": "map",
         "trials": 12,
+        "horizon": 12,
         "success_rate": evaluation.summary()["success_rate"],
         "trajectory_fingerprint": trajectory_fingerprint(data["settings"]),
         "trajectory_digest": trajectory_digest(data),
@@ -187,6 +194,19 @@ CASES = {
     "states after the end that move": (_not_repeating, "do not repeat"),
     "an unknown goal kind": (lambda d: d.__setitem__("goals", "any"), "goals must be"),
     "an old format": (lambda d: d.__setitem__("format", "arm_env.trajectories/1"), "format"),
+    # the allowance is the run's declared dtype's, never the file's own
+    "states in bfloat16": (lambda d: d.__setitem__("q", d["q"].bfloat16()), "q is bfloat16"),
+    "states in float16": (lambda d: d.__setitem__("q", d["q"].half()), "q is float16"),
+    "states in float64": (lambda d: d.__setitem__("q", d["q"].double()), "q is float64"),
+    "a declared bfloat16": (lambda d: d["settings"].__setitem__("dtype", "bfloat16"), "declare"),
+    "no trials": (
+        lambda d: [d.__setitem__(k, d[k][:0]) for k in ("q", "steps", "reached", "goal")],
+        "no trials",
+    ),
+    "a stride-0 q of 10⁹ angles": (
+        lambda d: d.__setitem__("q", d["q"][:1].expand(30_000_000, -1, -1)),
+        "more than replay",
+    ),
 }
 
 
@@ -253,3 +273,69 @@ def test_a_blocked_step_recorded_where_it_stops_replays(run, tmp_path):
 
     replayed = replay_trajectories(_tampered(run, tmp_path, honest))
     assert replayed["max_replay_error"] < REPLAY_ATOL / 10  # the tolerance is not slack
+
+
+def _forged(run, tmp_path, edit, summary_edit=lambda s: None):
+    """The file edited, and its summary edited to agree: the fingerprint and digest
+    recomputed, as anyone can (they are unkeyed hashes)."""
+    path = _tampered(run, tmp_path, edit)
+    data = torch.load(path, weights_only=True)
+    summary = dict(run[3])
+    summary_edit(summary)
+    summary["trajectory_fingerprint"] = trajectory_fingerprint(data["settings"])
+    summary["trajectory_digest"] = trajectory_digest(data)
+    summary["success_rate"] = float(data["reached"].double().mean())
+    return path, summary
+
+
+def _one_easy_start(data):
+    """Every trial replaced by copies of one successful trial."""
+    j = _a_reaching_trial(data)
+    for name in ("q", "steps", "reached", "goal"):
+        data[name][:] = data[name][j]
+
+
+def _foreign_starts(data):
+    """Trials from another draw of starts (another seed), the planner's paths from them."""
+    sim = ArmSim("wall")
+    plan = cached_plan(sim)
+    other = evaluate(sim, planner_controller(plan), 12, 12, harness_generator(SEED + 7),
+                     plan=plan).trajectory_data(sim)  # fmt: skip
+    for name in ("q", "steps", "reached", "goal"):
+        data[name] = other[name]
+
+
+def _no_obstacles(data):
+    data["settings"]["map_text"] = data["settings"]["map_text"].replace("#", ".")
+
+
+def _longer_horizon(data):
+    extra = data["q"][:, -1:].expand(-1, 8, -1)
+    data["q"] = torch.cat([data["q"], extra], 1)
+
+
+FORGERIES = {
+    "copies of one easy start": (_one_easy_start, lambda s: None, "does not start where"),
+    "the trials of other starts": (_foreign_starts, lambda s: None, "does not start where"),
+    "the obstacles removed": (_no_obstacles, lambda s: None, "its map is not 'wall'"),
+    "a horizon of 20 under 12": (_longer_horizon, lambda s: None, "the run's horizon was 12"),
+    "per-trial goals under the map's": (
+        lambda d: d.__setitem__("goals", "per-trial"),
+        lambda s: None,
+        "summary says 'map'",
+    ),
+}
+
+
+@pytest.mark.parametrize("case", list(FORGERIES))
+def test_a_file_and_summary_edited_together_are_refused(run, tmp_path, case):
+    edit, summary_edit, message = FORGERIES[case]
+    path, summary = _forged(run, tmp_path, edit, summary_edit)
+    with pytest.raises(TrajectoryError, match=message):
+        replay_trajectories(path, summary=summary)
+
+
+def test_a_summary_without_the_fields_replay_checks_is_refused(run):
+    _, path, _, summary, _ = run
+    with pytest.raises(TrajectoryError, match=r"the summary lacks \['seed'\]"):
+        replay_trajectories(path, summary={k: v for k, v in summary.items() if k != "seed"})
