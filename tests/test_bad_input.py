@@ -239,3 +239,73 @@ def test_a_cached_plan_whose_content_was_changed_is_solved_again(tmp_path):
     again = cached_plan(sim, directory=tmp_path)
     assert torch.equal(again.steps, first.steps)  # solved again, not trusted
     assert torch.equal(torch.load(path, weights_only=True)["steps"], first.steps.cpu())
+    # an edit with its digest recomputed (the digest is an unkeyed hash): the counts
+    # doubled no longer obey the search, and the plan is solved again
+    from arm_env.planning.planner import _plan_digest
+
+    data = torch.load(path, weights_only=True)
+    data["steps"][data["steps"] > 0] *= 2
+    data["digest"] = _plan_digest(data)
+    torch.save(data, path)
+    again = cached_plan(sim, directory=tmp_path)
+    assert torch.equal(again.steps, first.steps)
+
+
+def test_small_inputs_that_would_allocate_or_recurse_are_refused_by_name():
+    from arm_env.world.maps import GridMap, random_map
+    from torchfuzzy import FIS, NNC, RuleSyntaxError
+    from torchfuzzy.fis import JOINT_CONTROL_RULES
+
+    bad_maps = (
+        (lambda: GridMap(torch.zeros(5, dtype=torch.bool)), "2-D bool tensor"),
+        (lambda: GridMap(torch.zeros(0, 0, dtype=torch.bool)), "at least 2×2 cells, got 0×0"),
+        (lambda: GridMap(torch.zeros(1, 1000, dtype=torch.bool)), "at least 2×2 cells"),
+        (lambda: GridMap(torch.zeros(4000, 4000, dtype=torch.bool)), "larger than 1024 cells"),
+        (lambda: GridMap(torch.ones(4, 4, dtype=torch.bool), (1, 1)), "is an obstacle cell"),
+        (lambda: random_map(wall_length=(8, 3)), r"wall_length must be \(low, high\)"),
+    )
+    for make, message in bad_maps:
+        with pytest.raises(ValueError, match=message):
+            make()
+    rules = JOINT_CONTROL_RULES.splitlines()
+    deep = "(" * 400 + "tip_angle IS negative" + ")" * 400
+    with pytest.raises(RuleSyntaxError, match="nested deeper than 32"):
+        FIS.from_text("\n".join([*rules, f"R9: IF {deep} THEN command IS plus"]))
+    with pytest.raises(ValueError, match="RANGE, which must be finite"):
+        FIS.from_text(JOINT_CONTROL_RULES.replace("RANGE command: -2 2", "RANGE command: 0 inf"))
+    with pytest.raises(ValueError, match="at most 100000 points"):
+        FIS.from_text(JOINT_CONTROL_RULES.replace("outputs=command", "outputs=command "
+                                                  "resolution=1000000000"))  # fmt: skip
+    midpoint = JOINT_CONTROL_RULES.replace(
+        "outputs=command", "outputs=command integration=midpoint"
+    )
+    fll = FIS.from_text(midpoint).to_fll()
+    with pytest.raises(ValueError, match="at most 100000 points"):
+        FIS.from_fll(fll.replace("Centroid 1001", "Centroid 1000000000").replace(
+            "Centroid 1000", "Centroid 1000000000"))  # fmt: skip
+    term = next(line for line in fll.splitlines() if line.strip().startswith("term:"))
+    with pytest.raises(ValueError, match="defined twice"):
+        FIS.from_fll(fll.replace(term, f"{term}\n{term}", 1))
+    # a tampered NNC state dict: refused by load_state_dict, naming the problem
+    nnc = NNC(2, 1, radius=0.3, sigma=0.2).fit(torch.rand(50, 2), torch.rand(50, 1))
+    for name, edit, message in (
+        ("sigmas", lambda t: -t, "sigmas must be positive"),
+        ("values", lambda t: t[:-1], "does not fit"),
+        ("centers", lambda t: t * math.nan, "finite"),
+    ):
+        state = nnc.state_dict()
+        state[name] = edit(state[name])
+        with pytest.raises(RuntimeError, match=message):
+            NNC(2, 1, radius=0.3, sigma=0.2).load_state_dict(state)
+
+
+def test_the_gymnasium_adapter_takes_tensors_that_carry_a_graph():
+    from arm_env.adapters.gym_env import ArmEnv
+
+    env = ArmEnv("wall")
+    start = torch.full((3,), 0.3, requires_grad=True) * 1.0
+    observation, _ = env.reset(seed=0, options={"q": start})
+    assert observation.shape == env.observation_space.shape
+    action = torch.full((3,), 0.01, requires_grad=True) * 1.0
+    _, reward, *_ = env.step(action)
+    assert math.isfinite(reward)

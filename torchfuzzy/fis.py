@@ -255,6 +255,16 @@ class FIS(Function):
             missing = [o for o in self.output_names if o not in ranges]
             if missing:
                 raise ValueError(f"Mamdani outputs need a RANGE line: missing for {missing}")
+            endless = [
+                o
+                for o in self.output_names
+                if not (math.isfinite(ranges[o].low) and math.isfinite(ranges[o].high))
+            ]
+            if endless:  # fmt: skip
+                raise ValueError(
+                    f"a Mamdani output is defuzzified on points of its RANGE, which must be "
+                    f"finite: {endless}"
+                )
             self._out_kinds = self._register_terms("out", self._output_terms, self.output_names, kw)
             universe = torch.stack([self._universe(ranges[o], kw) for o in self.output_names])
             self.register_buffer("universe", universe)  # (O, U)

@@ -95,6 +95,8 @@ SETTINGS = (
     "default",
 )
 KEYWORDS = {"IF", "IS", "AND", "OR", "THEN", "WEIGHT", "WITH"}
+#: the deepest nesting of parentheses a rule may have
+MAX_NESTING = 32
 
 
 @dataclass
@@ -362,10 +364,17 @@ def parse_rule(
     def expression() -> Clause | Connective:  # an OR of ANDs: AND binds tighter
         return joined("OR", lambda: joined("AND", atom))
 
+    depth = 0
+
     def atom() -> Clause | Connective:
+        nonlocal depth
         if line.peek() == "(":
+            if depth == MAX_NESTING:  # the parser, the evaluation and the writer recurse
+                raise line.error(f"parentheses nested deeper than {MAX_NESTING}")
             line.take("(")
+            depth += 1
             inner = expression()
+            depth -= 1
             if line.peek() != ")":
                 raise line.error("expected ')'")
             line.take(")")

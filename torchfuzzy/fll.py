@@ -287,7 +287,10 @@ def _variable_line(key, value, variable, section, line_no, raw, terms, ranges, p
                 raise FllError("lock-range needs a range with low < high before it", line_no, raw)
             ranges[variable].clip = True
     elif key == "term":
-        terms.append(_parse_term(value, variable, section, line_no, raw))
+        term = _parse_term(value, variable, section, line_no, raw)
+        if any(t.variable == variable and t.name == term.name for t in terms):
+            raise FllError(f"term {term.name!r} of {variable} is defined twice", line_no, raw)
+        terms.append(term)
     elif section == "OutputVariable" and key in ("aggregation", "defuzzifier", "default"):
         per_output[variable][key] = value
     elif section == "OutputVariable" and key == "lock-previous":

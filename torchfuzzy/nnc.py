@@ -328,6 +328,10 @@ class NNC(RuleText, Function):
     def _load_from_state_dict(
         self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, errors
     ):
+        problem = self._stored_nodes_problem(state_dict, prefix)
+        if problem:  # torch's load_state_dict raises with it, naming the module
+            errors.append(problem)
+            return
         # The node count is learned, so adopt the stored sizes before the usual copy.
         for name in ("centers", "values", "counts", "sigmas", "fixed"):
             stored = state_dict.get(prefix + name)
@@ -340,6 +344,35 @@ class NNC(RuleText, Function):
         extra = prefix + "_extra_state"
         if extra not in state_dict and extra in missing_keys:
             missing_keys.remove(extra)  # saved before the settings were stored: nothing to check
+
+    def _stored_nodes_problem(self, state_dict, prefix: str) -> str | None:
+        """What makes stored nodes unusable (``None``: nothing): shapes that disagree with
+        each other or with this NNC's sizes, non-finite centres or values, widths that are
+        not positive, negative counts."""
+        stored = {n: state_dict.get(prefix + n) for n in ("centers", "values", "counts",
+                                                          "sigmas", "fixed")}  # fmt: skip
+        if any(v is None for v in stored.values()):
+            return None  # the usual missing-key report
+        if not all(isinstance(v, Tensor) for v in stored.values()):
+            return "NNC nodes must be tensors"
+        m = stored["centers"].shape[0] if stored["centers"].dim() == 2 else -1
+        expected = {"centers": (m, self.in_features), "values": (m, self.out_features),
+                    "counts": (m,), "sigmas": (m,), "fixed": (m,)}  # fmt: skip
+        for name, shape in expected.items():
+            if tuple(stored[name].shape) != shape:
+                return (f"NNC {name} of shape {tuple(stored[name].shape)} does not fit "
+                        f"{self.in_features} inputs, {self.out_features} outputs and "
+                        f"{max(m, 0)} nodes")  # fmt: skip
+        if stored["fixed"].dtype != torch.bool:
+            return "NNC fixed must be a bool tensor"
+        for name in ("centers", "values", "sigmas", "counts"):
+            if not stored[name].is_floating_point() or not bool(stored[name].isfinite().all()):
+                return f"NNC {name} must be finite floating-point values"
+        if bool((stored["sigmas"] <= 0).any()):
+            return "NNC sigmas must be positive"
+        if bool((stored["counts"] < 0).any()):
+            return "NNC counts must not be negative"
+        return None
 
     # ------------------------------------------------------------------ training
     def fit(self, x: Tensor, y: Tensor) -> NNC:

@@ -36,6 +36,12 @@ from arm_env.world.sim import ArmSim
 from torchfuzzy._validation import check_size
 
 
+def _plain(value):
+    """A tensor as plain data (no autograd graph, on the CPU): an action or start from a
+    torch policy may carry its graph, which numpy cannot read."""
+    return value.detach().cpu() if isinstance(value, torch.Tensor) else value
+
+
 class ArmSB3VecEnv(VecEnv):
     """``num_envs`` arms on one map behind SB3's ``VecEnv`` interface.
 
@@ -83,7 +89,7 @@ class ArmSB3VecEnv(VecEnv):
         return self._observe(self._state)
 
     def step_async(self, actions: np.ndarray) -> None:
-        actions = np.asarray(actions, dtype=np.float32).reshape(self.num_envs, -1)
+        actions = np.asarray(_plain(actions), dtype=np.float32).reshape(self.num_envs, -1)
         if actions.shape != (self.num_envs, self.sim.n_joints):
             raise ValueError(
                 f"actions must have shape ({self.num_envs}, {self.sim.n_joints}), got "

@@ -33,6 +33,12 @@ from arm_env.world.sim import ArmSim
 from torchfuzzy._validation import check_size
 
 
+def _plain(value):
+    """A tensor as plain data (no autograd graph, on the CPU): an action or start from a
+    torch policy may carry its graph, which numpy cannot read."""
+    return value.detach().cpu() if isinstance(value, torch.Tensor) else value
+
+
 class ArmVectorEnv(VectorEnv):
     """``num_envs`` arms stepping together in one :class:`ArmSim` call.
 
@@ -89,7 +95,7 @@ class ArmVectorEnv(VectorEnv):
             self._generator.manual_seed(seed)
         q = None
         if options and "q" in options:
-            q = torch.as_tensor(options["q"], dtype=self.sim.dtype, device=self.sim.device)
+            q = torch.as_tensor(_plain(options["q"]), dtype=self.sim.dtype, device=self.sim.device)
         self._state = self.episodes.reset(self.num_envs, self._generator, q=q)
         self._needs_reset[:] = False
         return self._numpy(self.episodes.observe(self._state)), {}
@@ -101,7 +107,7 @@ class ArmVectorEnv(VectorEnv):
     def step(self, actions):
         if self._state is None:
             raise RuntimeError("call reset() before step()")
-        actions = np.asarray(actions, dtype=np.float32)
+        actions = np.asarray(_plain(actions), dtype=np.float32)
         if actions.shape != self.action_space.shape:
             raise ValueError(
                 f"actions must have shape {self.action_space.shape}, got {actions.shape}"

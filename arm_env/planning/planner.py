@@ -362,6 +362,40 @@ def _plan_digest(data: dict) -> str:
     return h.hexdigest()
 
 
+def consistent_sample(p: Plan, count: int = 256, seed: int = 0) -> bool:
+    """Does a seeded sample of ``count`` reached grid states obey the search that made the
+    table?  Each must be free; a goal state (tip in the goal cell) must count 0 steps, any
+    other ``s > 0`` and have a move the simulator makes unblocked to a state counting
+    ``s − 1`` (or, at ``s = 1``, a step into the goal off the grid).  A table edited by
+    hand — counts doubled, a region made reachable — fails at almost every state; 256
+    states cost a few milliseconds on ``wall``."""
+    sim, m, n = p.sim, p.points_per_joint, p.sim.n_joints
+    reached = (p.steps >= 0).reshape(-1).nonzero().squeeze(1)
+    if reached.numel() == 0:
+        return True
+    g = torch.Generator().manual_seed(seed)
+    pick = reached[torch.randint(reached.numel(), (min(count, reached.numel()),), generator=g)]
+    index = torch.stack(torch.unravel_index(pick.cpu(), (m,) * n), -1).to(p.steps.device)
+    steps = p.steps[tuple(index.unbind(-1))].long()
+    q = p.grid_state(index)
+    if not bool(p.free[tuple(index.unbind(-1))].all()) or not bool((sim.clearance(q) > 0).all()):
+        return False
+    in_goal = sim.reached(q, p.goal)
+    if not torch.equal(in_goal, steps == 0):
+        return False
+    ok = in_goal.clone()
+    after = torch.remainder(index[:, None, :] + p.moves, m)  # (S, K, n)
+    closer = p.steps[tuple(after.unbind(-1))].long() == (steps - 1)[:, None]
+    rows, cols = closer.nonzero(as_tuple=True)
+    if rows.numel():
+        clear = ~sim.blocked(q[rows], p.moves[cols].to(sim.dtype) * p.resolution)
+        ok[rows[clear]] = True
+    last = (~ok & (steps == 1)).nonzero().squeeze(1)
+    if last.numel():
+        ok[last] = goal_entry(sim, q[last], p.goal)[0]
+    return bool(ok.all())
+
+
 def cached_plan(
     sim: ArmSim,
     goal: tuple[int, int] | Tensor | None = None,
@@ -386,7 +420,7 @@ def cached_plan(
             if data.get("digest") != _plan_digest(data):
                 raise ValueError("the cached plan's content is not what was saved")
             start = time.perf_counter()
-            return Plan(
+            loaded = Plan(
                 sim,
                 float(data["resolution"]),
                 data["steps"].to(sim.device),
@@ -396,6 +430,11 @@ def cached_plan(
                 time.perf_counter() - start,
                 data["bound"].to(sim.device),
             )
+            # the digest is an unkeyed hash: it catches corruption, not an edit with the
+            # digest recomputed.  A sample of the table is solved again locally instead
+            if not consistent_sample(loaded):
+                raise ValueError("the cached plan disagrees with the simulator")
+            return loaded
         except Exception:  # unreadable, another layout or a wrong content (several types)
             pass  # solve again and overwrite it
     solved = plan(sim, goal, resolution, reach=reach)

@@ -16,6 +16,8 @@ import torch
 from torch import Tensor
 
 MAPS_DIR = Path(__file__).resolve().parent / "maps"
+#: the most cells a map may have a side: checked before any field is computed
+MAX_SIDE = 1024
 SYMBOLS = {".": False, "#": True, "G": False}
 
 
@@ -40,6 +42,27 @@ class GridMap:
     occupancy: Tensor
     goal: tuple[int, int] | None = None
     name: str = "<map>"
+
+    def __post_init__(self) -> None:
+        grid = self.occupancy
+        if not isinstance(grid, Tensor) or grid.dtype != torch.bool or grid.dim() != 2:
+            shape = tuple(grid.shape) if isinstance(grid, Tensor) else type(grid).__name__
+            kind = grid.dtype if isinstance(grid, Tensor) else ""
+            raise ValueError(f"occupancy must be a 2-D bool tensor, got {kind} {shape}")
+        height, width = grid.shape
+        if height < 2 or width < 2:
+            raise ValueError(f"a map needs at least 2×2 cells, got {height}×{width}")
+        if height > MAX_SIDE or width > MAX_SIDE:
+            raise ValueError(
+                f"a {height}×{width} map is larger than {MAX_SIDE} cells a side (its distance "
+                "fields and planner grow with the cells; the arm reaches a few cells)"
+            )
+        if self.goal is not None:
+            row, col = self.goal
+            if not (0 <= row < height and 0 <= col < width):
+                raise ValueError(f"goal {self.goal} lies outside the {height}×{width} map")
+            if bool(grid[row, col]):
+                raise ValueError(f"goal {self.goal} is an obstacle cell")
 
     @property
     def height(self) -> int:
@@ -74,11 +97,7 @@ class GridMap:
 
     def with_goal(self, goal: tuple[int, int]) -> GridMap:
         row, col = goal
-        if not (0 <= row < self.height and 0 <= col < self.width):
-            raise ValueError(f"goal {goal} lies outside the {self.height}×{self.width} map")
-        if bool(self.occupancy[row, col]):
-            raise ValueError(f"goal {goal} is an obstacle cell")
-        return GridMap(self.occupancy, (row, col), self.name)
+        return GridMap(self.occupancy, (row, col), self.name)  # checked there
 
     def __eq__(self, other: object) -> bool:
         return isinstance(other, GridMap) and self.to_text() == other.to_text()
@@ -181,6 +200,11 @@ def random_map(
         raise ValueError(f"a map needs at least 2×2 cells, got {height}×{width}")
     if not 0 <= density < 1:
         raise ValueError(f"density must lie in [0, 1), got {density}")
+    low, high = wall_length
+    if not (isinstance(low, int) and isinstance(high, int) and 1 <= low <= high):
+        raise ValueError(
+            f"wall_length must be (low, high) with 1 <= low <= high, got {wall_length}"
+        )
     g = torch.Generator().manual_seed(
         seed if seed is not None else int(torch.randint(2**31, ()).item())
     )
