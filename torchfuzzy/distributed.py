@@ -89,7 +89,10 @@ class World:
         nccl for CUDA.  Without those variables, a world of one.
 
         ``timeout_minutes`` bounds how long a rank waits for the others at a collective
-        (a rank that finished its share waits for the slowest one there).
+        (a rank that finished its share waits for the slowest one there).  A rank that
+        stops answering altogether (stopped, hung) is found sooner: every rank beats a
+        heartbeat, and one silent for :data:`STALL_SECONDS` ends the job with a message
+        naming it.
         """
         size = int(os.environ.get("WORLD_SIZE", "1"))
         if size <= 1:
@@ -108,6 +111,7 @@ class World:
                 "nccl" if cuda else "gloo",
                 timeout=datetime.timedelta(minutes=timeout_minutes),
             )
+            _Heartbeat(rank, size).start()
         return cls(rank=rank, size=size, local_rank=local_rank)
 
     def device(self, device: str) -> str:
@@ -163,6 +167,69 @@ class World:
         if self.distributed and dist.is_initialized():
             dist.barrier()
             dist.destroy_process_group()
+
+
+#: a rank not heard from for this long (seconds) is stalled — stopped (SIGSTOP), swapped
+#: out, hung in a system call — and ends the job; ``TORCHFUZZY_STALL_SECONDS`` sets it
+STALL_SECONDS = 120.0
+
+
+class _Heartbeat(threading.Thread):
+    """Each rank counts up a key of the process group's store every few seconds and watches
+    the others' counts: where one has not moved for :data:`STALL_SECONDS` (measured here, so
+    no clocks need agree), this rank says which and ends the job, instead of every rank
+    waiting silently at the next collective for the process group's timeout.  A busy rank
+    still beats (the thread needs the GIL only for microseconds); one that has left (its
+    work done, or the store gone with rank 0) stops the watch."""
+
+    def __init__(self, rank: int, size: int) -> None:
+        super().__init__(daemon=True, name="torchfuzzy-heartbeat")
+        self.rank, self.size = rank, size
+        self.stall = float(os.environ.get("TORCHFUZZY_STALL_SECONDS", STALL_SECONDS))
+        self.every = min(5.0, self.stall / 4)
+
+    def run(self) -> None:
+        import atexit
+        import signal
+        import socket
+        import sys
+        import time
+
+        store = dist.distributed_c10d._get_default_store()
+        keys = [f"torchfuzzy/heartbeat/{r}" for r in range(self.size)]
+        done = [f"torchfuzzy/done/{r}" for r in range(self.size)]
+        atexit.register(_mark_done, store, done[self.rank])  # a rank that ends is not stalled
+        host = socket.gethostname()
+        store.set(f"torchfuzzy/pid/{self.rank}", f"{os.getpid()} {host}")
+        seen = {r: (None, time.monotonic()) for r in range(self.size) if r != self.rank}
+        try:
+            while True:
+                store.add(keys[self.rank], 1)
+                now = time.monotonic()
+                for r, (count, since) in list(seen.items()):
+                    current = int(store.add(keys[r], 0))
+                    if current != count:
+                        seen[r] = (current, now)
+                    elif store.check([done[r]]):
+                        del seen[r]
+                    elif now - since > self.stall:
+                        print(f"rank {self.rank}: rank {r} has not been heard from for "
+                              f"{now - since:.0f} s (stopped or hung): ending the job",
+                              file=sys.stderr, flush=True)  # fmt: skip
+                        pid, _, where = store.get(f"torchfuzzy/pid/{r}").decode().partition(" ")
+                        if where == host:  # a stopped process ignores the launcher's SIGTERM
+                            os.kill(int(pid), signal.SIGKILL)
+                        os._exit(1)
+                time.sleep(self.every)
+        except Exception:  # the store is gone: the job is ending
+            return
+
+
+def _mark_done(store, key: str) -> None:
+    try:
+        store.set(key, "1")
+    except Exception:  # the store is gone already
+        pass
 
 
 def block_generator(seed: int, block: int, device: str | torch.device = "cpu") -> torch.Generator:

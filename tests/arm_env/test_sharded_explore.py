@@ -110,6 +110,8 @@ def test_killed_run_resumes_to_the_uninterrupted_dataset(single, tmp_path):
     proc.wait()
     finished = len(list(checkpoints.glob("block-*.pt")))
     assert 3 <= finished < BLOCKS and not (folder / "exploration.pt").exists()
+    # the killed run's claim on its folder stays behind; the resumed run takes it over
+    assert (folder / ".lock").read_text().split()[0] == str(proc.pid)
     _explore(folder, "--resume", str(folder), "--summary-json", str(tmp_path / "s.json"))
     summary = json.loads((tmp_path / "s.json").read_text())
     assert summary["explored_starts"] == STARTS - BLOCK * finished  # finished blocks not redone

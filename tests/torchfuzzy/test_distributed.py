@@ -167,3 +167,35 @@ def test_single_process_env_drops_torchruns_variables_only():
         {"RANK": "1", "WORLD_SIZE": "2", "MASTER_PORT": "1", "OMP_NUM_THREADS": "1"}
     )
     assert env == {"OMP_NUM_THREADS": "1"}
+
+
+STALLED = """
+import os, signal
+from torchfuzzy.distributed import World
+world = World.from_env()
+world.barrier()
+if world.rank == 1:
+    os.kill(os.getpid(), signal.SIGSTOP)  # stopped: alive, silent
+world.barrier()  # rank 0 would wait here for the process group's timeout
+"""
+
+
+def test_a_stalled_rank_ends_the_job_with_a_message(tmp_path):
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    script = tmp_path / "stalled.py"
+    script.write_text(STALLED)
+    root = Path(__file__).resolve().parents[2]
+    env = {**single_process_env(), "TORCHFUZZY_STALL_SECONDS": "4", "PYTHONPATH": str(root)}
+    begin = time.monotonic()
+    done = subprocess.run(
+        [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2",
+         "--master-port", str(_free_port()), str(script)],
+        capture_output=True, text=True, env=env, timeout=120,
+    )  # fmt: skip
+    assert done.returncode != 0
+    assert "rank 0: rank 1 has not been heard from" in done.stderr
+    assert time.monotonic() - begin < 60  # the stall's 4 s and the teardown, not 120 minutes
