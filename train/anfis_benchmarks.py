@@ -34,6 +34,7 @@ from torchfuzzy import ANFIS
 from torchfuzzy import datasets as jang
 from torchfuzzy.anfis import rmse
 from torchfuzzy.datasets import JANG_DATA
+from torchfuzzy.distributed import atomic_save
 
 EXAMPLES = ("sinc", "three-input", "mackey-glass", "mackey-glass-generated")
 # Jang (1993): figures printed in the paper, for the table
@@ -113,7 +114,7 @@ def run_example(name: str, args: Args, writer) -> dict[str, float]:
         if name.startswith("mackey-glass"):
             result["ndei"] = jang.ndei(model(x_check), y_check)
     (Path(writer.log_dir) / f"{name}.rules.txt").write_text(model.rules_text())
-    torch.save(model.state_dict(), Path(writer.log_dir) / f"{name}.pt")
+    atomic_save(model.state_dict(), Path(writer.log_dir) / f"{name}.pt")
     return result
 
 

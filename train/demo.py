@@ -21,6 +21,7 @@ from tqdm import tqdm
 
 from experiment_tools.experiment import RunArgs, finish_run, option, parse, run_main, start_run
 from torchfuzzy import NNC, GaussianFFN
+from torchfuzzy.distributed import atomic_save
 
 
 @dataclass
@@ -75,8 +76,8 @@ def main() -> None:
             writer.add_scalar("nnc/nodes", nnc.n_nodes, seen)
     nnc_seconds = time.perf_counter() - start
 
-    torch.save(ffn.state_dict(), logdir / "ffn.pt")
-    torch.save(nnc.state_dict(), logdir / "nnc.pt")
+    atomic_save(ffn.state_dict(), logdir / "ffn.pt")
+    atomic_save(nnc.state_dict(), logdir / "nnc.pt")
     print("GaussianFFN rules:")
     print(ffn.rules_text(input_names=["x1", "x2"], output_names=["y"], labels=3, precision=2))
     print("NNC rules (the 8 most active on the test data):")

@@ -61,7 +61,7 @@ from experiment_tools.experiment import (
     run_main,
     start_run,
 )
-from torchfuzzy.distributed import World
+from torchfuzzy.distributed import World, atomic_save
 
 # the thesis's figures on its own map (ours differs): 100 trials, 50 steps
 THESIS = {
@@ -140,7 +140,9 @@ def main() -> None:
     log_image(writer, "critic/value_slice", picture)
     save_png(picture, logdir / "value_slice.png")
     if args.critic != "exact":  # the learnt critic, to reload (the exact one is the plan)
-        torch.save({"critic": args.critic, "state_dict": critic.state_dict()}, logdir / "critic.pt")
+        atomic_save(
+            {"critic": args.critic, "state_dict": critic.state_dict()}, logdir / "critic.pt"
+        )
     figures = {
         **errors,
         **lost,
