@@ -23,7 +23,7 @@ if ! installed torch; then
 fi
 # Re-install the project when its metadata changed since the last install.
 if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
-    python -m pip install --quiet -e ".[dev,docs,gym,rl,train]"
+    python -m pip install --quiet -e ".[dev,docs,gym,rl,train,ompl]"
     touch "$stamp"
 fi
 # pyfuzzylite (the FLL interop tests run against it) declares numpy<2 but runs with numpy 2:

@@ -33,6 +33,7 @@ import experiment_tools.threads  # noqa: F401  (first: OpenMP waits without spin
 import json
 import time
 from dataclasses import dataclass
+from importlib.util import find_spec
 from pathlib import Path
 
 from arm_env import ArmSim, load_map
@@ -52,8 +53,8 @@ from torchfuzzy.distributed import atomic_write
 
 HERE = Path(__file__).resolve().parent
 #: name → (script, its arguments); local controllers learn on the open map and are judged
-#: on this one (they take the goal as input and ignore obstacles, §8.1); ONLINE scripts
-#: learn from their own experience and take no dataset
+#: on this one (they take the goal as input and ignore obstacles, §8.1); the OWN_DATA
+#: scripts learn from their own experience (or, OMPL, plan) and take no dataset
 CONTROLLERS: dict[str, tuple[str, tuple[str, ...]]] = {
     "local-flc": ("local_control.py", ("--model", "flc")),
     "local-ffn": ("local_control.py", ("--model", "ffn", "--starts", "500")),
@@ -74,8 +75,12 @@ CONTROLLERS: dict[str, tuple[str, tuple[str, ...]]] = {
     "adhdp-stable": ("adhdp.py", ("--form", "stable")),
     "adhdp-paper": ("adhdp.py", ("--form", "paper")),
     "ppo": ("ppo.py", ()),
+    # the motion planner a user would otherwise pick: planning per start, nothing learnt
+    "ompl": ("ompl_control.py", ()),
 }
-ONLINE = ("adhdp.py", "ppo.py")
+#: rows that need an optional package, and the package (left out, with a line, without it)
+NEEDS = {"ompl": "ompl"}
+OWN_DATA = ("adhdp.py", "ppo.py", "ompl_control.py")
 #: the order the rows are handed out in: the longest first, so that the rows that finish
 #: last are short ones and the two slots end together.  Each row's seconds as measured here
 #: (2 cores, two rows at a time, one thread each); a row not listed goes last.  Only the
@@ -86,7 +91,7 @@ ROW_SECONDS = {
     "evaluator-nnc-antq-walls-dream": 35, "global-rbf": 15, "evaluator-nnc": 14,
     "local-ffn": 12, "evaluator-nnc-biased": 11, "evaluator-nnc-antq": 10,
     "evaluator-nnc-antq-walls": 10, "global-nnc": 9, "global-nnc-wta": 7, "global-mlp": 6,
-    "evaluator-exact": 5, "local-flc": 3,
+    "evaluator-exact": 5, "local-flc": 3, "ompl": 10,
 }  # fmt: skip
 COLUMNS = (
     "success_rate",
@@ -99,6 +104,7 @@ COLUMNS = (
     "train_seconds",
     "critic_seconds",
     "learn_seconds",
+    "planning_seconds_per_trial",
     "seconds",
 )
 
@@ -116,6 +122,11 @@ def main() -> None:
     unknown = [v for v in names if v not in CONTROLLERS]
     if unknown:
         raise SystemExit(f"unknown controllers {unknown}; valid: {', '.join(CONTROLLERS)}")
+    missing = [v for v in names if v in NEEDS and find_spec(NEEDS[v]) is None]
+    for name in missing:  # said, and left out: the other rows need nothing extra
+        print(f"{name}: left out, it needs the {NEEDS[name]} package (pip install "
+              f"'torchfuzzy-control[{NEEDS[name]}]')", flush=True)  # fmt: skip
+    names = [v for v in names if v not in missing]
     if args.quick:
         args.cap(starts=12, trials=16)
     table = start_table("compare", args, "comparison")
@@ -126,7 +137,7 @@ def main() -> None:
     settings["map_text"] = load_map(args.map).to_text()
     dataset = args.dataset
     explore_seconds = 0.0
-    if not dataset and any(CONTROLLERS[v][0] not in ONLINE for v in names):
+    if not dataset and any(CONTROLLERS[v][0] not in OWN_DATA for v in names):
         sim = ArmSim(args.map, device=world.device(args.device), backend=args.sim_backend)
         start = time.perf_counter()
         generations = 30 if args.quick else args.max_generations
@@ -160,13 +171,13 @@ def main() -> None:
         argv = [*script_argv(HERE / script, args, out), *extra]
         if script == "local_control.py":
             argv += ["--eval-map", args.map]
-        elif script in ONLINE:
+        elif script in OWN_DATA:
             argv += ["--map", args.map]
         else:
             argv += ["--map", args.map, "--dataset", dataset]
         start = time.perf_counter()
         row = {"controller": name, **run_script(argv, out / "summary.json", name, threads)}
-        if script != "local_control.py" and script not in ONLINE:
+        if script != "local_control.py" and script not in OWN_DATA:
             # the shared exploration is part of what every learner needed
             row["explore_seconds"] = explore_seconds
         # what it took to get this controller from nothing: its exploration and its training
