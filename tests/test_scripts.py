@@ -330,6 +330,7 @@ BAD_OPTIONS = [
     ("ppo.py", "--arms", "0", "[1, inf)"),
     ("explore.py", "--block-size", "0", "[1, inf)"),
     ("plan.py", "--sim-backend", "fast", "invalid choice"),
+    ("ompl_control.py", "--time-limit", "0", "(0, inf)"),
     ("demo.py", "--rules", "0", "[1, inf)"),
     ("anfis_benchmarks.py", "--example", "xor", "invalid choice"),
     ("pendulum.py", "--episodes", "0", "[1, inf)"),
@@ -354,7 +355,7 @@ def test_every_script_has_a_bad_option_test():
 
 
 def test_compare_quick_run_writes_one_named_row_per_controller(tmp_path):
-    names = ["local-flc", "global-mlp", "adhdp-paper", "ppo", "evaluator-exact"]
+    names = ["local-flc", "global-mlp", "adhdp-paper", "ppo", "evaluator-exact", "ompl"]
     _run(
         "train/compare.py",
         "--quick",
@@ -371,8 +372,11 @@ def test_compare_quick_run_writes_one_named_row_per_controller(tmp_path):
     for row in rows:
         assert {"success_rate", "reachable_success_rate", "path_ratio", "trials"} <= set(row)
         assert row["trials"] == 16
+    by_name = {row["controller"]: row for row in rows}
     # the exact value is the upper bound: it reaches every reachable start of the trials
-    assert rows[-1]["reachable_success_rate"] == 1.0
+    assert by_name["evaluator-exact"]["reachable_success_rate"] == 1.0
+    # the planner's row reports what it costs: planning, per trial
+    assert by_name["ompl"]["planning_seconds_per_trial"] > 0
     table = (tmp_path / "run" / "compare.md").read_text()
     assert all(f"| {name} |" in table for name in names)
 
