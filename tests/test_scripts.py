@@ -114,10 +114,14 @@ def test_anfis_three_input_and_sinc(tmp_path):
 
 
 def test_plan_script_reports_the_wall_map_and_draws_a_path(tmp_path):
+    # the thesis's grid of one control step: the same script, a solve 30x faster than the
+    # fine grid's (which the planner's own tests solve)
     _run(
         "train/plan.py",
         "--map",
         "wall",
+        "--reach",
+        "1",
         "--logdir",
         str(tmp_path / "run"),
         "--png",
@@ -126,6 +130,7 @@ def test_plan_script_reports_the_wall_map_and_draws_a_path(tmp_path):
         str(tmp_path / "s.json"),
     )
     summary = json.loads((tmp_path / "s.json").read_text())
+    assert summary["reach"] == 1 and summary["points_per_joint"] == 40
     assert summary["all_free_reach_goal"] is True
     assert summary["free_states"] == summary["free_states_reaching_goal"] > 10_000
     assert 5 <= summary["median_steps"] <= 30

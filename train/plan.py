@@ -1,7 +1,8 @@
 """The exact planner on a map: build figures, steps-to-goal statistics, and a picture of an
 optimal path from a random start (the physical-limit baseline of thesis ch. 3).
 
-    python train/plan.py [--map wall] [--seed 0] [--png PATH] [--logdir DIR] [--summary-json PATH]
+    python train/plan.py [--map wall] [--reach 2] [--seed 0] [--png PATH] [--logdir DIR]
+        [--summary-json PATH]
 """
 
 from __future__ import annotations
@@ -27,13 +28,17 @@ class Args(RunArgs):
     sim_backend: str = option("auto", "continuous collision", choices=BACKENDS)
     png: str = option("", "PNG of an optimal path (default in logdir)")
     gamma: float = option(0.97, "discount per control step", interval="(0, 1]")
+    reach: int = option(
+        2, "grid steps per joint a move takes (2: the fine grid; 1: the thesis's)",
+        interval="[1, inf)",
+    )  # fmt: skip
 
 
 def main() -> None:
     args = parse(Args, __doc__)
     writer, logdir = start_run("plan", args)
     sim = ArmSim(args.map, device=args.device, backend=args.sim_backend)
-    solved = plan(sim)
+    solved = plan(sim, reach=args.reach)
     steps, free = solved.steps, solved.free
     reachable = steps >= 0
     finite = steps[reachable].float()
@@ -48,6 +53,7 @@ def main() -> None:
     summary = {
         "map": args.map,
         "sim_backend": sim.ccd.backend,
+        "reach": solved.reach,
         "points_per_joint": solved.points_per_joint,
         "grid_states": int(steps.numel()),
         "free_states": int(free.sum()),
