@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import functools
 import math
-import re
 import warnings
 from collections.abc import Mapping, Sequence
 
@@ -41,6 +40,7 @@ from torchfuzzy.fis_text import (
     format_expression,
     format_linear,
     format_number,
+    is_variable_name,
     parse_fis_text,
 )
 from torchfuzzy.function import Function
@@ -86,10 +86,10 @@ def _names(names: Sequence[str], what: str) -> list[str]:
     if isinstance(names, str) or not isinstance(names, Sequence) or not names:
         raise TypeError(f"{what} must be a non-empty list of names, got {names!r}")
     for name in names:
-        if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z_]\w*", name):
-            raise ValueError(f"{what}: variable name {name!r} must be an identifier")
-        if name.upper() in KEYWORDS:
-            raise ValueError(f"{what}: variable name {name!r} is a keyword")
+        if not isinstance(name, str) or not is_variable_name(name):
+            keyword = isinstance(name, str) and name.upper() in KEYWORDS
+            reason = "is a keyword" if keyword else "must be an identifier"
+            raise ValueError(f"{what}: variable name {name!r} {reason}")
     if len(set(names)) != len(names):
         raise ValueError(f"{what} name a variable twice: {list(names)}")
     return list(names)

@@ -282,6 +282,11 @@ def parse_fis_text(text: str) -> FISDefinition:
     return fis_definition(settings, terms, ranges, rules)
 
 
+def is_variable_name(name: str) -> bool:
+    """Can ``name`` name a variable: an identifier that is not a keyword?"""
+    return bool(re.fullmatch(r"[A-Za-z_]\w*", name)) and name.upper() not in KEYWORDS
+
+
 def _check_header(raw: str, line_no: int, settings: dict[str, str]) -> dict[str, str]:
     """A FIS header's settings: known keys, inputs and outputs named as identifiers."""
     for key, value in settings.items():
@@ -297,7 +302,7 @@ def _check_header(raw: str, line_no: int, settings: dict[str, str]) -> dict[str,
             raise RuleSyntaxError(f"header must give {key}=…", line_no, 0, raw)
     names = settings["inputs"].split(",") + settings["outputs"].split(",")
     for name in names:
-        if not re.fullmatch(r"[A-Za-z_]\w*", name) or name.upper() in KEYWORDS:
+        if not is_variable_name(name):
             raise RuleSyntaxError(
                 f"variable name {name!r} must be an identifier and not a keyword",
                 line_no,

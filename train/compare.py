@@ -91,7 +91,8 @@ ROW_SECONDS = {
     "evaluator-nnc-antq-walls-dream": 35, "global-rbf": 15, "evaluator-nnc": 14,
     "local-ffn": 12, "evaluator-nnc-biased": 11, "evaluator-nnc-antq": 10,
     "evaluator-nnc-antq-walls": 10, "global-nnc": 9, "global-nnc-wta": 7, "global-mlp": 6,
-    "evaluator-exact": 5, "local-flc": 3, "ompl": 10,
+    "evaluator-exact": 5, "local-flc": 3,
+    "ompl": 10,  # not measured in a table: 74 ms a trial in its own 500-trial run, and start-up
 }  # fmt: skip
 COLUMNS = (
     "success_rate",

@@ -39,7 +39,7 @@ from arm_env.world.maps import GridMap
 from arm_env.world.sim import ArmSim
 
 
-def _plain(value):
+def plain_data(value):
     """A tensor as plain data (no autograd graph, on the CPU): an action or start from a
     torch policy may carry its graph, which numpy cannot read."""
     return value.detach().cpu() if isinstance(value, torch.Tensor) else value
@@ -105,7 +105,9 @@ class ArmEnv(gymnasium.Env):
         self._generator.manual_seed(int(self.np_random.integers(2**62)))
         q = None
         if options and "q" in options:
-            q = torch.as_tensor(_plain(options["q"]), dtype=self.sim.dtype, device=self.sim.device)
+            q = torch.as_tensor(
+                plain_data(options["q"]), dtype=self.sim.dtype, device=self.sim.device
+            )
             if q.shape != (self.sim.n_joints,):
                 raise ValueError(f"options['q'] must have shape ({self.sim.n_joints},)")
         self._state = self.episodes.reset(1, self._generator, q=q)
@@ -118,7 +120,7 @@ class ArmEnv(gymnasium.Env):
             raise RuntimeError("call reset() before step()")
         if self._ended is not None:  # Gymnasium leaves this undefined; paying again is wrong
             raise RuntimeError(f"the episode is {self._ended}: call reset() before step()")
-        action = np.asarray(_plain(action), dtype=np.float32)
+        action = np.asarray(plain_data(action), dtype=np.float32)
         if action.shape != self.action_space.shape:
             raise ValueError(
                 f"action must have shape {self.action_space.shape}, got {action.shape}"

@@ -29,17 +29,11 @@ except ImportError as err:  # pragma: no cover - exercised only without the extr
         "arm_env.adapters.sb3 needs stable-baselines3: pip install 'torchfuzzy-control[rl]'"
     ) from err
 
-from arm_env.adapters.gym_env import arm_spaces
+from arm_env.adapters.gym_env import arm_spaces, plain_data
 from arm_env.control.episode import ArmEpisodes
 from arm_env.world.maps import GridMap
 from arm_env.world.sim import ArmSim
 from torchfuzzy._validation import check_size
-
-
-def _plain(value):
-    """A tensor as plain data (no autograd graph, on the CPU): an action or start from a
-    torch policy may carry its graph, which numpy cannot read."""
-    return value.detach().cpu() if isinstance(value, torch.Tensor) else value
 
 
 class ArmSB3VecEnv(VecEnv):
@@ -89,7 +83,7 @@ class ArmSB3VecEnv(VecEnv):
         return self._observe(self._state)
 
     def step_async(self, actions: np.ndarray) -> None:
-        actions = np.asarray(_plain(actions), dtype=np.float32).reshape(self.num_envs, -1)
+        actions = np.asarray(plain_data(actions), dtype=np.float32).reshape(self.num_envs, -1)
         if actions.shape != (self.num_envs, self.sim.n_joints):
             raise ValueError(
                 f"actions must have shape ({self.num_envs}, {self.sim.n_joints}), got "

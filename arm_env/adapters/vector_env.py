@@ -26,17 +26,11 @@ except ImportError as err:  # pragma: no cover - exercised only without the extr
         "arm_env.adapters.vector_env needs gymnasium: pip install 'torchfuzzy-control[gym]'"
     ) from err
 
-from arm_env.adapters.gym_env import arm_spaces
+from arm_env.adapters.gym_env import arm_spaces, plain_data
 from arm_env.control.episode import ArmEpisodes
 from arm_env.world.maps import GridMap
 from arm_env.world.sim import ArmSim
 from torchfuzzy._validation import check_size
-
-
-def _plain(value):
-    """A tensor as plain data (no autograd graph, on the CPU): an action or start from a
-    torch policy may carry its graph, which numpy cannot read."""
-    return value.detach().cpu() if isinstance(value, torch.Tensor) else value
 
 
 class ArmVectorEnv(VectorEnv):
@@ -95,7 +89,9 @@ class ArmVectorEnv(VectorEnv):
             self._generator.manual_seed(seed)
         q = None
         if options and "q" in options:
-            q = torch.as_tensor(_plain(options["q"]), dtype=self.sim.dtype, device=self.sim.device)
+            q = torch.as_tensor(
+                plain_data(options["q"]), dtype=self.sim.dtype, device=self.sim.device
+            )
         self._state = self.episodes.reset(self.num_envs, self._generator, q=q)
         self._needs_reset[:] = False
         return self._numpy(self.episodes.observe(self._state)), {}
@@ -107,7 +103,7 @@ class ArmVectorEnv(VectorEnv):
     def step(self, actions):
         if self._state is None:
             raise RuntimeError("call reset() before step()")
-        actions = np.asarray(_plain(actions), dtype=np.float32)
+        actions = np.asarray(plain_data(actions), dtype=np.float32)
         if actions.shape != self.action_space.shape:
             raise ValueError(
                 f"actions must have shape {self.action_space.shape}, got {actions.shape}"

@@ -176,8 +176,7 @@ def _check_transitions(path: Path, sim: ArmSim, fractured: Fractured, starts) ->
                 f"{value.dtype} {tuple(value.shape)}"
             )
     state, action, nxt = (getattr(t, k).to(sim.dtype) for k in ("state", "action", "next_state"))
-    first = ~torch.cat([torch.zeros(1, dtype=torch.bool, device=state.device),
-                        fractured.path[1:] == fractured.path[:-1]])  # fmt: skip
+    first = fractured.begins
     gap = wrap_angle(state[first] - starts.to(state)).abs().amax(-1)
     if bool((gap > STEP_ATOL).any()):
         row = int(first.nonzero()[int(gap.argmax())])

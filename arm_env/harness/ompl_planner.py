@@ -20,6 +20,7 @@ controller sees it, and its path's control steps are then replayed step by step.
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 
@@ -98,7 +99,7 @@ class OmplPlanner:
             raise ValueError("no free state puts the tip in the goal cell: nothing to plan into")
         self._goal = goal_region(self._si, self, pool)
         self._planner_name = planner
-        self._og = og
+        self._ob, self._og = ob, og
         self.checks = 0  # states and motions checked (the cost of planning)
 
     # ----------------------------------------------------------------- the rules
@@ -126,7 +127,7 @@ class OmplPlanner:
     def plan(self, q: Tensor) -> Tensor | None:
         """A shortened path ``(M, n)`` of waypoints from ``q`` ``(n,)`` whose last one has
         the tip in the goal cell, or ``None`` where none was found in ``time_limit``."""
-        ob, og = require_ompl()[0], self._og
+        ob, og = self._ob, self._og
         start = self._si.allocState()
         for i, v in enumerate(wrap_angle(q.to(self.sim.dtype)).tolist()):
             start[i] = v
@@ -156,8 +157,8 @@ class OmplPlanner:
             return None
         states, actions = [wrap_angle(q.to(self.sim.dtype))], []
         for b in waypoints[1:]:
-            _, step = self.motion_steps(states[-1], b)
-            for _ in range(int(self.sim.control_steps(wrap_angle(b - states[-1]))[0])):
+            starts, step = self.motion_steps(states[-1], b)
+            for _ in range(starts.shape[0]):
                 result = self.sim.step(states[-1][None], step[None])
                 states.append(result.q[0])
                 actions.append(step)
@@ -168,8 +169,9 @@ class OmplPlanner:
         return None
 
 
+@functools.cache
 def _classes():
-    """The OMPL subclasses, made when OMPL is imported (it is an optional extra)."""
+    """The OMPL subclasses, made once, when OMPL is first imported (an optional extra)."""
     ob = require_ompl()[0]
 
     class MotionValidator(ob.MotionValidator):

@@ -68,6 +68,15 @@ def trajectory_settings(sim: ArmSim) -> dict[str, Any]:
     }
 
 
+def settings_sim(settings: dict[str, Any], dtype: torch.dtype) -> ArmSim:
+    """The simulator :func:`trajectory_settings` describe (map, arm, ``max_step``, contact
+    tolerance), in ``dtype``."""
+    return ArmSim(
+        from_text(settings["map_text"]), settings["lengths"], settings["max_step"],
+        dtype=dtype, contact_tolerance=settings["contact_tolerance"],
+    )  # fmt: skip
+
+
 def trajectory_fingerprint(settings: dict[str, Any]) -> str:
     """A short hash of :func:`trajectory_settings`: the harness writes it into the run's
     summary, and replay checks the file's settings against it."""
@@ -188,10 +197,7 @@ def replay_trajectories(
     data = _load(path)
     settings = data["settings"]
     try:
-        sim = ArmSim(
-            from_text(settings["map_text"]), settings["lengths"], settings["max_step"],
-            dtype=torch.float64, contact_tolerance=settings["contact_tolerance"],
-        )  # fmt: skip
+        sim = settings_sim(settings, torch.float64)
     except (KeyError, TypeError, ValueError) as error:
         raise TrajectoryError(f"{path}: its settings do not make a simulator ({error})") from None
     q, steps, reached, goal = _check_shapes(path, data, sim.n_joints)
@@ -325,10 +331,7 @@ def _check_starts(path: Path, data: dict[str, Any], seed: int) -> None:
     from arm_env.control.episode import ArmEpisodes
 
     settings, q = data["settings"], data["q"]
-    sim = ArmSim(
-        from_text(settings["map_text"]), settings["lengths"], settings["max_step"],
-        dtype=DTYPES[settings["dtype"]], contact_tolerance=settings["contact_tolerance"],
-    )  # fmt: skip
+    sim = settings_sim(settings, DTYPES[settings["dtype"]])
     drawn = ArmEpisodes(sim, q.shape[1] - 1).reset(q.shape[0], harness_generator(seed)).q.cpu()
     off = (drawn != q[:, 0]).any(-1)
     if bool(off.any()):

@@ -107,11 +107,16 @@ class Paths(TensorRecord):
         return last
 
     @property
-    def starts(self) -> Tensor:
-        """``(P, S)`` each path's first state."""
+    def begins(self) -> Tensor:
+        """``(N,)`` bool: the step begins its path."""
         first = torch.ones_like(self.path, dtype=torch.bool)
         first[1:] = self.path[1:] != self.path[:-1]
-        return self.transitions.state[first]
+        return first
+
+    @property
+    def starts(self) -> Tensor:
+        """``(P, S)`` each path's first state."""
+        return self.transitions.state[self.begins]
 
     @property
     def final_states(self) -> Tensor:
