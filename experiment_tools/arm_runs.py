@@ -65,19 +65,21 @@ def exploration_data(
     logdir: Path,
     world: World | None = None,
     progress: bool | None = None,
+    goals: bool = False,
 ) -> tuple[Fractured, float]:
     """A learning script's GA paths: the saved exploration ``args.dataset`` (refused if it
     was made on another map or arm), or a fresh exploration of ``args.starts`` starts
     saved as ``logdir/exploration.pt`` (the blocks shared among the ranks of ``world``;
     rank 0's dataset on every rank).  Returns the fractured paths on the simulator's device
     and the seconds the exploration took (0 for a saved one).  ``progress``: the
-    exploration's bar of starts (``None``: on a terminal only, ``False``: never)."""
+    exploration's bar of starts (``None``: on a terminal only, ``False``: never).
+    ``goals``: explore for every goal (each start its own goal cell)."""
     if args.dataset:
         return load_exploration(args.dataset, sim).fractured, 0.0
     begin = time.perf_counter()
     fractured = explore_and_save(
         sim, args.starts, logdir / "exploration.pt", args.seed, args.ga_trials,
-        args.max_generations, world, progress=progress,
+        args.max_generations, world, progress=progress, goals=goals,
     )  # fmt: skip
     return fractured, time.perf_counter() - begin
 
@@ -138,8 +140,8 @@ def finish_evaluation(
         "blocked_step_fraction": harness["blocked_step_fraction"],
         "trials": args.trials,
         "horizon": args.horizon,
-        "seed": args.seed,  # with the map's goal, replay draws the starts again from it
-        "goals": "per-trial" if evaluation.per_trial_goals else "map",
+        "seed": args.seed,  # replay draws the starts (and random goals) again from it
+        "goals": evaluation.goal_kind,
         "world_size": (world or World()).size,
         **figures,
         **pinned,

@@ -309,6 +309,36 @@ def test_evaluator_control_quick_run_reports_the_critic_and_its_trajectories_rep
         assert "dream_reached_0" in summary and summary["trap_nodes"] >= 0
 
 
+def test_evaluator_control_with_random_goals_judges_each_trial_against_its_own_goal(tmp_path):
+    """--goals random: the exploration for every goal, one critic, each trial its own goal
+    drawn by the harness, the reference solved per goal; the file replays against its
+    summary, and the goals or starts chosen instead of drawn are refused."""
+    import torch
+
+    from arm_env.harness.replay import TrajectoryError, replay_trajectories, trajectory_digest
+
+    out = _run(
+        "train/evaluator_control.py", "--quick", "--goals", "random", "--dream", "1", "--trials",
+        "10",
+        "--logdir", str(tmp_path / "run"), "--summary-json", str(tmp_path / "s.json"),
+        "--save-trajectories", str(tmp_path / "t.pt"),
+    )  # fmt: skip
+    assert "dreaming round 1/1" in out and "reached their goals" in out
+    summary = json.loads((tmp_path / "s.json").read_text())
+    assert summary["goals"] == "random" and summary["trials"] == 10
+    assert summary["reachable_fraction"] > 0.5 and summary["success_rate"] > 0
+    data = torch.load(tmp_path / "t.pt", weights_only=True)
+    assert len({tuple(g) for g in data["goal"].tolist()}) > 5  # each trial its own goal
+    replayed = replay_trajectories(tmp_path / "t.pt", summary=summary)
+    assert replayed["success_rate"] == summary["success_rate"]
+    # goals switched to cells the arms pass through, file and summary edited together
+    data["goal"] = data["goal"].roll(1, 0)
+    torch.save(data, tmp_path / "forged.pt")
+    forged = {**summary, "trajectory_digest": trajectory_digest(data)}
+    with pytest.raises(TrajectoryError, match="goals were chosen, not drawn"):
+        replay_trajectories(tmp_path / "forged.pt", summary=forged)
+
+
 @pytest.mark.parametrize(
     ("option", "value"), [("--critic", "nnc-fitness"), ("--end-rule", "fitness")]
 )

@@ -702,6 +702,66 @@ class NNC(RuleText, Function):
             out[rows] = self.forward_dense(x[rows])
         return out
 
+    def forward_columns(self, x: Tensor, values: Tensor, column: Tensor) -> Tensor:
+        """Eq 2.11 with the node values ``values`` ``(M, C)`` in place of the learnt ones,
+        query ``i`` reading column ``column[i]``: ``(N,)``.  The weights are the NNC's own
+        (its nodes, σs, counts and bias); only the values differ — the form of a critic
+        whose node values depend on a goal, one column per goal, each query asking for its
+        own (:class:`~torchfuzzy.control.GoalCritic`).  The same sum as ``forward`` with
+        ``values`` as the NNC's values, column by column (within the local evaluation's
+        tolerance, tested), without the ``(N, C)`` output: queries sum their neighbours'
+        own column only.  Not differentiable (inference); modes but ``wta``."""
+        if self.n_nodes == 0:
+            raise NotFittedError("NNC has no nodes yet; call fit(x, y) or partial_fit(x, y) first")
+        if self.mode == "wta":
+            raise ValueError("forward_columns weighs every nearby node: not for mode 'wta'")
+        check_finite(x, "x")
+        n, m = x.shape[0], self.n_nodes
+        if values.dim() != 2 or values.shape[0] != m:
+            raise ValueError(f"values must have shape ({m}, C), got {tuple(values.shape)}")
+        if column.shape != (n,) or column.dtype.is_floating_point:
+            raise ValueError(f"column must be ({n},) integer indices, got {tuple(column.shape)}")
+        if n and (int(column.min()) < 0 or int(column.max()) >= values.shape[1]):
+            raise ValueError(f"column indices must lie in [0, {values.shape[1]})")
+        values = values.to(x)
+        with torch.no_grad():
+            if self.cutoff is None or x.device.type != "cpu" or n == 0:
+                return self._dense_columns(x, values, column)
+            search = self._search()
+            indptr_np, indices_np = search.rows(x.detach().cpu().contiguous().numpy())
+            indptr = torch.from_numpy(indptr_np).to(x.device)
+            per_row = indptr[1:] - indptr[:-1]
+            node = torch.from_numpy(indices_np).to(device=x.device, dtype=torch.long)
+            row = torch.repeat_interleave(torch.arange(n, device=x.device), per_row)
+            logits = -(x[row] - self.centers[node]).square().sum(-1) / self.sigmas[node].square()
+            if self.mode == "mean":
+                logits = logits + self.counts[node].log()
+            top = x.new_full((n,), -torch.inf).scatter_reduce(0, row, logits, "amax")
+            top = torch.where(torch.isfinite(top), top, 0.0)
+            g = (logits - top[row]).exp()
+            total = x.new_zeros(n).index_add_(0, row, g)
+            numerator = x.new_zeros(n).index_add_(0, row, g * values[node, column[row]])
+            denominator = total + self.bias * (-top).exp()
+            out = numerator / torch.where(denominator > 0, denominator, 1.0)
+            kept = total * top.exp()
+            weight = float(self.counts.sum()) if self.mode == "mean" else float(m)
+            left_out = weight * float(np.exp(-(self.cutoff**2)))
+            loose = (per_row == 0) | (2 * left_out > self.LOCAL_TOLERANCE * (kept + self.bias))
+            if bool(loose.any()):
+                rows = loose.nonzero().squeeze(1)
+                out[rows] = self._dense_columns(x[rows], values, column[rows])
+            return out
+
+    def _dense_columns(self, x: Tensor, values: Tensor, column: Tensor) -> Tensor:
+        """:meth:`forward_columns` over every node, in blocks of rows."""
+        parts = []
+        for rows in torch.arange(x.shape[0], device=x.device).split(
+            max(1, self.BLOCK_ENTRIES // self.n_nodes)
+        ):
+            weights, _ = self._weights(self.node_logits(x[rows]))  # (R, M)
+            parts.append((weights * values[:, column[rows]].T).sum(1))
+        return torch.cat(parts) if parts else x.new_zeros(0)
+
     def nearest(self, x: Tensor) -> Tensor:
         """Index ``(*,)`` of the most activated node for each input."""
         x = self.check_input(x)

@@ -4,7 +4,8 @@ with action deduction) — a configuration of the controller architecture (searc
 judged by the evaluator) evaluated by the harness.
 
     python train/evaluator_control.py [--critic nnc-antq-walls] [--map wall] [--dataset PATH]
-        [--dream 5] [--trials 100] [--horizon 50] [--save-trajectories PATH] [--quick]
+        [--dream 5] [--goals map|random] [--trials 100] [--horizon 50]
+        [--save-trajectories PATH] [--quick]
         [--quiet] [--seed 0] [--device cpu] [--logdir DIR] [--summary-json PATH]
 
 The pipeline is the library's (``arm_env.control.critics``, ``torchfuzzy.control.critics``); this
@@ -23,6 +24,12 @@ The single-pass critics value the states of a GA path that ends short of the goa
 search box) are given in control steps.  Without ``--dataset`` the script explores the map
 itself (``--starts`` starts) and saves the exploration in its run folder.
 
+``--goals random``: one critic of every goal of the map (the Ant-Q critics,
+``arm_env.control.critics.learn_goal_critic``): the exploration gives each start its own
+goal cell, the dreams random goals, and each trial of the harness its own goal cell drawn
+from the harness's stream, judged against the planner's reference for that goal (the grid
+built once per map, solved per goal).  ``--goals map`` (the default) is the thesis's task.
+
 Under ``torchrun --nproc-per-node N`` the ranks share the exploration's blocks, the TD
 critic's minibatches and online dreams, and the evaluation's trials; rank 0 writes the logs
 and the summary (``world_size`` in it).
@@ -40,13 +47,18 @@ from dataclasses import dataclass, fields
 import torch
 
 from arm_env import ArmSim
-from arm_env.control.critics import ArmCriticConfig, arm_controller, learn_critic
+from arm_env.control.critics import (
+    ArmCriticConfig,
+    arm_controller,
+    learn_critic,
+    learn_goal_critic,
+)
 from arm_env.control.plant import with_map_goal
 from arm_env.control.value import value_error, value_reference, value_slice_image
 from arm_env.harness.breakdown import step_breakdown
 from arm_env.harness.evaluate import evaluate, harness_generator
 from arm_env.pictures.render import log_image, save_png
-from arm_env.planning.planner import cached_plan
+from arm_env.planning.planner import cached_grid, cached_plan
 from experiment_tools.arm_runs import (
     ControlArgs,
     ExplorationArgs,
@@ -96,20 +108,33 @@ def main() -> None:
     # each phase a line when it ends (and a bar while it runs, on a terminal)
     show = world.is_main and not args.quiet
     progress = False if args.quiet else None
-    fractured, explore_seconds = exploration_data(args, sim, logdir, world, progress)
+    every_goal = args.goals == "random"
+    fractured, explore_seconds = exploration_data(
+        args, sim, logdir, world, progress, goals=every_goal
+    )
     source = args.dataset or f"{args.starts} starts"
     paths = int(fractured.lengths.shape[0])
     report_phase("exploration", f"{paths} paths from {source}", explore_seconds, show)
     plan_begin = time.perf_counter()
-    plan = world.main_first(lambda: cached_plan(sim))  # solved once, then loaded
-    report_phase("plan", "the exact planner's values", time.perf_counter() - plan_begin, show)
-    reference = value_reference(plan, args.gamma)  # the exact values the critic is judged by
+    if every_goal:  # the planner's grid, solved for each trial's goal by the harness
+        grid = world.main_first(lambda: cached_grid(sim))  # built once, then loaded
+        plan = grid.solve() if sim.goal is not None else None  # the map's, to judge values
+        what = "the planner's grid, every trial's goal solved on it"
+    else:
+        plan = grid = world.main_first(lambda: cached_plan(sim))  # solved once, then loaded
+        what = "the exact planner's values"
+    report_phase("plan", what, time.perf_counter() - plan_begin, show)
+    # the exact values the critic is judged by (for the map's goal)
+    reference = None if plan is None else value_reference(plan, args.gamma)
 
     config = args.critic_config()
     critic_begin = time.perf_counter()
-    critic, info = learn_critic(
-        config, sim, fractured, stream, plan, world, writer, reference, show=show
-    )
+    if every_goal:
+        critic, info = learn_goal_critic(config, sim, fractured, stream, world, writer, show)
+    else:
+        critic, info = learn_critic(
+            config, sim, fractured, stream, plan, world, writer, reference, show=show
+        )
     critic_seconds = time.perf_counter() - critic_begin
     nodes = f", {info['nodes']} nodes" if "nodes" in info else ""
     report_phase("critic", f"{args.critic}{nodes}", critic_seconds, show)
@@ -119,7 +144,7 @@ def main() -> None:
     control_begin = time.perf_counter()
     evaluation = evaluate(
         sim, controller.act, args.trials, args.horizon, harness_generator(args.seed),
-        plan=plan, world=world, progress=progress,
+        plan=grid, goals="random" if every_goal else None, world=world, progress=progress,
     )  # fmt: skip
     control_seconds = time.perf_counter() - control_begin
     if not world.is_main:  # rank 0 judges the critic and writes the results
@@ -132,14 +157,21 @@ def main() -> None:
     def value_of(q: torch.Tensor) -> torch.Tensor:
         return critic(with_map_goal(sim, q))
 
-    errors = value_error(plan, value_of, reference=reference)
-    # where the steps go, against the planner's count of steps left (arm_env.harness.breakdown)
-    accounts = step_breakdown(plan, evaluation) if bool(evaluation.reached.any()) else {}
+    # the critic's values for the map's goal against the exact ones, where it has a goal
+    errors = value_error(plan, value_of, reference=reference) if plan is not None else {}
+    # where the steps go, against the planner's count of steps left (arm_env.harness.breakdown;
+    # for the map's goal)
+    accounts = {}
+    if bool(evaluation.reached.any()) and not every_goal:
+        accounts = step_breakdown(plan, evaluation)
     lost = {f"steps_{k}": v for k, v in accounts.items() if k not in ("trials", "steps")}
-    picture = value_slice_image(plan, value_of)
-    log_image(writer, "critic/value_slice", picture)
-    save_png(picture, logdir / "value_slice.png")
-    if args.critic != "exact":  # the learnt critic, to reload (the exact one is the plan)
+    if plan is not None:
+        picture = value_slice_image(plan, value_of)
+        log_image(writer, "critic/value_slice", picture)
+        save_png(picture, logdir / "value_slice.png")
+    # the learnt critic, to reload (the exact one is the plan; a goal critic's values are
+    # its roadmap's, computed per goal, which a state dict does not hold)
+    if args.critic != "exact" and not every_goal:
         atomic_save(
             {"critic": args.critic, "state_dict": critic.state_dict()}, logdir / "critic.pt"
         )

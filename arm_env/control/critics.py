@@ -43,6 +43,7 @@ from torchfuzzy import ANFIS, MLP, RBF, GaussianFFN
 from torchfuzzy._validation import check_options, check_positive, option
 from torchfuzzy.control import (
     EvaluatorControl,
+    GoalCritic,
     Paths,
     SinglePassConfig,
     SinglePassCritic,
@@ -50,6 +51,7 @@ from torchfuzzy.control import (
     TDConfig,
     TDCritic,
     learn_by_dreaming,
+    learn_roadmap_by_dreaming,
     train_td,
 )
 from torchfuzzy.control.blocks import SEARCH_SCORES, SEARCH_STEPS
@@ -71,6 +73,13 @@ CRITICS: dict[str, str] = {
     "exact": "the planner's exact value: the upper bound, telling the critic's failures "
     "from the search's",
 }
+#: the goals a critic learns and the harness judges it on
+GOALS = {
+    "map": "the map's goal cell (the thesis's task)",
+    "random": "every goal: one critic over (angles, goal), each trial its own goal cell",
+}
+#: the critics that learn every goal at once (:class:`~torchfuzzy.control.GoalCritic`)
+GOAL_CRITICS = ("nnc-antq-walls", "nnc-antq")
 SINGLE_PASS = {"nnc": "plain", "nnc-biased": "biased", "nnc-antq": "antq", "nnc-antq-walls": "antq"}
 #: dreaming: an episode whose last this-many steps moved less than one control step is stuck
 STUCK_STEPS = 5
@@ -114,6 +123,8 @@ class ArmCriticConfig:
             random-action share, Adam learning rate.
         hidden, units: ``td-mlp``'s hidden sizes; ``td-rbf``/``td-ffn``'s units.
         seed: the TD function's initial placement.
+        goals: ``map``, the map's goal, or ``random``: one critic of every goal (the Ant-Q
+            critics, :func:`learn_goal_critic`), each dream and trial its own goal.
     """
 
     critic: str = option("nnc-antq-walls", "the critic", choices=CRITICS)
@@ -151,9 +162,16 @@ class ArmCriticConfig:
     hidden: tuple[int, ...] = option((64, 64), "td-mlp hidden layer sizes")
     units: int = option(200, "td-rbf / td-ffn units", interval="[1, inf)")
     seed: int = option(0, "random seed (the TD function's initial placement)")
+    goals: str = option("map", "the goals learnt and judged", choices=GOALS)
 
     def __post_init__(self) -> None:
         check_options(self)
+        if self.goals == "random" and (self.critic not in GOAL_CRITICS or self.reach <= 0):
+            raise ValueError(
+                f"goals='random' learns one critic of every goal over the moves between its "
+                f"nodes: critic {' or '.join(map(repr, GOAL_CRITICS))} with reach > 0, got "
+                f"{self.critic!r}, reach {self.reach}"
+            )
 
 
 class ExactValue(nn.Module):
@@ -422,4 +440,84 @@ def learn_critic(
         free_starts(sim, stream), generator, stream, world, writer,
         exact_error if plan is not None and value_reference is not None else None,
     )  # fmt: skip
+    return critic, info
+
+
+# ------------------------------------------------------------------ every goal at once
+def with_goals(q: Tensor, goals: Tensor) -> Tensor:
+    """Joint angles ``(B, n)`` and goal cells ``(B, 2)`` → plant states ``(B, n + 2)``."""
+    return torch.cat([q, goals.to(device=q.device, dtype=q.dtype).expand(q.shape[0], 2)], -1)
+
+
+def random_goal_starts(sim: ArmSim, generator: torch.Generator | None) -> Callable[[int], Tensor]:
+    """``count → (count, n + 2)`` plant states at random free configurations, each with
+    its own goal cell (:meth:`ArmSim.sample_goals <arm_env.world.sim.ArmSim.sample_goals>`)
+    and the tip outside it: the dreams of a goal critic."""
+    from arm_env.control.episode import ArmEpisodes
+
+    episodes = ArmEpisodes(sim, None)
+
+    def sample(count: int) -> Tensor:
+        goals = sim.sample_goals(count, generator)
+        return with_goals(episodes.reset(count, generator, goal=goals).q, goals)
+
+    return sample
+
+
+def arm_goal_steps(sim: ArmSim) -> Callable[[Tensor, Tensor], Tensor]:
+    """``(node states, goal cell (2,)) → (M,)`` steps into the goal without a move between
+    nodes: 0 with the tip in the cell, 1 where one control step of the planner's entry
+    lattice puts it there unblocked (:func:`~arm_env.planning.planner.goal_entry`), ``inf``
+    elsewhere."""
+    from arm_env.planning.planner import goal_entry
+
+    def steps(states: Tensor, goal: Tensor) -> Tensor:
+        q = plant_angles(sim, states)
+        cell = goal.to(sim.device).long()
+        out = torch.full((q.shape[0],), math.inf, dtype=torch.float64, device=q.device)
+        inside = sim.reached(q, cell)
+        out[inside] = 0.0
+        outside = (~inside).nonzero().squeeze(1)
+        enters = goal_entry(sim, q[outside], cell)[0]
+        out[outside[enters]] = 1.0
+        return out
+
+    return steps
+
+
+def learn_goal_critic(
+    config: ArmCriticConfig,
+    sim: ArmSim,
+    fractured: Fractured,
+    generator: torch.Generator,
+    world: World | None = None,
+    writer=None,
+    show: bool = True,
+) -> tuple[GoalCritic, dict[str, Any]]:
+    """One critic of every goal (``config.goals == "random"``): the roadmap of the
+    exploration's states (:class:`~torchfuzzy.control.GoalCritic`; whichever goals its
+    paths were after: a node's value is its goal's, not its path's), then ``config.dream``
+    rounds of dreams from random free starts to random goals (:func:`random_goal_starts`),
+    every state they visit joining the roadmap
+    (:func:`~torchfuzzy.control.learn_roadmap_by_dreaming`)."""
+    world = world or World()
+    n = sim.n_joints
+    single = single_pass_config(sim, config)
+    zero_goal = lambda q: with_goals(q, q.new_zeros(2, dtype=torch.long))  # noqa: E731
+    critic = GoalCritic(
+        2 * n, single, arm_features(sim), lambda state: split_state(state, n)[1],
+        arm_goal_steps(sim), node_moves(sim, config.reach),
+        wall_states=lambda count, g: zero_goal(collision_states(sim, count, g)),
+        circles=angle_circles(n),
+    )  # fmt: skip
+    t = fractured.transitions
+    ends = torch.cat([fractured.begins[1:], fractured.begins.new_ones(1)])  # each path's last
+    q = torch.cat([t.state, t.next_state[ends]]).to(device=sim.device, dtype=sim.dtype)
+    info = critic.fit(zero_goal(q), generator)
+    if config.dream:
+        controller = arm_controller(sim, critic, config, generator)
+        info = learn_roadmap_by_dreaming(
+            critic, controller, random_goal_starts(sim, generator), config.dream,
+            config.dream_arms, config.horizon, generator, writer, show=show and world.is_main,
+        )  # fmt: skip
     return critic, info

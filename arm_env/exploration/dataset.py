@@ -31,7 +31,7 @@ class Provenance:
     max_step: float
     ga: dict
     seed: int
-    kind: str  # "global" or "local"
+    kind: str  # "global", "goals" (each start its own goal cell) or "local"
     versions: dict[str, str]
     world_size: int = 1  # processes that explored it
     block_size: int | None = None  # starts per random stream (None: one stream, an old run)
@@ -151,7 +151,16 @@ def load_exploration(path: str | Path, sim: ArmSim) -> Exploration:
             f"{path}: {fractured.n_paths} fractured paths for {solutions.batch_size} solutions"
         )
     fractured = fractured.to(sim.device)
-    _check_transitions(path, sim, fractured, solutions.starts.to(sim.device))
+    goals = None
+    if solutions.goals is not None:
+        goals = solutions.goals.to(sim.device)
+        if goals.shape != (solutions.batch_size, 2) or goals.is_floating_point():
+            raise DatasetError(f"{path}: goals must be ({solutions.batch_size}, 2) integer cells")
+        try:
+            sim.reached(solutions.starts.to(sim.device), goals)  # the cells on the map
+        except ValueError as error:
+            raise DatasetError(f"{path}: {error}") from None
+    _check_transitions(path, sim, fractured, solutions.starts.to(sim.device), goals)
     return Exploration(solutions, fractured, provenance)
 
 
@@ -160,13 +169,14 @@ def load_exploration(path: str | Path, sim: ArmSim) -> Exploration:
 STEP_ATOL = 1e-5
 
 
-def _check_transitions(path: Path, sim: ArmSim, fractured: Fractured, starts) -> None:
+def _check_transitions(path: Path, sim: ArmSim, fractured: Fractured, starts, goals=None) -> None:
     """Every recorded control step is one the simulator makes: each path starts at its
     solution's start and chains (a step starts where the last one ended), every step is
     within ``±max_step`` per joint, and executed from its state it ends within
     :data:`STEP_ATOL` of the recorded next state, blocked and in the goal exactly where the
     record says.  All of them, in one batched step (the main job's 400 paths: about 6 000
-    steps, a few milliseconds)."""
+    steps, a few milliseconds).  ``goals`` ``(P, 2)``: each path's own goal cell (in the
+    goal exactly where the record says, for that cell)."""
     n, t = sim.n_joints, fractured.transitions
     for name in ("state", "action", "next_state"):
         value = getattr(t, name)
@@ -191,7 +201,8 @@ def _check_transitions(path: Path, sim: ArmSim, fractured: Fractured, starts) ->
         raise DatasetError(
             f"{path}: fractured step {int(large.nonzero()[0])} is larger than max_step"
         )
-    result = sim.step(state, action)
+    goal = None if goals is None else goals[fractured.path.to(goals.device)]
+    result = sim.step(state, action, goal)
     off = wrap_angle(result.q - nxt).abs().amax(-1)
     wrong = (
         (off > STEP_ATOL)

@@ -48,7 +48,8 @@ from torchfuzzy.ga import GAResult, GeneticAlgorithm
 __all__ = [  # the exploration's names, and those of its fracturing and datasets
     "BLOCK_SIZE", "DATASET_FORMAT", "DISTANCE_WEIGHT", "Exploration", "Fractured", "Provenance",
     "consistency", "default_ga", "effort", "explore_and_save", "explore_block",
-    "explore_global", "explore_local", "explore_sharded", "exploration_manifest",
+    "explore_global", "explore_local", "explore_sharded", "exploration_kind",
+    "exploration_manifest",
     "fitness_value", "fracture", "load_exploration", "save_dataset",
 ]  # fmt: skip
 
@@ -83,9 +84,17 @@ def explore_global(
     generator: torch.Generator | None = None,
     actions: int = 3,
     callback=None,
+    goals: Tensor | None = None,
 ) -> Solutions:
-    """Evolve an action sequence from every start state to the map's goal (eq 7.1, 7.2)."""
+    """Evolve an action sequence from every start state to the map's goal (eq 7.1, 7.2),
+    or to each start's own goal cell ``goals`` ``(P, 2)``."""
     starts = sim.check_state(starts).reshape(-1, sim.n_joints)
+    if goals is not None:
+        if goals.shape != (starts.shape[0], 2) or goals.is_floating_point():
+            raise ValueError(
+                f"goals must be ({starts.shape[0]}, 2) integer cells, got {tuple(goals.shape)}"
+            )
+        goals = goals.to(sim.device)
     ga = ga or default_ga(sim, actions)
     if ga.genes != actions * sim.n_joints:
         raise ValueError(f"the GA must have {actions * sim.n_joints} genes, got {ga.genes}")
@@ -96,11 +105,12 @@ def explore_global(
         plan = chromosomes.reshape(p * m, actions, n)
         start = starts[index].repeat_interleave(m, 0)
         final, _ = execute(sim, start, plan)
-        distance = sim.distance(final[:, -1])
+        goal = None if goals is None else goals[index].repeat_interleave(m, 0)
+        distance = sim.distance(final[:, -1], goal)
         return fitness_value(effort(chromosomes, n), distance.reshape(p, m))
 
     result = ga.run(fitness, starts.shape[0], generator, callback=callback)
-    return _solutions(sim, starts, result, actions, None)
+    return _solutions(sim, starts, result, actions, None, goals)
 
 
 def explore_local(
@@ -134,13 +144,13 @@ def explore_local(
     return _solutions(sim, starts, result, 1, targets)
 
 
-def _solutions(sim, starts, result: GAResult, actions: int, targets) -> Solutions:
+def _solutions(sim, starts, result: GAResult, actions: int, targets, goals=None) -> Solutions:
     n = sim.n_joints
     best = result.best.reshape(-1, actions, n)
     states, _ = execute(sim, starts, best)
     final = states[:, -1]
     if targets is None:
-        distance, reached = sim.distance(final), sim.reached(final)
+        distance, reached = sim.distance(final, goals), sim.reached(final, goals)
     else:
         tip = sim.forward_kinematics(final)[:, -1]
         distance = (tip - targets).norm(dim=-1)
@@ -156,6 +166,7 @@ def _solutions(sim, starts, result: GAResult, actions: int, targets) -> Solution
         generations=result.generations,
         targets=targets,
         trial_actions=trial_actions.transpose(0, 1),
+        goals=goals,
     )
 
 
@@ -176,12 +187,24 @@ def explore_block(
     ga: GeneticAlgorithm,
     local: bool = False,
     callback=None,
+    goals: bool = False,
 ) -> Solutions:
     """Block ``block`` (``size`` starts) of a run seeded ``seed``: random free starts (tip
     outside the goal for a global run; for a local one, targets at the tips of other random
     free states), then :func:`explore_global` or :func:`explore_local`, all drawn from the
-    block's own stream."""
+    block's own stream.  ``goals``: a global run for every goal — each start its own goal
+    cell (:meth:`ArmSim.sample_goals <arm_env.world.sim.ArmSim.sample_goals>`), the tip
+    outside it."""
     g = block_generator(seed, block)
+    if goals and not local:
+        cells = sim.sample_goals(size, g)
+        starts = sim.sample_free(size, g)
+        for _ in range(1000):  # the tip outside its own goal: those inside drawn again
+            inside = sim.reached(starts, cells).nonzero().squeeze(1)
+            if inside.numel() == 0:
+                break
+            starts[inside] = sim.sample_free(inside.numel(), g)
+        return explore_global(sim, starts, ga, g, ga.genes // sim.n_joints, callback, cells)
     starts = sim.sample_free(size, g, outside_goal=not local)
     if not local:
         return explore_global(sim, starts, ga, g, ga.genes // sim.n_joints, callback)
@@ -189,9 +212,18 @@ def explore_block(
     return explore_local(sim, starts, targets, ga, g, callback)
 
 
+def exploration_kind(local: bool, goals: bool) -> str:
+    """A dataset's ``kind``: ``local``, ``global`` (the map's goal) or ``goals`` (global,
+    each start its own goal cell)."""
+    if local and goals:
+        raise ValueError("a local exploration has targets, not goal cells: goals=True is global")
+    return "local" if local else "goals" if goals else "global"
+
+
 def exploration_manifest(
-    sim: ArmSim, starts: int, seed: int, ga: GeneticAlgorithm, local: bool, block_size: int
-) -> dict:
+    sim: ArmSim, starts: int, seed: int, ga: GeneticAlgorithm, local: bool, block_size: int,
+    goals: bool = False,
+) -> dict:  # fmt: skip
     """What determines the blocks of a run (a resumed run must match it)."""
     return {
         "format": DATASET_FORMAT,
@@ -200,7 +232,7 @@ def exploration_manifest(
         "max_step": float(sim.max_step),
         "starts": int(starts),
         "seed": int(seed),
-        "kind": "local" if local else "global",
+        "kind": exploration_kind(local, goals),
         "block_size": int(block_size),
         "ga": {k: v for k, v in ga.settings().items() if k not in ("device",)},
     }
@@ -217,8 +249,10 @@ def explore_sharded(
     checkpoints: str | Path | None = None,
     callback=None,
     progress: bool | None = None,
+    goals: bool = False,
 ) -> Solutions | None:
-    """Explore ``starts`` random starts in blocks of ``block_size`` (:func:`explore_block`),
+    """Explore ``starts`` random starts in blocks of ``block_size`` (:func:`explore_block`;
+    ``goals``: each start its own goal cell),
     this rank's share of the blocks here, and return every block's solutions in block order
     on rank 0 (``None`` on the other ranks).
 
@@ -237,7 +271,9 @@ def explore_sharded(
     store, seen = None, []
     if checkpoints is not None:
         store = BlockCheckpoints(
-            checkpoints, exploration_manifest(sim, starts, seed, ga, local, block_size), world
+            checkpoints,
+            exploration_manifest(sim, starts, seed, ga, local, block_size, goals),
+            world,
         )
         seen = store.finished()
         if seen and seen[-1] >= len(parts):
@@ -262,7 +298,7 @@ def explore_sharded(
     disable = None if progress is None else not progress
     with Progress(starts, world, "explored starts", done, disable) as bar:
         for b in todo:
-            solutions = explore_block(sim, seed, b, len(parts[b]), ga, local, callback)
+            solutions = explore_block(sim, seed, b, len(parts[b]), ga, local, callback, goals)
             solutions = solutions.to("cpu")
             if store is not None:
                 store.save(b, solutions.as_dict())
@@ -286,6 +322,7 @@ def explore_and_save(
     checkpoints: str | Path | None = None,
     block_size: int | None = None,
     progress: bool | None = None,
+    goals: bool = False,
 ) -> Fractured:
     """The global exploration a learning script runs when it is given no dataset:
     ``starts`` random free starts (tip outside the goal) in blocks (:func:`explore_sharded`,
@@ -298,19 +335,22 @@ def explore_and_save(
     script's few hundred starts are then one GA batch, whose bigger tensors use a second
     thread — and blocks of :data:`BLOCK_SIZE` in a world of several, so that the ranks have
     blocks to share (the dataset then differs from the one-process one: other blocks, other
-    streams).  ``progress``: the bar of starts, as :func:`explore_sharded` draws it."""
+    streams).  ``progress``: the bar of starts, as :func:`explore_sharded` draws it.
+    ``goals``: every start its own goal cell (the exploration of a critic of every goal;
+    the dataset's kind ``goals``)."""
     world = world or World()
     if block_size is None:
         block_size = BLOCK_SIZE if world.distributed else starts
     ga = default_ga(sim, trials=trials, max_generations=max_generations)
     solutions = explore_sharded(
         sim, starts, seed, ga, block_size=block_size, world=world, checkpoints=checkpoints,
-        progress=progress,
+        progress=progress, goals=goals,
     )  # fmt: skip
     fractured = None
     if solutions is not None:
-        fractured = fracture(sim, solutions.starts, solutions.actions)
-        save_dataset(path, sim, solutions, fractured, ga, seed, "global", world.size, block_size)
+        fractured = fracture(sim, solutions.starts, solutions.actions, solutions.goals)
+        kind = exploration_kind(False, goals)
+        save_dataset(path, sim, solutions, fractured, ga, seed, kind, world.size, block_size)
         fractured = fractured.to("cpu")
     return world.broadcast(fractured).to(sim.device)
 

@@ -27,6 +27,8 @@ class Solutions(TensorRecord):
         reached: ``(P,)`` the tip ends in the goal cell.
         generations: ``(P,)`` GA generations spent (all trials).
         targets: ``(P, 2)`` target points (local exploration) or None.
+        goals: ``(P, 2)`` each start's own goal cell (exploration for every goal) or None
+            (the map's goal).
         trial_actions: ``(P, trials, A, n)`` the best of every GA trial.
 
     A :class:`~torchfuzzy.records.TensorRecord`: batches of solutions join with
@@ -42,4 +44,5 @@ class Solutions(TensorRecord):
     reached: Tensor
     generations: Tensor
     targets: Tensor | None = None
+    goals: Tensor | None = None
     trial_actions: Tensor | None = None  # (P, trials, A, n): each trial's best, for §7.5

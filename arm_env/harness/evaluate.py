@@ -39,10 +39,11 @@ from arm_env.harness.optimal import (
 from arm_env.harness.replay import (
     TRAJECTORY_FORMAT,
     harness_generator,
+    harness_goals,
     replay_trajectories,
     trajectory_settings,
 )
-from arm_env.planning.planner import Plan
+from arm_env.planning.planner import Plan, PlanGrid
 from arm_env.world.sim import ArmSim, wrap_angle
 from torchfuzzy._validation import check_size
 from torchfuzzy.control import rollout
@@ -50,7 +51,8 @@ from torchfuzzy.distributed import World, atomic_save
 from torchfuzzy.records import TensorRecord
 
 __all__ = [  # the harness, and the names of its reference and replay
-    "HEADLINE_KEYS", "Controller", "Evaluation", "evaluate", "harness_generator", "optimal_steps",
+    "HEADLINE_KEYS", "Controller", "Evaluation", "evaluate", "goal_reference", "harness_generator",
+    "harness_goals", "optimal_steps",
     "planner_controller", "planner_steps", "replay_trajectories",
 ]  # fmt: skip
 
@@ -98,7 +100,14 @@ class Evaluation(TensorRecord):
     blocked_steps: Tensor
     optimal_steps: Tensor
     planner_steps: Tensor
-    per_trial_goals: bool = False  # each trial had its own goal (``evaluate(goals=...)``)
+    #: whose goals: ``"map"``, the map's; ``"random"``, each trial its own cell drawn by the
+    #: harness (``evaluate(goals="random")``, which replay draws again); ``"per-trial"``,
+    #: each trial its own cell given by the caller
+    goal_kind: str = "map"
+
+    @property
+    def per_trial_goals(self) -> bool:
+        return self.goal_kind != "map"
 
     @property
     def trials(self) -> int:
@@ -149,11 +158,12 @@ class Evaluation(TensorRecord):
     def trajectory_data(self, sim: ArmSim) -> dict:
         """What :meth:`save_trajectories` writes: the format, the settings the trials ran
         under (:func:`arm_env.harness.replay.trajectory_settings`), whether the goals are the map's
-        or each trial's own, and the trials' ``q``, ``steps``, ``reached`` and ``goal``."""
+        or each trial's own (:attr:`goal_kind`), and the trials' ``q``, ``steps``,
+        ``reached`` and ``goal``."""
         return {
             "format": TRAJECTORY_FORMAT,
             "settings": trajectory_settings(sim),
-            "goals": "per-trial" if self.per_trial_goals else "map",
+            "goals": self.goal_kind,
             "q": self.q.cpu(),
             "steps": self.steps.cpu(),
             "reached": self.reached.cpu(),
@@ -175,17 +185,21 @@ def evaluate(
     trials: int = 100,
     horizon: int = 50,
     generator: torch.Generator | None = None,
-    plan: Plan | None = None,
+    plan: Plan | PlanGrid | None = None,
     starts: Tensor | None = None,
-    goals: Tensor | None = None,
+    goals: Tensor | str | None = None,
     on_step=None,
     world: World | None = None,
     progress: bool | None = False,
 ) -> Evaluation:
     """Evaluate ``controller`` (plant state ``(B, n + 2)`` → action ``(B, n)``) on ``sim``'s
     map and goal; see the module docstring.  ``starts`` ``(trials, n)`` replaces the random
-    starts; ``goals`` ``(trials, 2)`` gives every trial its own goal cell (local control:
-    the plan's figures are then left out, as the plan is for the map's goal).  A controller
+    starts; ``goals`` ``(trials, 2)`` gives every trial its own goal cell, ``"random"`` has
+    the harness draw them first from ``generator`` (:func:`harness_goals`, the draw replay
+    repeats), then the starts with each tip outside its own goal: the reference is
+    then each trial's own goal's where ``plan`` is the planner's grid
+    (:class:`~arm_env.planning.planner.PlanGrid`, :func:`goal_reference`), and left out
+    where it is one goal's plan.  A controller
     output of the wrong shape or with a non-finite entry is a ``ValueError`` naming the
     trials.  ``on_step`` is passed on to the rollout (for example
     :meth:`torchfuzzy.control.Mocca.observe`, so that an adaptive model learns from the
@@ -208,6 +222,11 @@ def evaluate(
             raise ValueError(
                 f"starts must have shape ({trials}, {sim.n_joints}), got {tuple(starts.shape)}"
             )
+    kind = "map" if goals is None else "per-trial"
+    if isinstance(goals, str):
+        if goals != "random":
+            raise ValueError(f"goals must be a (trials, 2) tensor, 'random' or None, got {goals!r}")
+        goals, kind = harness_goals(sim, trials, generator), "random"
     state = episodes.reset(trials, generator, goal=goals, q=starts)  # checks the starts
     if world is not None and world.distributed:
         mine = torch.arange(trials, device=sim.device)[world.rank :: world.size]
@@ -219,7 +238,9 @@ def evaluate(
         gathered = world.all_gather(None if part is None else (mine.cpu(), part.to("cpu")))
         index = torch.cat([g[0] for g in gathered if g is not None])
         whole = Evaluation.cat([g[1] for g in gathered if g is not None])
-        return whole[torch.argsort(index)].to(sim.device)
+        whole = whole[torch.argsort(index)].to(sim.device)
+        whole.goal_kind = kind
+        return whole
     n = sim.n_joints
     blocked_steps = torch.zeros(trials, dtype=torch.long, device=sim.device)
 
@@ -239,7 +260,10 @@ def evaluate(
     moved = wrap_angle(states[1:] - states[:-1]).norm(dim=-1) * done.alive  # (T, N)
     q = states[-1]
     steps, reached = done.alive.sum(0), done.terminated.any(0)
-    if plan is not None and goals is None:
+    if isinstance(plan, PlanGrid):
+        every = state.goal if goals is not None else None
+        optimal, planned = goal_reference(plan, states[0], every, steps, reached)
+    elif plan is not None and goals is None:
         optimal, planned = certified_reference(plan, states[0], steps, reached)
     else:
         optimal = planned = torch.full((trials,), math.nan, dtype=torch.float64, device=sim.device)
@@ -254,7 +278,7 @@ def evaluate(
         blocked_steps=blocked_steps,
         optimal_steps=optimal.double(),
         planner_steps=planned.double(),
-        per_trial_goals=goals is not None,
+        goal_kind=kind,
     )
 
 
@@ -276,6 +300,29 @@ def certified_reference(
     optimal = torch.minimum(bound, planned)
     optimal = torch.where(torch.isfinite(optimal), optimal, steps.double())
     optimal = torch.where(certified, optimal, math.inf)
+    return optimal, planned
+
+
+def goal_reference(
+    grid: PlanGrid, starts: Tensor, goals: Tensor | None, steps: Tensor, reached: Tensor
+) -> tuple[Tensor, Tensor]:
+    """:func:`certified_reference` of trials with goals of their own ``goals`` ``(N, 2)``
+    (``None``: the map's): the grid solved for each goal in turn
+    (:meth:`~arm_env.planning.planner.PlanGrid.solve`), each goal's trials judged against
+    its plan — searched only as far as its trials' starts need — which is then let go (one
+    goal's tables in memory at a time)."""
+    n = starts.shape[0]
+    optimal = torch.empty(n, dtype=torch.float64, device=starts.device)
+    planned = torch.empty_like(optimal)
+    if goals is None:
+        unique, which = [None], torch.zeros(n, dtype=torch.long, device=starts.device)
+    else:
+        unique, which = torch.unique(goals, dim=0, return_inverse=True)
+    for k, goal in enumerate(unique):
+        rows = (which == k).nonzero().squeeze(1)
+        optimal[rows], planned[rows] = certified_reference(
+            grid.solve(goal, starts[rows]), starts[rows], steps[rows], reached[rows]
+        )
     return optimal, planned
 
 

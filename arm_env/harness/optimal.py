@@ -32,7 +32,7 @@ import math
 import torch
 from torch import Tensor
 
-from arm_env.control.plant import ArmPlant, Controller, split_state, with_map_goal
+from arm_env.control.plant import ArmPlant, Controller, split_state
 from arm_env.planning.planner import Plan, goal_entry
 from arm_env.world.sim import wrap_angle
 from torchfuzzy.control import rollout
@@ -138,8 +138,9 @@ def executed_planner_steps(plan: Plan, q: Tensor) -> Tensor:
         return out
     horizon = 2 * int(claimed[rows].max())
     with torch.no_grad():
-        done = rollout(planner_controller(plan), ArmPlant(sim), with_map_goal(sim, q[rows]),
-                       horizon)  # fmt: skip
+        goal = sim.goal if plan.goal is None else plan.goal  # the plan's goal, the arm's
+        start = torch.cat([q[rows], goal.to(q.dtype).expand(rows.numel(), 2)], -1)
+        done = rollout(planner_controller(plan), ArmPlant(sim), start, horizon)
     reached = done.terminated.any(0)
     steps = done.alive.sum(0).double()
     out[rows] = torch.where(reached, steps, math.inf)

@@ -47,6 +47,13 @@ def harness_generator(seed: int) -> torch.Generator:
     return torch.Generator().manual_seed(seed + HARNESS_SEED_OFFSET)
 
 
+def harness_goals(sim: ArmSim, trials: int, generator: torch.Generator) -> Tensor:
+    """The goal cells of a harness with random goals (``evaluate(goals="random")``): drawn
+    from the harness's stream before the starts (:meth:`ArmSim.sample_goals
+    <arm_env.world.sim.ArmSim.sample_goals>`), so that replay draws them again."""
+    return sim.sample_goals(trials, generator)
+
+
 class TrajectoryError(InputError):
     """A trajectory file that does not replay: unreadable, malformed, tampered with, or
     against the simulator's rules; the message names the file and what is wrong."""
@@ -165,7 +172,8 @@ def replay_trajectories(
     - every state is finite; every trial starts outside its goal cell and takes between 1
       and ``horizon`` steps, its states repeating its last one after its end;
     - the goals are the map's goal cell, or — where the file says its trials have their own
-      goals — cells on the map that are not obstacles;
+      goals (``random``: drawn by the harness; ``per-trial``: given by a script) — cells on
+      the map that are not obstacles;
     - no state collides; every step is within ``±max_step`` per joint and, executed from its
       start, ends within ``atol`` radians (per joint, beyond two roundings of the saved
       dtype) of the recorded next state;
@@ -180,15 +188,17 @@ def replay_trajectories(
     writes the fields of :data:`SUMMARY_KEYS`) the file must also be the one that run wrote:
     its settings' fingerprint and its content's digest must match, and so must its trials,
     horizon, goal kind and success rate; the map the summary names (a shipped map or a file
-    that exists) must be the file's map; and with the map's goal, every trial must start
-    where the harness of the run's seed starts it (:func:`harness_generator`, drawn again).
+    that exists) must be the file's map; and with the map's goal, or random goals, every
+    trial must start where the harness of the run's seed starts it, with random goals at
+    the goal cell it draws (:func:`harness_generator`, :func:`harness_goals`, drawn again).
 
     What a file and a summary edited together can still claim: the fingerprint and digest
     are unkeyed hashes, so they guard against corruption and against editing one of the
     two, not both.  Replay establishes that every trial is a path the simulator makes from
     the harness's own starts to where the file says; it cannot establish *which* controller
     produced the paths (a planner's trials in place of a learnt controller's pass), nor,
-    for per-trial goals, that the goals and starts are the ones a script drew.  Returns the
+    for goals a script gave (``per-trial``, as local control's), that the goals and starts
+    are the ones it drew.  Returns the
     replayed figures; a violation is a :class:`TrajectoryError` (a ``ValueError``) naming
     the file and the trial."""
     path = Path(path)
@@ -308,7 +318,7 @@ def _check_summary(path: Path, data: dict[str, Any], summary: dict[str, Any]) ->
             f"{path}: its map is not {summary['map']!r}, the map the summary names (the "
             "obstacles or the goal differ)"
         )
-    if summary["goals"] == "map":
+    if summary["goals"] in ("map", "random"):
         _check_starts(path, data, int(summary["seed"]))
 
 
@@ -326,13 +336,24 @@ def _named_map(name: str):
 
 def _check_starts(path: Path, data: dict[str, Any], seed: int) -> None:
     """A run with the map's goal starts its trials where the harness of its ``seed`` draws
-    them (:func:`harness_generator`): drawn again here, in the
-    run's own dtype, and compared."""
+    them (:func:`harness_generator`), and a run with random goals has the goals the harness
+    draws first (:func:`harness_goals`): drawn again here, in the run's own dtype, and
+    compared."""
     from arm_env.control.episode import ArmEpisodes
 
     settings, q = data["settings"], data["q"]
     sim = settings_sim(settings, DTYPES[settings["dtype"]])
-    drawn = ArmEpisodes(sim, q.shape[1] - 1).reset(q.shape[0], harness_generator(seed)).q.cpu()
+    generator, goals = harness_generator(seed), None
+    if data["goals"] == "random":
+        goals = harness_goals(sim, q.shape[0], generator)
+        wrong = (goals.cpu() != data["goal"]).any(-1)
+        if bool(wrong.any()):
+            raise TrajectoryError(
+                f"{path}: trial {int(wrong.nonzero()[0])}'s goal is not the one the harness of "
+                f"seed {seed} draws ({int(wrong.sum())} of {q.shape[0]} trials differ): the "
+                "goals were chosen, not drawn"
+            )
+    drawn = ArmEpisodes(sim, q.shape[1] - 1).reset(q.shape[0], generator, goal=goals).q.cpu()
     off = (drawn != q[:, 0]).any(-1)
     if bool(off.any()):
         raise TrajectoryError(
@@ -358,7 +379,7 @@ def _check_goals(path: Path, sim: ArmSim, kind: str, goal: Tensor) -> None:
                 f"{path}: trial {trial}'s goal {goal[trial].tolist()} is not the map's goal "
                 f"cell {sim.goal.tolist()}"
             )
-    elif kind == "per-trial":
+    elif kind in ("per-trial", "random"):
         blocked = sim.map.occupancy.cpu()[rows, cols]
         if bool(blocked.any()):
             trial = int(blocked.nonzero()[0])
@@ -366,4 +387,4 @@ def _check_goals(path: Path, sim: ArmSim, kind: str, goal: Tensor) -> None:
                 f"{path}: trial {trial}'s goal {goal[trial].tolist()} is an obstacle"
             )
     else:
-        raise TrajectoryError(f"{path}: goals must be 'map' or 'per-trial', got {kind!r}")
+        raise TrajectoryError(f"{path}: goals must be 'map', 'random' or 'per-trial', got {kind!r}")

@@ -125,27 +125,114 @@ def _resolution(sim: ArmSim, resolution: float | None, reach: int) -> float:
     return float(sim.max_step / reach if resolution is None else resolution)
 
 
-def plan(
-    sim: ArmSim,
-    goal: tuple[int, int] | Tensor | None = None,
-    resolution: float | None = None,
-    chunk: int = 1 << 14,
-    reach: int = 2,
-) -> Plan:
-    """Solve the grid exactly (see the module docstring).
+@dataclass
+class PlanGrid:
+    """The goal-independent part of a plan: the grid states, which are free, and which of
+    the moves the simulator lets the arm make from each (``allowed`` ``(K,) + (M,) * n``).
+    It is most of a plan's cost (9 s of the 9.3 s on ``wall``); :meth:`solve` then plans
+    one goal cell on it — every goal of a map from one grid (goal-conditioned control)."""
 
-    Args:
-        sim: the simulator (its map, arm and collision rule).
-        goal: a ``(row, col)`` goal cell (default the map's).
-        resolution: grid spacing in radians (default ``sim.max_step / reach``);
-            ``reach · resolution`` at most ``sim.max_step`` so that a move is one control
-            step; ``2π`` must be a whole multiple of it.
-        chunk: grid states checked per batch.
-        reach: grid steps per joint a move may take: a move changes every joint by
-            ``−reach … +reach`` grid steps (``(2 reach + 1)^n − 1`` moves).  The default,
-            2 on a grid of half the control step, is the fine plan of the module docstring;
-            ``reach=1`` is the thesis's grid of one control step.
-    """
+    sim: ArmSim
+    resolution: float
+    reach: int
+    states: Tensor  # (S, n) the grid states, last joint fastest
+    free: Tensor  # (M,) * n
+    allowed: Tensor  # (K,) + (M,) * n
+    moves: Tensor  # (K, n) every move, in grid steps
+    chunk: int
+    build_seconds: float
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return tuple(self.free.shape)
+
+    @property
+    def tips(self) -> Tensor:
+        """``(S, 2)`` every grid state's tip (computed once: each goal measures from it)."""
+        if getattr(self, "_tips", None) is None:
+            parts = [
+                self.sim.forward_kinematics(p)[..., -1, :] for p in self.states.split(self.chunk)
+            ]
+            self._tips = torch.cat(parts)
+        return self._tips
+
+    def solve(
+        self, goal: tuple[int, int] | Tensor | None = None, starts: Tensor | None = None
+    ) -> Plan:
+        """The plan into ``goal`` (a ``(row, col)`` cell; default the map's) on this grid:
+        the states whose tip lies in the goal, the states one step of which enters it off
+        the grid, and the two breadth-first searches (the planner's steps and the lower
+        bound's moves, :mod:`arm_env.harness.optimal`), side by side on the CPU.
+
+        ``starts`` ``(N, n)``: the plan is wanted for these starts only (the harness's
+        reference for one goal's trials), and the searches stop two steps after the last
+        grid state within a control step of a start is labelled: the table is exact up to
+        there and unlabelled beyond (a plan for the whole grid, ``starts=None``, costs
+        about twice as much; about 1.1 s on ``wall``)."""
+        begin = time.perf_counter()
+        sim, chunk, shape, states = self.sim, self.chunk, self.shape, self.states
+        goal_cell = None if goal is None else torch.as_tensor(goal, device=sim.device).long()
+        free = self.free.reshape(-1)
+        # the goal's states and its neighbourhood: only states whose tip lies within one
+        # step's reach of the goal cell can be in it or enter it (_tip_reach)
+        gap = _square_gap(sim, self.tips, goal_cell)
+        near = free & (gap <= _tip_reach(sim))
+        goal_states = torch.zeros_like(free)
+        goal_states[near] = sim.reached(states[near], goal_cell)
+        # one step from the goal also: the states whose last step enters the goal cell off
+        # the grid (the goal's edge lies between grid states; a controller's last step is free)
+        entry = torch.zeros_like(free)
+        outside = near & ~goal_states
+        entry[outside] = goal_entry(sim, states[outside], goal_cell, chunk=chunk)[0]
+        # the lower bound (arm_env.harness.optimal): a continuous path rounded state by
+        # state to the grid is as many grid moves, from the grid state nearest its start to
+        # one within half a grid step of the goal cell
+        half_step = _tip_reach(sim) * self.resolution / (2 * sim.max_step)  # the tip's, cells
+        halo = free & ~goal_states & (gap <= half_step)
+        near_goal = goal_states.clone()
+        near_goal[halo] = _touches_goal(sim, states[halo], goal_cell, self.resolution / 2, chunk)
+        needed = None if starts is None else self._around(starts)
+        searches = [
+            (goal_states.reshape(shape), entry.reshape(shape)),
+            (near_goal.reshape(shape), None),
+        ]
+        if sim.device.type == "cpu":  # the compiled searches release the GIL: two at once
+            from concurrent.futures import ThreadPoolExecutor
+
+            with ThreadPoolExecutor(2) as pool:
+                steps, bound = pool.map(
+                    lambda job: _bfs(job[0], self.allowed, self.moves, self.free, job[1], needed),
+                    searches,
+                )
+        else:
+            steps, bound = (
+                _bfs(g, self.allowed, self.moves, self.free, e, needed) for g, e in searches
+            )
+        # the planner's own path is one the arm takes: the limit is never above it (a last
+        # step off the grid is not a grid move of the rounded path)
+        bound = torch.where((steps >= 0) & ((bound < 0) | (bound > steps)), steps, bound)
+        seconds = time.perf_counter() - begin
+        return Plan(sim, self.resolution, steps, self.free, self.moves, goal_cell, seconds, bound)
+
+    def _around(self, starts: Tensor) -> Tensor:
+        """``(M,) * n`` bool: the free grid states within a control step of ``starts`` (the
+        box of ``2 reach + 2`` grid points a joint around each, as the reference reads)."""
+        starts = self.sim.check_state(starts).reshape(-1, self.sim.n_joints)
+        n, m = starts.shape[1], self.shape[0]
+        span = torch.arange(2 * self.reach + 2, device=starts.device)
+        box = torch.cartesian_prod(*[span] * n).reshape(-1, n)
+        low = torch.floor(wrap_angle(starts) / self.resolution).long() - self.reach
+        index = torch.remainder(low[:, None, :] + box, m).reshape(-1, n)
+        around = torch.zeros(self.shape, dtype=torch.bool, device=starts.device)
+        around[tuple(index.unbind(-1))] = True
+        return around & self.free
+
+
+def plan_grid(
+    sim: ArmSim, resolution: float | None = None, chunk: int = 1 << 14, reach: int = 2
+) -> PlanGrid:
+    """The grid of :func:`plan` (its arguments but the goal), every move checked from every
+    free grid state: :class:`PlanGrid`."""
     start = time.perf_counter()
     resolution = _resolution(sim, resolution, reach)
     if reach * resolution > sim.max_step + 1e-12:
@@ -157,7 +244,6 @@ def plan(
     if m < 3 or abs(m * resolution - 2 * math.pi) > 1e-9:
         raise ValueError(f"2π must be a whole multiple (≥ 3) of resolution, got {resolution}")
     n = sim.n_joints
-    goal_cell = None if goal is None else torch.as_tensor(goal, device=sim.device).long()
     axes = [torch.arange(m, device=sim.device)] * n
     index = torch.cartesian_prod(*axes).reshape(-1, n)  # (S, n), last joint fastest
     states = wrap_angle(index.to(sim.dtype) * resolution)
@@ -165,8 +251,6 @@ def plan(
     # rounding cannot move under the simulator's rule)
     clearance = torch.cat([sim.clearance(part) for part in states.split(chunk)])
     free = clearance > 0
-    reached = torch.cat([sim.reached(part, goal_cell) for part in states.split(chunk)])
-    goal_states = free & reached
 
     moves = [v for v in itertools.product(range(-reach, reach + 1), repeat=n) if any(v)]
     moves = torch.tensor(moves, device=sim.device)
@@ -188,35 +272,58 @@ def plan(
         allowed[k] = ok & free
     shape = (m,) * n
     allowed = allowed.reshape(len(moves), *shape)  # the search's only (64 MB on wall)
-    free, goal_states = free.reshape(shape), goal_states.reshape(shape)
-
-    # one step from the goal also: the states whose last step enters the goal cell off the
-    # grid (the goal's edge lies between grid states; a controller's last step is free)
-    gap = torch.cat([_goal_gap(sim, part, goal_cell) for part in states.split(chunk)])
-    near = (free & ~goal_states).reshape(-1) & (gap <= _tip_reach(sim))
-    entry = torch.zeros_like(near)
-    entry[near] = goal_entry(sim, states[near], goal_cell, chunk=chunk)[0]
-    entry = entry.reshape(shape)
-
-    steps = _bfs(goal_states, allowed, moves, free, entry)
-    # the lower bound (arm_env.harness.optimal): a continuous path rounded state by state to the
-    # grid is as many grid moves, from the grid state nearest its start to one within half
-    # a grid step of the goal cell
-    half_step = _tip_reach(sim) * resolution / (2 * sim.max_step)  # the tip's, in cells
-    halo = (free & ~goal_states).reshape(-1) & (gap <= half_step)
-    near_goal = goal_states.reshape(-1).clone()
-    near_goal[halo] = _touches_goal(sim, states[halo], goal_cell, resolution / 2, chunk)
-    bound = _bfs(near_goal.reshape(shape), allowed, moves, free)
-    # the planner's own path is one the arm takes: the limit is never above it (a last
-    # step off the grid is not a grid move of the rounded path)
-    bound = torch.where((steps >= 0) & ((bound < 0) | (bound > steps)), steps, bound)
-    return Plan(sim, resolution, steps, free, moves, goal_cell, time.perf_counter() - start, bound)
+    seconds = time.perf_counter() - start
+    return PlanGrid(sim, resolution, reach, states, free.reshape(shape), allowed, moves, chunk,
+                    seconds)  # fmt: skip
 
 
-def _bfs(goal: Tensor, allowed: Tensor, moves: Tensor, free: Tensor, entry=None) -> Tensor:
-    """Control steps to ``goal`` from every grid state (``UNREACHED`` where none), one
-    breadth-first sweep per step backwards over the ``allowed`` moves; ``entry``: grid
-    states one step away besides the moves into ``goal``."""
+def plan(
+    sim: ArmSim,
+    goal: tuple[int, int] | Tensor | None = None,
+    resolution: float | None = None,
+    chunk: int = 1 << 14,
+    reach: int = 2,
+) -> Plan:
+    """Solve the grid exactly (see the module docstring): :func:`plan_grid`, then
+    :meth:`PlanGrid.solve` for ``goal``.
+
+    Args:
+        sim: the simulator (its map, arm and collision rule).
+        goal: a ``(row, col)`` goal cell (default the map's).
+        resolution: grid spacing in radians (default ``sim.max_step / reach``);
+            ``reach · resolution`` at most ``sim.max_step`` so that a move is one control
+            step; ``2π`` must be a whole multiple of it.
+        chunk: grid states checked per batch.
+        reach: grid steps per joint a move may take: a move changes every joint by
+            ``−reach … +reach`` grid steps (``(2 reach + 1)^n − 1`` moves).  The default,
+            2 on a grid of half the control step, is the fine plan of the module docstring;
+            ``reach=1`` is the thesis's grid of one control step.
+    """
+    grid = plan_grid(sim, resolution, chunk, reach)
+    solved = grid.solve(goal)
+    solved.build_seconds += grid.build_seconds
+    return solved
+
+
+def _bfs(
+    goal: Tensor, allowed: Tensor, moves: Tensor, free: Tensor, entry=None, needed=None
+) -> Tensor:
+    """Control steps to ``goal`` from every grid state (``UNREACHED`` where none), a
+    breadth-first search backwards over the ``allowed`` moves; ``entry``: grid states one
+    step away besides the moves into ``goal``.  On the CPU the compiled queue
+    (:mod:`arm_env.planning._bfs_kernel`), elsewhere the sweeps of :func:`_bfs_sweeps`
+    (whole-grid tensor operations, which a GPU runs well): the same table.  ``needed``:
+    the compiled search may stop two steps after it labels the last of these states."""
+    if goal.device.type == "cpu":
+        from arm_env.planning._bfs_kernel import bfs
+
+        return bfs(goal, allowed, moves, free, entry, needed)
+    return _bfs_sweeps(goal, allowed, moves, free, entry)
+
+
+def _bfs_sweeps(goal: Tensor, allowed: Tensor, moves: Tensor, free: Tensor, entry=None) -> Tensor:
+    """:func:`_bfs` as one sweep of the whole grid per step (the reference of the compiled
+    queue): the frontier of each step rolled back over every move."""
     dims = tuple(range(goal.dim()))
     steps = torch.full(goal.shape, UNREACHED, dtype=torch.int32, device=goal.device)
     frontier = goal & free
@@ -236,13 +343,23 @@ def _touches_goal(
     sim: ArmSim, q: Tensor, goal: Tensor | None, half: float, chunk: int, points: int = 2
 ) -> Tensor:
     """``(N,)``: does the tip lie in the goal cell somewhere in the box ``q ± half`` (on a
-    lattice of ``2 points + 1`` per joint)?"""
-    offsets = torch.arange(-points, points + 1, device=sim.device).to(sim.dtype)
-    box = torch.cartesian_prod(*[offsets * (half / points)] * sim.n_joints)
-    box = box.reshape(-1, sim.n_joints)
+    lattice of ``2 points + 1`` per joint)?  On the CPU the compiled pass of the goal's
+    entry finds the lattice points that may (:func:`_moves_inside`) and the simulator's own
+    test confirms them."""
+    n = sim.n_joints
+    offsets = torch.arange(-points, points + 1, device=sim.device)
+    units = torch.cartesian_prod(*[offsets] * n).reshape(-1, n)
+    units = units[units.abs().amax(1) > 0]
+    box = units.to(sim.dtype) * (half / points)
+    touches = sim.reached(q, goal) if q.shape[0] else torch.zeros(0, dtype=torch.bool)
+    if q.device.type == "cpu":
+        state, k = _moves_inside(sim, q, goal, units, box, points, half / points)
+        sure = sim.reached(wrap_angle(q[state] + box[k]), goal)
+        touches[state[sure]] = True
+        return touches
     rows = max(1, chunk // box.shape[0])
     parts = [sim.reached(wrap_angle(part[:, None] + box), goal).any(1) for part in q.split(rows)]
-    return torch.cat(parts) if parts else torch.zeros(0, dtype=torch.bool, device=sim.device)
+    return touches | torch.cat(parts) if parts else touches
 
 
 #: the lattice of a last step into the goal: every joint by a multiple of ``max_step / 4``
@@ -257,7 +374,11 @@ def _tip_reach(sim: ArmSim) -> float:
 
 def _goal_gap(sim: ArmSim, q: Tensor, goal: Tensor | None) -> Tensor:
     """``(N,)`` the tip's distance (cells, L2) to the goal cell's square, 0 inside."""
-    tip = sim.forward_kinematics(q)[..., -1, :]
+    return _square_gap(sim, sim.forward_kinematics(q)[..., -1, :], goal)
+
+
+def _square_gap(sim: ArmSim, tip: Tensor, goal: Tensor | None) -> Tensor:
+    """:func:`_goal_gap` of tip points ``(N, 2)``."""
     cell = sim.goal if goal is None else goal
     left = cell[1].to(tip.dtype) - sim.width / 2
     top = sim.height / 2 - cell[0].to(tip.dtype)
@@ -293,27 +414,74 @@ def _entry_moves(
     """:func:`goal_entry` for every state of ``q``, tried."""
     n = sim.n_joints
     offsets = torch.arange(-lattice, lattice + 1, device=sim.device)
-    moves = torch.cartesian_prod(*[offsets] * n).reshape(-1, n)
-    moves = moves[moves.abs().amax(1) > 0].to(sim.dtype) * (sim.max_step / lattice)
+    units = torch.cartesian_prod(*[offsets] * n).reshape(-1, n)
+    units = units[units.abs().amax(1) > 0]
+    moves = units.to(sim.dtype) * (sim.max_step / lattice)
     found = torch.zeros(q.shape[0], dtype=torch.bool, device=sim.device)
     chosen = q.new_zeros(q.shape)
-    rows = max(1, chunk // moves.shape[0])
+    rows = max(1, chunk // moves.shape[0]) if q.device.type != "cpu" else 1 << 16
+    for start in range(0, q.shape[0], rows):
+        part = q[start : start + rows]
+        # the moves that may put the tip in the goal, by state and then in lattice order
+        state, k = _moves_inside(sim, part, goal, units, moves, lattice)
+        if state.numel() == 0:
+            continue
+        # each state's first move into the goal that is clear, in lattice order (the one a
+        # check move by move finds): the states' first candidates at once, then the second
+        # of those still without one, ..., the rest at once (most states' first move into
+        # the goal is clear); each candidate confirmed by the simulator's own test
+        rank = torch.arange(state.numel(), device=sim.device)
+        begins = torch.ones_like(state, dtype=torch.bool)
+        begins[1:] = state[1:] != state[:-1]
+        rank = rank - torch.cummax(torch.where(begins, rank, 0), 0).values
+        done = torch.zeros(part.shape[0], dtype=torch.bool, device=sim.device)
+        for r in range(4):
+            pick = ~done[state] & ((rank == r) if r < 3 else (rank >= r))
+            pair = pick.nonzero().squeeze(1)
+            pair = pair[sim.reached(wrap_angle(part[state[pair]] + moves[k[pair]]), goal)]
+            if pair.numel() == 0:
+                continue
+            clear = pair[~sim.blocked(part[state[pair]], moves[k[pair]])]
+            first = torch.full((part.shape[0],), state.numel(), device=sim.device)
+            first = first.scatter_reduce(0, state[clear], clear, "amin")
+            hit = (first < state.numel()).nonzero().squeeze(1)
+            done[hit] = True
+            found[start + hit] = True
+            chosen[start + hit] = moves[k[first[hit]]]
+    return found, chosen
+
+
+def _moves_inside(
+    sim: ArmSim, q: Tensor, goal: Tensor | None, units: Tensor, moves: Tensor, lattice: int,
+    step: float | None = None,
+) -> tuple[Tensor, Tensor]:  # fmt: skip
+    """The ``(state, move)`` pairs of states ``q`` and lattice ``moves`` that may put the
+    tip in the goal cell, by state and then in lattice order: every pair that does, and on
+    the CPU a few more (to rounding), for the simulator's test to confirm.  On the CPU a
+    compiled pass over the pairs finds them (:func:`arm_env.planning._bfs_kernel.
+    inside_pairs`: a move costs additions, and the moves of the last joint alone are
+    dismissed together where they cannot reach the cell); elsewhere the simulator tests
+    every pair.  ``step``: the lattice's spacing (default ``max_step / lattice``)."""
+    if q.device.type == "cpu":
+        from arm_env.planning._bfs_kernel import inside_pairs
+
+        cell = sim.goal if goal is None else goal
+        left = float(cell[1]) - sim.width / 2
+        top = sim.height / 2 - float(cell[0])
+        state, k = inside_pairs(
+            q.double().numpy(), sim.lengths.double().cpu().numpy(), lattice,
+            sim.max_step / lattice if step is None else step, left, top,
+        )  # fmt: skip
+        return torch.from_numpy(state), torch.from_numpy(k)
+    rows = max(1, (1 << 14) // moves.shape[0])
+    states, ks = [], []
     for start in range(0, q.shape[0], rows):
         part = q[start : start + rows]
         inside = sim.reached(wrap_angle(part[:, None] + moves), goal)  # (P, K)
-        # every move into the goal checked at once (at most `chunk` of them), then each
-        # state's first clear one in lattice order: the one a check move by move finds
-        state, k = inside.nonzero(as_tuple=True)  # by state, then in lattice order
-        if state.numel() == 0:
-            continue
-        clear = ~sim.blocked(part[state], moves[k])
-        pair = clear.nonzero().squeeze(1)
-        first = torch.full((part.shape[0],), state.numel(), device=sim.device)
-        first = first.scatter_reduce(0, state[pair], pair, "amin")
-        hit = (first < state.numel()).nonzero().squeeze(1)
-        found[start + hit] = True
-        chosen[start + hit] = moves[k[first[hit]]]
-    return found, chosen
+        state, k = inside.nonzero(as_tuple=True)
+        states.append(state + start)
+        ks.append(k)
+    return torch.cat(states), torch.cat(ks)
 
 
 def _rule_fingerprint(sim: ArmSim, resolution: float, reach: int, goal) -> str:
@@ -410,10 +578,8 @@ def cached_plan(
     was saved (a digest of its tensors, kept in the file).  A plan that does not load, or
     does not match its digest, is solved again."""
     resolution = _resolution(sim, resolution, reach)
-    root = Path(
-        directory or os.environ.get("TORCHFUZZY_CACHE", Path.home() / ".cache" / "torchfuzzy")
-    )
-    path = root / "plans" / f"{_rule_fingerprint(sim, resolution, reach, goal)}.pt"
+    fingerprint = _rule_fingerprint(sim, resolution, reach, goal)
+    path = _cache_root(directory) / "plans" / f"{fingerprint}.pt"
     if path.exists():
         try:
             data = torch.load(path, weights_only=True)
@@ -448,3 +614,93 @@ def cached_plan(
     torch.save(data, partial)
     os.replace(partial, path)  # atomic: a reader never sees half a file
     return solved
+
+
+def _cache_root(directory: str | Path | None) -> Path:
+    return Path(
+        directory or os.environ.get("TORCHFUZZY_CACHE", Path.home() / ".cache" / "torchfuzzy")
+    )
+
+
+def consistent_grid_sample(grid: PlanGrid, count: int = 512, seed: int = 0) -> bool:
+    """Does a seeded sample of ``count`` (move, grid state) pairs say what the simulator
+    does — a state free exactly where it is clear of every obstacle, a move allowed exactly
+    where the state is free and the simulator makes the move unblocked?  The check of a
+    loaded grid, as :func:`consistent_sample` is a loaded plan's."""
+    sim = grid.sim
+    g = torch.Generator().manual_seed(seed)
+    k_moves, size = grid.moves.shape[0], grid.states.shape[0]
+    state = torch.randint(size, (count,), generator=g).to(sim.device)
+    move = torch.randint(k_moves, (count,), generator=g).to(sim.device)
+    q = grid.states[state]
+    free = grid.free.reshape(-1)[state]
+    if not torch.equal(free, sim.clearance(q) > 0):
+        return False
+    allowed = grid.allowed.reshape(k_moves, -1)[move, state]
+    dq = grid.moves[move].to(sim.dtype) * grid.resolution
+    expected = free.clone()
+    expected[free] = ~sim.blocked(q[free], dq[free])
+    return torch.equal(allowed, expected)
+
+
+def cached_grid(
+    sim: ArmSim,
+    resolution: float | None = None,
+    directory: str | Path | None = None,
+    reach: int = 2,
+) -> PlanGrid:
+    """:func:`plan_grid`, kept on disk beside the cached plans (:func:`cached_plan`: the
+    same fingerprint, the same digest of the content, folder ``grids``; the allowed moves
+    packed eight to a byte, 8 MB on ``wall``), and checked on loading against the simulator
+    at a sample of moves (:func:`consistent_grid_sample`); one that does not load or check
+    is built again."""
+    import numpy as np
+
+    resolution = _resolution(sim, resolution, reach)
+    fingerprint = _rule_fingerprint(sim, resolution, reach, None)
+    path = _cache_root(directory) / "grids" / f"{fingerprint}.pt"
+
+    def digest(data: dict) -> str:
+        h = hashlib.sha256(repr(data["resolution"]).encode())
+        for name in ("free", "allowed", "moves"):
+            h.update(name.encode())
+            h.update(data[name].contiguous().numpy().tobytes())
+        return h.hexdigest()
+
+    if path.exists():
+        try:
+            start = time.perf_counter()
+            data = torch.load(path, weights_only=True)
+            if data.get("digest") != digest(data):
+                raise ValueError("the cached grid's content is not what was saved")
+            shape = tuple(data["shape"])
+            bits = np.unpackbits(data["allowed"].numpy())[: math.prod(shape)]
+            allowed = torch.from_numpy(bits.astype(bool)).reshape(shape).to(sim.device)
+            m, n = shape[1], sim.n_joints
+            index = torch.cartesian_prod(*[torch.arange(m, device=sim.device)] * n).reshape(-1, n)
+            loaded = PlanGrid(
+                sim, float(data["resolution"]), reach,
+                wrap_angle(index.to(sim.dtype) * float(data["resolution"])),
+                data["free"].to(sim.device), allowed, data["moves"].to(sim.device), 1 << 14,
+                time.perf_counter() - start,
+            )  # fmt: skip
+            if not consistent_grid_sample(loaded):
+                raise ValueError("the cached grid disagrees with the simulator")
+            return loaded
+        except Exception:  # unreadable, another layout or a wrong content (several types)
+            pass  # build again and overwrite it
+    built = plan_grid(sim, resolution, reach=reach)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_suffix(f".{os.getpid()}.tmp")
+    packed = np.packbits(built.allowed.cpu().numpy().reshape(-1))
+    data = {
+        "resolution": built.resolution,
+        "shape": list(built.allowed.shape),
+        "free": built.free.cpu(),
+        "allowed": torch.from_numpy(packed),
+        "moves": built.moves.cpu(),
+    }
+    data["digest"] = digest(data)
+    torch.save(data, partial)
+    os.replace(partial, path)  # atomic: a reader never sees half a file
+    return built

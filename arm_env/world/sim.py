@@ -447,6 +447,34 @@ class ArmSim:
             total += q.shape[0]
         return torch.cat(kept)[:n]
 
+    def tip_cells(self, q: Tensor) -> Tensor:
+        """``(..., 2)`` long: the ``(row, col)`` cell each state's tip lies in (the lower
+        and left cell where it lies on an edge; clamped to the map)."""
+        tip = self.forward_kinematics(self.check_state(q))[..., -1, :]
+        col = torch.floor(tip[..., 0] + self.width / 2).long().clamp(0, self.width - 1)
+        row = torch.floor(self.height / 2 - tip[..., 1]).long().clamp(0, self.height - 1)
+        return torch.stack([row, col], -1)
+
+    def sample_goals(self, n: int, generator: torch.Generator | None = None) -> Tensor:
+        """``(n, 2)`` goal cells where the arm can put its tip: the tip cells of uniform
+        random free states (:meth:`sample_free`), so that a cell is drawn as often as the
+        arm's free configurations put the tip there — every one free and inside the map,
+        none that no configuration reaches."""
+        check_size(n, "n", minimum=0)
+        kept, total = [torch.zeros(0, 2, dtype=torch.long, device=self.device)], 0
+        for _ in range(1000):
+            if total >= n:
+                return torch.cat(kept)[:n]
+            q = self.sample_free(max(2 * (n - total), 64), generator)
+            cells = self.tip_cells(q)
+            inside = (
+                self.reached(q, cells)
+                & ~self.map.occupancy.to(self.device)[cells[:, 0], cells[:, 1]]
+            )
+            kept.append(cells[inside])
+            total += int(inside.sum())
+        raise RuntimeError("could not find goal cells the tip reaches (is the map full?)")
+
     def __repr__(self) -> str:
         return (
             f"ArmSim(map={self.map.name!r}, {self.height}×{self.width}, lengths="

@@ -200,3 +200,40 @@ def test_the_charts_have_axes_ticks_and_labels():
         charts.figure_array = real
     with pytest.raises(ValueError, match="edges must have 3 entries"):
         charts.histogram_chart(np.array([1, 2]), np.array([0.0, 1.0]))
+
+
+def test_random_goals_are_judged_against_each_goals_own_plan():
+    """evaluate(goals="random"): each trial its own goal cell, drawn first from the
+    harness's stream; against the planner's grid, the reference is each goal's: the
+    planner's own controller for each goal reaches the goal from every start it calls
+    reachable, in the steps it counts; without a grid the figures are left out."""
+    from arm_env.planning.planner import plan_grid
+
+    sim = ArmSim("wall", max_step=STEP, dtype=torch.float64)
+    grid = plan_grid(sim)
+    plans = {}
+
+    def each_goals_planner(state):
+        goals = state[:, 3:].round().long()
+        out = torch.zeros(state.shape[0], 3, dtype=state.dtype)
+        for goal in torch.unique(goals, dim=0):
+            rows = (goals == goal).all(1)
+            key = tuple(goal.tolist())
+            plans.setdefault(key, grid.solve(goal))
+            out[rows] = planner_controller(plans[key])(state[rows])
+        return out
+
+    g = torch.Generator().manual_seed(4)
+    ev = evaluate(sim, each_goals_planner, 12, 40, g, plan=grid, goals="random")
+    assert ev.goal_kind == "random" and len({tuple(c) for c in ev.goal.tolist()}) > 6
+    again = torch.Generator().manual_seed(4)
+    assert torch.equal(ev.goal, sim.sample_goals(12, again))  # drawn first, then the starts
+    s = ev.summary()
+    assert s["reachable_fraction"] > 0.5
+    assert s["reachable_success_rate"] == 1.0 and s["planner_path_ratio"] == 1.0
+    reachable = torch.isfinite(ev.optimal_steps)
+    assert torch.equal(ev.steps[reachable].double(), ev.planner_steps[reachable])
+    plain = evaluate(sim, _still, 4, 2, torch.Generator().manual_seed(4), goals="random")
+    assert math.isnan(plain.summary()["path_ratio"])
+    with pytest.raises(ValueError, match="'random' or None"):
+        evaluate(sim, _still, 4, 2, goals="every")

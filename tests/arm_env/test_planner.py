@@ -154,3 +154,49 @@ def test_goal_entry_finds_the_first_clear_move_into_the_goal_in_lattice_order():
                 break
     assert 0 < int(expected_found.sum()) < near.shape[0]  # some enter, some cannot
     assert torch.equal(found, expected_found) and torch.equal(chosen, expected)
+
+
+def test_compiled_search_equals_the_sweeps_and_one_grid_solves_every_goal():
+    """The queue search of the CPU and the whole-grid sweeps (the GPU's) give the same
+    table, for any goal and entry states; a grid solved for a goal is the plan of that
+    goal, bit for bit."""
+    from arm_env.planning._bfs_kernel import bfs
+    from arm_env.planning.planner import _bfs_sweeps, plan_grid
+
+    sim = ArmSim("wall", dtype=torch.float64)
+    grid = plan_grid(sim, reach=1)
+    g = torch.Generator().manual_seed(0)
+    for goal in (None, (3, 15), (17, 4)):
+        solved = grid.solve(goal)
+        alone = plan(sim, goal, reach=1)
+        assert torch.equal(solved.steps, alone.steps) and torch.equal(solved.bound, alone.bound)
+        assert int(solved.steps.max()) > 5
+        goal_states = (solved.steps == 0) & grid.free
+        entry = (torch.rand(grid.shape, generator=g) < 0.001) & grid.free & ~goal_states
+        compiled = bfs(goal_states, grid.allowed, grid.moves, grid.free, entry)
+        assert torch.equal(compiled, _bfs_sweeps(goal_states, grid.allowed, grid.moves,
+                                                 grid.free, entry))  # fmt: skip
+
+
+@pytest.mark.parametrize("lengths", [(3.0, 3.0, 3.0), (2.0, 1.5), (1.0, 1.0, 1.0, 1.0)])
+def test_compiled_entry_candidates_hold_every_move_into_the_goal(lengths):
+    """The compiled pass's candidates (moves dismissed in families) are exactly the moves
+    that put the tip in the goal cell, by the simulator's own test, in lattice order."""
+    from arm_env.planning._bfs_kernel import inside_pairs
+
+    sim = ArmSim("open", lengths=lengths, dtype=torch.float64)
+    n, lattice = sim.n_joints, 2
+    g = torch.Generator().manual_seed(0)
+    goal = sim.tip_cells(sim.sample_free(1, g))[0]
+    q = sim.sample_free(400, g)
+    offsets = torch.arange(-lattice, lattice + 1)
+    units = torch.cartesian_prod(*[offsets] * n).reshape(-1, n)
+    units = units[units.abs().amax(1) > 0]
+    moves = units.double() * (sim.max_step / lattice)
+    inside = sim.reached(wrap_angle(q[:, None] + moves), goal)
+    expected = inside.nonzero(as_tuple=True)
+    assert expected[0].numel() > 10
+    left, top = float(goal[1]) - sim.width / 2, sim.height / 2 - float(goal[0])
+    state, k = inside_pairs(q.numpy(), sim.lengths.numpy(), lattice, sim.max_step / lattice,
+                            left, top, margin=0.0)  # fmt: skip
+    assert state.tolist() == expected[0].tolist() and k.tolist() == expected[1].tolist()

@@ -298,3 +298,25 @@ def test_grid_nearest_with_birth_times_equals_the_masked_brute_force():
     torch.testing.assert_close(best[within], expected[within])
     assert torch.equal(index[within], expected_index[within])
     assert bool((best[~within] > radius**2).all())  # nothing valid within the radius
+
+
+@pytest.mark.parametrize("mode", ["max", "mean"])
+def test_forward_columns_reads_each_querys_own_column_of_other_values(mode):
+    """Query i with column c_i gets what an NNC holding ``values`` as its own values outputs
+    in column c_i — locally summed (many nodes and queries) and densely (few)."""
+    g = torch.Generator().manual_seed(3)
+    x = torch.rand(3000, 3, generator=g, dtype=torch.float64)
+    nnc = NNC(3, 1, radius=0.05, sigma=0.05, mode=mode, bias=0.01).double()
+    nnc.fit(x, x[:, :1])
+    values = torch.rand(nnc.n_nodes, 5, generator=g, dtype=torch.float64) * 100
+    other = NNC(3, 5, radius=0.05, sigma=0.05, mode=mode, bias=0.01).double()
+    other.load_state_dict({**nnc.state_dict(), "values": values})
+    for queries in (torch.rand(800, 3, generator=g, dtype=torch.float64) * 1.4 - 0.2, x[:10]):
+        column = torch.randint(5, (queries.shape[0],), generator=g)
+        expected = other(queries)[torch.arange(queries.shape[0]), column]
+        got = nnc.forward_columns(queries, values, column)
+        assert torch.allclose(got, expected, rtol=0, atol=1e-9)
+    with pytest.raises(ValueError, match="values must have shape"):
+        nnc.forward_columns(x[:4], values[:-1], torch.zeros(4, dtype=torch.long))
+    with pytest.raises(ValueError, match="column indices"):
+        nnc.forward_columns(x[:4], values, torch.full((4,), 5))

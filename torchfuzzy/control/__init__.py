@@ -26,6 +26,7 @@ from torchfuzzy.control.critics import (
     learn_by_dreaming,
     train_td,
 )
+from torchfuzzy.control.goal_critic import GoalCritic, learn_roadmap_by_dreaming
 from torchfuzzy.control.mocca import MODES, Mocca, Transitions, rollout
 from torchfuzzy.control.paths import Paths
 from torchfuzzy.control.replay import ReplayBuffer
@@ -48,6 +49,7 @@ __all__ = [
     "Dream",
     "Evaluator",
     "EvaluatorControl",
+    "GoalCritic",
     "Mocca",
     "Paths",
     "Plant",
@@ -68,6 +70,7 @@ __all__ = [
     "graph_continuation",
     "lambda_returns",
     "learn_by_dreaming",
+    "learn_roadmap_by_dreaming",
     "path_values",
     "polyak_update",
     "rollout",
