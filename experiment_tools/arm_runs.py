@@ -31,6 +31,12 @@ from arm_env.world.sim import ArmSim
 from experiment_tools.experiment import RunArgs, finish_run, option
 from torchfuzzy.distributed import World
 
+#: the thesis's arm reaches 9 cells (three segments of 3); ``--segments N`` keeps that reach
+ARM_REACH = 9.0
+#: the most segments an arm of the scripts may have (the neighbour grid of the critics'
+#: features holds up to six angles; beyond, the ball tree: slower, not wrong)
+MAX_SEGMENTS = 8
+
 
 @dataclass
 class ArmRunArgs(RunArgs):
@@ -40,6 +46,25 @@ class ArmRunArgs(RunArgs):
     sim_backend: str = option("auto", "continuous collision", choices=BACKENDS)
     trials: int = option(100, "evaluation trials", interval="[1, inf)")
     horizon: int = option(50, "control steps per trial", interval="[1, inf)")
+    segments: int = option(
+        3, f"arm segments of equal length, {ARM_REACH:g} cells in all (the thesis's arm: 3)",
+        interval=f"[1, {MAX_SEGMENTS}]",
+    )  # fmt: skip
+
+    @property
+    def lengths(self) -> tuple[float, ...]:
+        """The arm's segment lengths: ``segments`` equal ones reaching :data:`ARM_REACH`
+        cells, as the thesis's three of 3 cells do."""
+        return (ARM_REACH / self.segments,) * self.segments
+
+    def make_sim(self, device: str | None = None, map_name: str | None = None) -> ArmSim:
+        """The run's simulator: its map (or ``map_name``), arm, backend and device."""
+        return ArmSim(
+            self.map if map_name is None else map_name,
+            lengths=self.lengths,
+            device=self.device if device is None else device,
+            backend=self.sim_backend,
+        )
 
 
 @dataclass
@@ -95,6 +120,7 @@ def script_argv(script: str | Path, args: ArmRunArgs, out: Path) -> list[str]:
         "--sim-backend", args.sim_backend,
         "--trials", str(args.trials),
         "--horizon", str(args.horizon),
+        "--segments", str(args.segments),
         "--logdir", str(out),
         "--summary-json", str(out / "summary.json"),
         "--save-trajectories", str(out / "trajectories.pt"),
@@ -142,6 +168,7 @@ def finish_evaluation(
         "horizon": args.horizon,
         "seed": args.seed,  # replay draws the starts (and random goals) again from it
         "goals": evaluation.goal_kind,
+        "reference": evaluation.reference,  # grid (the planner's), ompl, or none
         "world_size": (world or World()).size,
         **figures,
         **pinned,

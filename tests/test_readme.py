@@ -52,16 +52,16 @@ def test_the_readme_library_example_reproduces_the_main_job(tmp_path):
 
 
 def test_the_readme_library_example_is_the_main_jobs_pipeline_made_smaller(tmp_path):
-    """CI's form of the test above: the example with one round of dreaming and 60 trials
+    """CI's form of the test above: the example with one round of 100 dreams and 60 trials
     against the script with the same (on an exploration of 60 starts), to the last digit."""
     example = _example()
     for full, small in (
-        ("dream=5)", "dream=1)"),
+        ("dream=5)", "dream=1, dream_arms=100)"),
         ("controller.act, 500, 50", "controller.act, 60, 50"),
     ):
         assert example.count(full) == 1, f"the README example no longer says {full!r}"
         example = example.replace(full, small)
-    options = ["--dream", "1", "--trials", "60", "--starts", "60"]
+    options = ["--dream", "1", "--dream-arms", "100", "--trials", "60", "--starts", "60"]
     job, mine = _main_job_and_example(tmp_path, options, example)
     assert job["trials"] == 60 and job["paths"] <= 60
     for key in FIGURES:

@@ -43,7 +43,8 @@ def test_demo_writes_curves_rules_and_summary(tmp_path):
 def test_benchmarks_print_the_json_convention():
     from concurrent.futures import ThreadPoolExecutor
 
-    names = ("nnc", "ffn", "anfis", "sim", "explore", "evaluate", "ranks")
+    # the longest (two torchrun launches) first, so that the others run beside it
+    names = ("ranks", "nnc", "ffn", "anfis", "sim", "explore", "evaluate")
     # two at a time: each spends seconds starting up (what is checked is the output, not
     # the times, which two side by side stretch)
     with ThreadPoolExecutor(2) as pool:
@@ -339,6 +340,15 @@ def test_evaluator_control_with_random_goals_judges_each_trial_against_its_own_g
         replay_trajectories(tmp_path / "forged.pt", summary=forged)
 
 
+def test_evaluator_control_refuses_random_goals_for_a_critic_of_one_goal():
+    done = subprocess.run(
+        [sys.executable, "train/evaluator_control.py", "--goals", "random", "--critic", "td-mlp"],
+        cwd=ROOT, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert done.returncode == 1 and "Traceback" not in done.stderr
+    assert "goals='random'" in done.stderr and "'td-mlp'" in done.stderr
+
+
 @pytest.mark.parametrize(
     ("option", "value"), [("--critic", "nnc-fitness"), ("--end-rule", "fitness")]
 )
@@ -354,6 +364,7 @@ def test_evaluator_control_refuses_an_unknown_choice_by_name(option, value):
 #: one bad value per script, each refused by the parser before any work starts
 BAD_OPTIONS = [
     ("evaluator_control.py", "--trials", "0", "[1, inf)"),
+    ("evaluator_control.py", "--segments", "9", "[1, 8]"),
     ("evaluator_control.py", "--gamma", "1.5", "(0, 1]"),
     ("evaluator_control.py", "--dream", "-1", "[0, inf)"),
     ("evaluator_control.py", "--epsilon", "nan", "[0, 1]"),
@@ -390,7 +401,10 @@ def test_every_script_has_a_bad_option_test():
 
 
 def test_compare_quick_run_writes_one_named_row_per_controller(tmp_path):
-    names = ["local-flc", "global-mlp", "adhdp-paper", "ppo", "evaluator-exact", "ompl"]
+    # a row of each kind: its own local data, the shared exploration, the exact upper
+    # bound, and a script that makes its own data (the other rows' scripts have their own
+    # quick tests)
+    names = ["local-flc", "global-mlp", "evaluator-exact", "ompl"]
     _run(
         "train/compare.py",
         "--quick",

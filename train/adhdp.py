@@ -129,7 +129,7 @@ def main() -> None:
     world = World.from_env(args.device)
     args.device = world.device(args.device)
     writer, logdir = start_run("adhdp", args, world)
-    sim = ArmSim(args.map, device=args.device, backend=args.sim_backend)
+    sim = args.make_sim()
     n = sim.n_joints
     init_stream = torch.Generator().manual_seed(args.seed)  # the networks' initialisation
     # the arms' starts, exploration and replay: one stream per rank (the same one in one

@@ -36,7 +36,7 @@ from dataclasses import dataclass
 from importlib.util import find_spec
 from pathlib import Path
 
-from arm_env import ArmSim, load_map
+from arm_env import load_map
 from arm_env.control.critics import CRITICS
 from arm_env.exploration.explore import explore_and_save, load_exploration
 from experiment_tools.arm_runs import ArmRunArgs, ExplorationArgs, script_argv
@@ -139,7 +139,7 @@ def main() -> None:
     dataset = args.dataset
     explore_seconds = 0.0
     if not dataset and any(CONTROLLERS[v][0] not in OWN_DATA for v in names):
-        sim = ArmSim(args.map, device=world.device(args.device), backend=args.sim_backend)
+        sim = args.make_sim(world.device(args.device))
         start = time.perf_counter()
         generations = 30 if args.quick else args.max_generations
         path = logdir / "exploration.pt"

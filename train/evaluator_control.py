@@ -58,7 +58,7 @@ from arm_env.control.value import value_error, value_reference, value_slice_imag
 from arm_env.harness.breakdown import step_breakdown
 from arm_env.harness.evaluate import evaluate, harness_generator
 from arm_env.pictures.render import log_image, save_png
-from arm_env.planning.planner import cached_grid, cached_plan
+from arm_env.planning.planner import cached_grid, cached_plan, grid_fits
 from experiment_tools.arm_runs import (
     ControlArgs,
     ExplorationArgs,
@@ -84,6 +84,23 @@ THESIS = {
 }
 
 
+def ompl_reference_planner(sim: ArmSim, every_goal: bool, seed: int):
+    """The harness's reference for an arm whose joint grid is out of reach: an
+    :class:`~arm_env.harness.ompl_planner.OmplPlanner` (RRT-Connect, 1 s a start, 0.5 s of
+    shortening) for the map's goal, or ``None`` (with a line saying why) where OMPL is not
+    installed or the goals are random (OMPL plans one goal)."""
+    if every_goal:
+        print("no reference: OMPL's plans are for the map's goal, not each trial's", flush=True)
+        return None
+    from arm_env.harness.ompl_planner import OmplPlanner
+
+    try:
+        return OmplPlanner(sim, seed=seed)
+    except ImportError as error:
+        print(f"no reference: {error}", flush=True)
+        return None
+
+
 @dataclass
 class Args(ControlArgs, ExplorationArgs, options_of(ArmCriticConfig)):
     """The run's options; the critic's and the search's are :class:`ArmCriticConfig`'s."""
@@ -99,11 +116,15 @@ def main() -> None:
     if args.quick:
         args.cap(starts=12, max_generations=30, trials=16, horizon=30, td_epochs=3, td_online=1)
         args.cap(td_arms=16, units=20, dream_arms=16)
+    try:  # the critic's settings together (goals random with a critic that cannot, ...)
+        config = args.critic_config()
+    except ValueError as error:
+        raise SystemExit(f"error: {error}") from None
     begin = time.perf_counter()
     world = World.from_env(args.device)
     args.device = world.device(args.device)
     writer, logdir = start_run("evaluator_control", args, world)
-    sim = ArmSim(args.map, device=args.device, backend=args.sim_backend)
+    sim = args.make_sim()
     stream = torch.Generator().manual_seed(args.seed)  # the run's random stream
     # each phase a line when it ends (and a bar while it runs, on a terminal)
     show = world.is_main and not args.quiet
@@ -116,7 +137,12 @@ def main() -> None:
     paths = int(fractured.lengths.shape[0])
     report_phase("exploration", f"{paths} paths from {source}", explore_seconds, show)
     plan_begin = time.perf_counter()
-    if every_goal:  # the planner's grid, solved for each trial's goal by the harness
+    if not grid_fits(sim):  # more joints than the planner's grid holds: OMPL's reference
+        plan, grid = None, ompl_reference_planner(sim, every_goal, args.seed)
+        what = "OMPL's plans per start (the joint grid is out of reach)"
+        if grid is None:
+            what = "none: the joint grid is out of reach and OMPL is not installed"
+    elif every_goal:  # the planner's grid, solved for each trial's goal by the harness
         grid = world.main_first(lambda: cached_grid(sim))  # built once, then loaded
         plan = grid.solve() if sim.goal is not None else None  # the map's, to judge values
         what = "the planner's grid, every trial's goal solved on it"
@@ -124,10 +150,11 @@ def main() -> None:
         plan = grid = world.main_first(lambda: cached_plan(sim))  # solved once, then loaded
         what = "the exact planner's values"
     report_phase("plan", what, time.perf_counter() - plan_begin, show)
+    if plan is None and args.critic == "exact":
+        raise SystemExit(f"--critic exact needs the planner's grid, out of reach for {sim}")
     # the exact values the critic is judged by (for the map's goal)
     reference = None if plan is None else value_reference(plan, args.gamma)
 
-    config = args.critic_config()
     critic_begin = time.perf_counter()
     if every_goal:
         critic, info = learn_goal_critic(config, sim, fractured, stream, world, writer, show)
@@ -162,7 +189,7 @@ def main() -> None:
     # where the steps go, against the planner's count of steps left (arm_env.harness.breakdown;
     # for the map's goal)
     accounts = {}
-    if bool(evaluation.reached.any()) and not every_goal:
+    if bool(evaluation.reached.any()) and not every_goal and plan is not None:
         accounts = step_breakdown(plan, evaluation)
     lost = {f"steps_{k}": v for k, v in accounts.items() if k not in ("trials", "steps")}
     if plan is not None:

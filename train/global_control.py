@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import torch
 
-from arm_env import ArmSim, wrap_angle
+from arm_env import wrap_angle
 from arm_env.control.plant import ArmPlant
 from arm_env.harness.evaluate import evaluate, harness_generator
 from arm_env.pictures.charts import line_chart
@@ -99,7 +99,7 @@ def main() -> None:
         args.cap(starts=12, max_generations=30, trials=16, epochs=20, centers=20)
     begin = time.perf_counter()
     writer, logdir = start_run("global_control", args)
-    sim = ArmSim(args.map, device=args.device, backend=args.sim_backend)
+    sim = args.make_sim()
     n = sim.n_joints
     g = torch.Generator().manual_seed(args.seed)
     fractured, _ = exploration_data(args, sim, logdir)

@@ -159,7 +159,7 @@ def main() -> None:
         args.cap(starts=64, max_generations=20, trials=16, epochs=30)
     begin = time.perf_counter()
     writer, logdir = start_run("local_control", args)
-    sim = ArmSim(args.map, device=args.device, backend=args.sim_backend)
+    sim = args.make_sim()
     if sim.map.occupancy.any():
         raise SystemExit(f"local control runs on an obstacle-free map; {args.map!r} has obstacles")
     n, step = sim.n_joints, sim.max_step
@@ -202,11 +202,7 @@ def main() -> None:
         if isinstance(function, GaussianFFN):
             (logdir / "rules.txt").write_text(function.rules_text())
     # judged on local tasks of this map, or (--eval-map) on another map's goal
-    task = (
-        ArmSim(args.eval_map, device=args.device, backend=args.sim_backend)
-        if args.eval_map
-        else sim
-    )
+    task = args.make_sim(map_name=args.eval_map) if args.eval_map else sim
     actor = local_actor_on(task, function)
     controller = Mocca(plant=ArmPlant(task), policy=actor if isinstance(actor, Policy) else None)
     act = controller.actor("policy") if controller.policy is not None else actor

@@ -22,7 +22,6 @@ import experiment_tools.threads  # noqa: F401  (first: OpenMP waits without spin
 import time
 from dataclasses import dataclass
 
-from arm_env import ArmSim
 from arm_env.harness.evaluate import evaluate, harness_generator
 from arm_env.harness.ompl_planner import PLANNERS, OmplPlanner, ompl_controller
 from arm_env.planning.planner import cached_plan
@@ -41,7 +40,7 @@ def main() -> None:
     args = parse(Args, __doc__)
     if args.device != "cpu":
         raise SystemExit("train/ompl_control.py plans on the CPU (OMPL is a CPU library)")
-    sim = ArmSim(args.map, device="cpu", backend=args.sim_backend)
+    sim = args.make_sim("cpu")
     begin = time.perf_counter()
     try:  # OMPL is imported when the planner is made
         planner = OmplPlanner(sim, args.planner, args.time_limit, args.simplify, seed=args.seed)

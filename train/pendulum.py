@@ -128,13 +128,20 @@ def torch_act(controller: Callable[[Tensor], Tensor]) -> Act:
     return act
 
 
+def _warmup(args: Args) -> int:
+    """ADHDP's warm-up, in control steps: 1 000 transitions over all pendulums, or half of
+    all a run makes where that is fewer (a ``--quick`` run's single round)."""
+    transitions = min(1000, args.adhdp_rounds * args.adhdp_pendulums * EPISODE_STEPS // 2)
+    return max(1, transitions // args.adhdp_pendulums)
+
+
 def train_adhdp(args: Args, writer, g: torch.Generator) -> tuple[Act, dict]:
     actor = MLP(3, (256, 256), 1, activation="relu", dtype=torch.float64)
     critic = MLP(4, (256, 256), 1, activation="relu", dtype=torch.float64)
     adhdp = ADHDP(
         actor, critic, MAX_TORQUE, pendulum_features, form="stable", gamma=args.gamma,
         exploration=0.1, batch_size=256, updates=args.adhdp_pendulums,
-        warmup=max(1, 1000 // args.adhdp_pendulums), generator=g,
+        warmup=_warmup(args), generator=g,
     )  # fmt: skip
     mocca = Mocca(
         plant=Pendulum(), policy=adhdp.behaviour, rewarder=Rewarder(pendulum_reward),
@@ -205,8 +212,8 @@ def main() -> None:
     if unknown or not names:
         raise SystemExit(f"--controllers: unknown {unknown}; valid: {', '.join(CONTROLLERS)}")
     if args.quick:
-        args.cap(episodes=4, adhdp_rounds=1, td_rounds=2, td_dreams=16, td_steps=20)
-        args.cap(ppo_steps=4096, sac_steps=300)
+        args.cap(episodes=4, adhdp_rounds=1, adhdp_pendulums=2, td_rounds=2, td_dreams=16)
+        args.cap(td_steps=20, ppo_steps=4096, sac_steps=200)
     begin = time.perf_counter()
     writer, logdir = start_run("pendulum", args)
     rows = []

@@ -24,7 +24,6 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from arm_env import ArmSim
 from arm_env.control.episode import ArmEpisodes, ArmState
 from arm_env.control.plant import split_state
 from arm_env.harness.evaluate import evaluate, harness_generator
@@ -54,7 +53,7 @@ def main() -> None:
         args.trials, args.horizon = min(args.trials, 16), min(args.horizon, 30)
     begin = time.perf_counter()
     writer, logdir = start_run("ppo", args)
-    sim = ArmSim(args.map, device=args.device, backend=args.sim_backend)
+    sim = args.make_sim()
     n = sim.n_joints
     env = VecMonitor(
         ArmSB3VecEnv(args.arms, sim=sim, max_episode_steps=args.horizon, seed=args.seed)

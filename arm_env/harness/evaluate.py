@@ -30,6 +30,7 @@ from tqdm import tqdm
 
 from arm_env.control.episode import ArmEpisodes
 from arm_env.control.plant import ArmPlant, Controller, plant_state
+from arm_env.harness.ompl_planner import OmplPlanner, ompl_reference
 from arm_env.harness.optimal import (
     executed_planner_steps,
     optimal_steps,
@@ -104,6 +105,10 @@ class Evaluation(TensorRecord):
     #: harness (``evaluate(goals="random")``, which replay draws again); ``"per-trial"``,
     #: each trial its own cell given by the caller
     goal_kind: str = "map"
+    #: what the reference is: ``"grid"``, the planner's (a lower bound and the planner's
+    #: path), ``"ompl"``, OMPL's executed plans (no lower bound: ``path_ratio`` is left out),
+    #: or ``"none"``
+    reference: str = "none"
 
     @property
     def per_trial_goals(self) -> bool:
@@ -141,7 +146,8 @@ class Evaluation(TensorRecord):
             out["reachable_success_rate"] = (
                 float(hit.sum() / reachable.sum()) if bool(reachable.any()) else nan
             )
-            out["path_ratio"] = self._path_ratio(self.optimal_steps)
+            bound = self.reference != "ompl"  # OMPL's plans bound the optimum from above only
+            out["path_ratio"] = self._path_ratio(self.optimal_steps) if bound else nan
             out["planner_path_ratio"] = self._path_ratio(self.planner_steps)
         else:
             out["reachable_fraction"] = out["reachable_success_rate"] = out["path_ratio"] = nan
@@ -185,7 +191,7 @@ def evaluate(
     trials: int = 100,
     horizon: int = 50,
     generator: torch.Generator | None = None,
-    plan: Plan | PlanGrid | None = None,
+    plan: Plan | PlanGrid | OmplPlanner | None = None,
     starts: Tensor | None = None,
     goals: Tensor | str | None = None,
     on_step=None,
@@ -199,7 +205,10 @@ def evaluate(
     repeats), then the starts with each tip outside its own goal: the reference is
     then each trial's own goal's where ``plan`` is the planner's grid
     (:class:`~arm_env.planning.planner.PlanGrid`, :func:`goal_reference`), and left out
-    where it is one goal's plan.  A controller
+    where it is one goal's plan.  ``plan`` an :class:`~arm_env.harness.ompl_planner.
+    OmplPlanner` (the map's goal): OMPL's executed plans are the reference
+    (:func:`~arm_env.harness.ompl_planner.ompl_reference`), where the joint grid is out of
+    reach.  A controller
     output of the wrong shape or with a non-finite entry is a ``ValueError`` naming the
     trials.  ``on_step`` is passed on to the rollout (for example
     :meth:`torchfuzzy.control.Mocca.observe`, so that an adaptive model learns from the
@@ -260,12 +269,17 @@ def evaluate(
     moved = wrap_angle(states[1:] - states[:-1]).norm(dim=-1) * done.alive  # (T, N)
     q = states[-1]
     steps, reached = done.alive.sum(0), done.terminated.any(0)
+    reference = "grid"
     if isinstance(plan, PlanGrid):
         every = state.goal if goals is not None else None
         optimal, planned = goal_reference(plan, states[0], every, steps, reached)
+    elif isinstance(plan, OmplPlanner) and goals is None:
+        optimal, planned = ompl_reference(plan, states[0], steps, reached)
+        reference = "ompl"
     elif plan is not None and goals is None:
         optimal, planned = certified_reference(plan, states[0], steps, reached)
     else:
+        reference = "none"
         optimal = planned = torch.full((trials,), math.nan, dtype=torch.float64, device=sim.device)
     return Evaluation(
         q=states.transpose(0, 1).contiguous(),
@@ -279,6 +293,7 @@ def evaluate(
         optimal_steps=optimal.double(),
         planner_steps=planned.double(),
         goal_kind=kind,
+        reference=reference,
     )
 
 

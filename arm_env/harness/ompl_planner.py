@@ -93,10 +93,7 @@ class OmplPlanner:
         self._motion = motion_validator(self._si, self)
         self._si.setMotionValidator(self._motion)
         self._si.setup()
-        pool = sim.sample_free(max(4000, 200 * goal_states), torch.Generator().manual_seed(seed))
-        pool = pool[sim.reached(pool)][:goal_states]
-        if pool.shape[0] == 0:
-            raise ValueError("no free state puts the tip in the goal cell: nothing to plan into")
+        pool = _goal_pool(sim, goal_states, torch.Generator().manual_seed(seed))
         self._goal = goal_region(self._si, self, pool)
         self._planner_name = planner
         self._ob, self._og = ob, og
@@ -167,6 +164,24 @@ class OmplPlanner:
                 if bool(result.reached[0]):
                     return torch.stack(states), torch.stack(actions)
         return None
+
+
+def _goal_pool(sim: ArmSim, count: int, generator: torch.Generator, rounds: int = 100) -> Tensor:
+    """Up to ``count`` free states with the tip in the goal cell, drawn uniformly (rejection:
+    batches of free states, the ones in the goal kept; an arm of many segments puts its tip
+    in one cell rarely, so up to ``rounds`` batches)."""
+    kept, total = [], 0
+    for _ in range(rounds):
+        batch = sim.sample_free(max(4000, 200 * count), generator)
+        batch = batch[sim.reached(batch)]
+        kept.append(batch)
+        total += batch.shape[0]
+        if total >= count:
+            break
+    pool = torch.cat(kept)[:count]
+    if pool.shape[0] == 0:
+        raise ValueError("no free state puts the tip in the goal cell: nothing to plan into")
+    return pool
 
 
 @functools.cache
@@ -241,3 +256,26 @@ def ompl_controller(planner: OmplPlanner) -> tuple[Controller, dict[str, float]]
         return out
 
     return control, figures
+
+
+def ompl_reference(
+    planner: OmplPlanner, starts: Tensor, steps: Tensor, reached: Tensor
+) -> tuple[Tensor, Tensor]:
+    """The harness's reference where the joint grid is out of reach (arms of more than
+    three segments): OMPL plans each start in its time limit, shortened, and the simulator
+    executes the plan (:meth:`OmplPlanner.control_path`).  Returns ``(reachable, planned)``,
+    float64 ``(N,)``: ``planned`` the executed plan's control steps (``inf`` where none was
+    found, or its execution fails); ``reachable`` finite — the plan's steps, or the trial's
+    own where only the trial reached the goal — exactly where the plan or the judged trial
+    reached the goal, as :func:`arm_env.harness.evaluate.certified_reference` certifies.
+    There is no lower bound: a path ratio against ``planned`` is at least 1 only where
+    OMPL's path is optimal (the planner path ratio)."""
+    planned = torch.full((starts.shape[0],), math.inf, dtype=torch.float64)
+    for row in range(starts.shape[0]):
+        made = planner.control_path(starts[row].cpu())
+        if made is not None:
+            planned[row] = float(made[1].shape[0])
+    planned = planned.to(starts.device)
+    reachable = torch.where(torch.isfinite(planned), planned, steps.double())
+    reachable = torch.where(torch.isfinite(planned) | reached, reachable, math.inf)
+    return reachable, planned

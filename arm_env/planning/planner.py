@@ -228,6 +228,25 @@ class PlanGrid:
         return around & self.free
 
 
+#: the largest table of allowed moves the planner builds (one byte per state and move; 63 MB
+#: on ``wall``'s fine grid; four joints would need 26 GB)
+MAX_GRID_BYTES = 1 << 30
+
+
+def grid_bytes(sim: ArmSim, resolution: float | None = None, reach: int = 2) -> int:
+    """The bytes of :func:`plan_grid`'s table of allowed moves for ``sim``'s arm: ``M^n``
+    states × ``(2 reach + 1)^n − 1`` moves (the grid the planner refuses beyond
+    :data:`MAX_GRID_BYTES`)."""
+    resolution = _resolution(sim, resolution, reach)
+    m, n = round(2 * math.pi / resolution), sim.n_joints
+    return m**n * ((2 * reach + 1) ** n - 1)
+
+
+def grid_fits(sim: ArmSim, reach: int = 2) -> bool:
+    """Does the planner's grid of ``sim``'s arm fit (:data:`MAX_GRID_BYTES`)?"""
+    return grid_bytes(sim, reach=reach) <= MAX_GRID_BYTES
+
+
 def plan_grid(
     sim: ArmSim, resolution: float | None = None, chunk: int = 1 << 14, reach: int = 2
 ) -> PlanGrid:
@@ -244,6 +263,14 @@ def plan_grid(
     if m < 3 or abs(m * resolution - 2 * math.pi) > 1e-9:
         raise ValueError(f"2π must be a whole multiple (≥ 3) of resolution, got {resolution}")
     n = sim.n_joints
+    size = grid_bytes(sim, resolution, reach)
+    if size > MAX_GRID_BYTES:
+        moves = (2 * reach + 1) ** n - 1
+        raise ValueError(
+            f"the joint grid of {m}^{n} = {m**n:,} states × {moves} moves needs "
+            f"{size / 2**30:.1f} GiB for its moves (at most {MAX_GRID_BYTES / 2**30:.0f} GiB): "
+            f"out of reach for {n} joints; the harness's reference for this arm is OMPL's"
+        )
     axes = [torch.arange(m, device=sim.device)] * n
     index = torch.cartesian_prod(*axes).reshape(-1, n)  # (S, n), last joint fastest
     states = wrap_angle(index.to(sim.dtype) * resolution)

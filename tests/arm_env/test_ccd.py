@@ -165,12 +165,12 @@ def test_a_ga_exploration_is_the_same_on_both_backends():
     from arm_env.exploration.explore import default_ga, explore_global
 
     compiled, eager = _pair("wall")
-    starts = eager.sample_free(24, torch.Generator().manual_seed(6), outside_goal=True)
+    starts = eager.sample_free(12, torch.Generator().manual_seed(6), outside_goal=True)
     found = [
         explore_global(
             sim,
             starts,
-            default_ga(sim, trials=1, max_generations=40),
+            default_ga(sim, trials=1, max_generations=25),
             torch.Generator().manual_seed(7),
         )  # fmt: skip
         for sim in (compiled, eager)

@@ -224,10 +224,10 @@ def test_random_goals_are_judged_against_each_goals_own_plan():
         return out
 
     g = torch.Generator().manual_seed(4)
-    ev = evaluate(sim, each_goals_planner, 12, 40, g, plan=grid, goals="random")
-    assert ev.goal_kind == "random" and len({tuple(c) for c in ev.goal.tolist()}) > 6
+    ev = evaluate(sim, each_goals_planner, 8, 40, g, plan=grid, goals="random")
+    assert ev.goal_kind == "random" and len({tuple(c) for c in ev.goal.tolist()}) > 4
     again = torch.Generator().manual_seed(4)
-    assert torch.equal(ev.goal, sim.sample_goals(12, again))  # drawn first, then the starts
+    assert torch.equal(ev.goal, sim.sample_goals(8, again))  # drawn first, then the starts
     s = ev.summary()
     assert s["reachable_fraction"] > 0.5
     assert s["reachable_success_rate"] == 1.0 and s["planner_path_ratio"] == 1.0

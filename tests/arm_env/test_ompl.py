@@ -38,3 +38,36 @@ def test_ompl_settings_are_checked():
         OmplPlanner(sim, planner="rrt-star")
     with pytest.raises(ValueError, match="time_limit must be > 0"):
         OmplPlanner(sim, time_limit=0)
+
+
+def test_an_arm_of_five_segments_is_judged_against_ompl(tmp_path):
+    """--segments 5: the joint grid is refused by its size, the harness's reference is OMPL's
+    executed plans (reachability, the planner path ratio; no lower bound), and the trials
+    replay against the summary."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from arm_env.planning.planner import grid_bytes, grid_fits, plan_grid
+
+    sim = ArmSim("wall", lengths=(1.8,) * 5)
+    assert not grid_fits(sim) and grid_bytes(sim) == 80**5 * (5**5 - 1)
+    with pytest.raises(ValueError, match="out of reach for 5 joints"):
+        plan_grid(sim)
+    root = Path(__file__).resolve().parents[2]
+    done = subprocess.run(
+        [sys.executable, "train/evaluator_control.py", "--quick", "--segments", "5",
+         "--trials", "8", "--logdir", str(tmp_path / "run"), "--summary-json",
+         str(tmp_path / "s.json"), "--save-trajectories", str(tmp_path / "t.pt")],
+        cwd=root, capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "OMPL's plans per start" in done.stdout
+    summary = json.loads((tmp_path / "s.json").read_text())
+    assert summary["reference"] == "ompl" and summary["reachable_fraction"] > 0.5
+    assert summary["planner_path_ratio"] > 0 and summary["path_ratio"] != summary["path_ratio"]
+    data = torch.load(tmp_path / "t.pt", weights_only=True)
+    assert data["q"].shape[2] == 5 and len(data["settings"]["lengths"]) == 5
+    replayed = replay_trajectories(tmp_path / "t.pt", summary=summary)
+    assert replayed["success_rate"] == summary["success_rate"]

@@ -207,3 +207,19 @@ def test_the_adaptive_model_learns_beside_a_differentiable_policy():
         mocca.run("exploitation", torch.rand(16, 2), steps=4)
     assert math.isfinite(model.last_error)
     assert all(p.grad is None for p in policy.parameters())
+
+
+@pytest.mark.parametrize(("n", "count"), [(2, 8), (3, 26), (5, 42), (6, 76)])
+def test_the_step_lattice_is_whole_up_to_three_joints_then_corners_and_faces(n, count):
+    """{−1, 0, 1}^n without 0 up to three joints; beyond, the 2^n corners and 2n faces."""
+    from torchfuzzy.control import StateSearch
+
+    search = StateSearch(width=2.0, bound=1.0, action_size=n, lattice=True)
+    points = search._steps_lattice(torch.zeros(1, dtype=torch.float64), torch.tensor(2.0))
+    assert points.shape == (count, n)
+    assert len({tuple(p) for p in points.tolist()}) == count  # all different
+    steps = points * 2  # in units of the bound
+    assert bool((steps.abs().amax(1) == 1).all())
+    if n > 3:  # every joint at full step, or one alone
+        ones = (steps.abs() == 1).sum(1)
+        assert bool(((ones == n) | (ones == 1)).all())

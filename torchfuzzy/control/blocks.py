@@ -439,12 +439,26 @@ class StateSearch(nn.Module):
             status[rows, index] = torch.where(ok, 1, -1).to(status.dtype)
             depth *= 2
 
+    #: the most coordinates whose whole lattice ``{−1, 0, 1}^n`` is searched (26 steps for
+    #: three); beyond, its corners and face centres only (:meth:`_steps_lattice`)
+    FULL_LATTICE = 3
+
     def _steps_lattice(self, like: Tensor, width: Tensor) -> Tensor:
         """``(L, n)`` the lattice ``{−1, 0, 1}^n · bound`` without 0, in box units: the step
-        box's corners, edge midpoints and face centres (26 for three joints)."""
+        box's corners, edge midpoints and face centres (26 for three joints).  It grows as
+        ``3^n``: beyond :attr:`FULL_LATTICE` coordinates only the corners (``2^n``: every
+        joint at full step, where the box step ends when the target is far) and the face
+        centres (``2n``: one joint alone) are kept — 42 for five joints instead of 242,
+        fewer than the search's 64 candidates, so that random draws still fill the rest."""
+        n = self.action_size
         levels = torch.tensor([-1.0, 0.0, 1.0], dtype=like.dtype, device=like.device)
-        points = torch.cartesian_prod(*[levels] * self.action_size).reshape(-1, self.action_size)
-        points = points[points.abs().amax(1) > 0]
+        if n <= self.FULL_LATTICE:
+            points = torch.cartesian_prod(*[levels] * n).reshape(-1, n)
+            points = points[points.abs().amax(1) > 0]
+        else:
+            corners = torch.cartesian_prod(*[levels[[0, 2]]] * n).reshape(-1, n)
+            faces = torch.cat([torch.eye(n), -torch.eye(n)]).to(like)
+            points = torch.cat([corners, faces])
         return (points * self.bound / width).clamp(-1, 1)
 
     @torch.no_grad()
