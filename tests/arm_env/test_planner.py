@@ -200,3 +200,31 @@ def test_compiled_entry_candidates_hold_every_move_into_the_goal(lengths):
     state, k = inside_pairs(q.numpy(), sim.lengths.numpy(), lattice, sim.max_step / lattice,
                             left, top, margin=0.0)  # fmt: skip
     assert state.tolist() == expected[0].tolist() and k.tolist() == expected[1].tolist()
+
+
+def test_cached_grid_loads_what_it_built_and_builds_again_a_torn_or_forged_file(tmp_path):
+    from arm_env.planning.planner import cached_grid, plan_grid
+
+    sim = ArmSim("wall", max_step=math.pi / 10)
+    built = cached_grid(sim, directory=tmp_path, reach=1)
+    (path,) = (tmp_path / "grids").glob("*.pt")
+    loaded = cached_grid(sim, directory=tmp_path, reach=1)
+    assert torch.equal(loaded.allowed, built.allowed) and torch.equal(loaded.free, built.free)
+    assert torch.equal(loaded.solve().steps, plan_grid(sim, reach=1).solve().steps)
+    whole = path.read_bytes()
+    path.write_bytes(whole[: len(whole) // 2])  # killed while writing, without the rename
+    assert torch.equal(cached_grid(sim, directory=tmp_path, reach=1).allowed, built.allowed)
+    # every move allowed, the digest recomputed: the sample of moves re-checked refuses it
+    import numpy as np
+
+    data = torch.load(path, weights_only=True)
+    data["allowed"] = torch.from_numpy(np.full(data["allowed"].shape, 255, dtype=np.uint8))
+    import hashlib
+
+    h = hashlib.sha256(repr(data["resolution"]).encode())
+    for name in ("free", "allowed", "moves"):
+        h.update(name.encode())
+        h.update(data[name].contiguous().numpy().tobytes())
+    data["digest"] = h.hexdigest()
+    torch.save(data, path)
+    assert torch.equal(cached_grid(sim, directory=tmp_path, reach=1).allowed, built.allowed)
