@@ -414,21 +414,43 @@ def learn_by_dreaming(
     figures and seconds: a round of the main job takes about 20 s."""
     if controller.evaluator is not critic:
         raise ValueError("the controller must judge with the critic it teaches")
+
+    def one_round() -> tuple[float, dict[str, Any]]:
+        dreamt = dream(controller, sample_state, batch, steps)
+        info = critic.learn(dreamt.paths, traps=dreamt.traps, generator=generator)
+        info.setdefault("trap_nodes", 0)
+        return dreamt.reached, info
+
+    return dreaming_rounds(one_round, rounds, batch, "the goal", "critic", writer, show)
+
+
+def dreaming_rounds(
+    one_round: Callable[[], tuple[float, dict[str, Any]]],
+    rounds: int,
+    batch: int,
+    goal: str = "the goal",
+    learner: str = "critic",
+    writer=None,
+    show: bool = True,
+) -> dict[str, Any]:
+    """What every way of learning from dreams shares: ``rounds`` calls of ``one_round``
+    (a round of ``batch`` dreams learnt: the share that reached ``goal`` and the refit's
+    figures), ``dream/reached`` to TensorBoard, a bar over the rounds on a terminal and
+    otherwise a line per round (``show``), and the last figures with each round's
+    ``dream_reached_<round>``."""
     info: dict[str, Any] = {}
     reached = {}
     bar = tqdm(range(rounds), desc="dreaming rounds", disable=None if show else True)
     for round_ in bar:
         start = time.perf_counter()
-        dreamt = dream(controller, sample_state, batch, steps)
+        share, info = one_round()
         if writer is not None:
-            writer.add_scalar("dream/reached", dreamt.reached, round_)
-        info = critic.learn(dreamt.paths, traps=dreamt.traps, generator=generator)
-        info.setdefault("trap_nodes", 0)
-        reached[f"dream_reached_{round_}"] = dreamt.reached
+            writer.add_scalar("dream/reached", share, round_)
+        reached[f"dream_reached_{round_}"] = share
         if show and bar.disable:  # not a terminal (tqdm draws nothing there): one line
             print(
-                f"dreaming round {round_ + 1}/{rounds}: {dreamt.reached:.1%} of {batch} dreams "
-                f"reached the goal; critic refit on {info.get('nodes', '?')} nodes "
+                f"dreaming round {round_ + 1}/{rounds}: {share:.1%} of {batch} dreams "
+                f"reached {goal}; {learner} refit on {info.get('nodes', '?')} nodes "
                 f"({time.perf_counter() - start:.1f} s)",
                 flush=True,
             )

@@ -27,17 +27,15 @@ nodes are at (or a step from) a goal.
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 import torch
 from torch import Tensor, nn
-from tqdm import tqdm
 
 from torchfuzzy._validation import NotFittedError, check_finite
-from torchfuzzy.control.critics import NodeMoves, Sampler, SinglePassConfig
+from torchfuzzy.control.critics import NodeMoves, Sampler, SinglePassConfig, dreaming_rounds
 from torchfuzzy.neighbours import check_circles
 from torchfuzzy.nnc import NNC
 
@@ -216,23 +214,11 @@ def learn_roadmap_by_dreaming(
     terminal, a line per round elsewhere (``show``)."""
     if controller.evaluator is not critic:
         raise ValueError("the controller must judge with the critic it teaches")
-    info: dict[str, Any] = {}
-    reached = {}
-    bar = tqdm(range(rounds), desc="dreaming rounds", disable=None if show else True)
-    for round_ in bar:
-        start = time.perf_counter()
+
+    def one_round() -> tuple[float, dict[str, Any]]:
         done = controller.dream(sample_state, batch, steps)
-        share = float(done.terminated.any(0).double().mean())
-        if writer is not None:
-            writer.add_scalar("dream/reached", share, round_)
         visited = done.next_state[done.alive]  # (visits, S): every state a dream reached
         info = critic.learn(visited, generator=generator)
-        reached[f"dream_reached_{round_}"] = share
-        if show and bar.disable:  # not a terminal (tqdm draws nothing there): one line
-            print(
-                f"dreaming round {round_ + 1}/{rounds}: {share:.1%} of {batch} dreams reached "
-                f"their goals; roadmap refit on {info['nodes']} nodes "
-                f"({time.perf_counter() - start:.1f} s)",
-                flush=True,
-            )
-    return {**info, **reached}
+        return float(done.terminated.any(0).double().mean()), info
+
+    return dreaming_rounds(one_round, rounds, batch, "their goals", "roadmap", writer, show)
