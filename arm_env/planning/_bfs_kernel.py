@@ -2,8 +2,9 @@
 popped once and each of its moves' predecessors tried once — ``(2 reach + 1)^n − 1``
 checks per state, where the sweep of :func:`arm_env.planning.planner._bfs_sweeps` rolls
 the whole grid once per move and step.  The two give the same table (tested); this one
-takes about 0.1 s on ``wall``'s 80³ grid instead of 2–3 s, which is what lets the harness
-plan every goal of a map (goal-conditioned control).
+takes 0.30 s for a whole search of ``wall``'s 80³ grid against the sweeps' 1.44 s (and
+stops early where only some states are needed), which with the goal's entry compiled too
+lets the harness plan every goal of a map (goal-conditioned control).
 
 Importing this module imports numba; the kernel compiles on first use and is cached on disk.
 """
