@@ -84,6 +84,17 @@ class ExplorationArgs:
     max_generations: int = option(300, "GA generation cap", interval="[1, inf)")
 
 
+def three_segments_only(args: ArmRunArgs, script: str) -> None:
+    """Refuse ``--segments`` other than 3 by name for a script built for the thesis's arm (its
+    models' inputs, its reference on the planner's grid): only ``evaluator_control.py``
+    takes any number of segments."""
+    if args.segments != 3:
+        raise SystemExit(
+            f"error: --segments {args.segments}: {script} is built for the thesis's arm of 3 "
+            "segments; train/evaluator_control.py takes any (its reference OMPL's beyond 3)"
+        )
+
+
 def exploration_data(
     args: ExplorationArgs,
     sim: ArmSim,

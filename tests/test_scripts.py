@@ -491,3 +491,17 @@ def test_pendulum_quick_run_writes_one_row_per_controller(tmp_path):
     events = EventAccumulator(str(tmp_path / "run")).Reload()
     assert {"adhdp/train_return", "td/return_rmse"} <= set(events.Tags()["scalars"])
     assert "| td-evaluator |" in (tmp_path / "run" / "pendulum.md").read_text()
+
+
+def test_a_script_built_for_three_segments_refuses_others_by_name():
+    from experiment_tools.arm_runs import ControlArgs, three_segments_only
+
+    three_segments_only(ControlArgs(), "x.py")  # the thesis's arm passes
+    with pytest.raises(SystemExit, match="--segments 5: x.py is built for the thesis's arm"):
+        three_segments_only(ControlArgs(segments=5), "x.py")
+    done = subprocess.run(
+        [sys.executable, "train/global_control.py", "--segments", "5"],
+        cwd=ROOT, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert done.returncode == 1 and "Traceback" not in done.stderr
+    assert "train/global_control.py is built for the thesis's arm of 3 segments" in done.stderr

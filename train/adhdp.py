@@ -58,7 +58,7 @@ from arm_env.control.plant import ArmPlant, arm_reward, with_map_goal
 from arm_env.control.value import angle_features
 from arm_env.harness.evaluate import evaluate, harness_generator
 from arm_env.planning.planner import cached_plan
-from experiment_tools.arm_runs import ControlArgs, finish_evaluation
+from experiment_tools.arm_runs import ControlArgs, finish_evaluation, three_segments_only
 from experiment_tools.experiment import option, parse, resume_into, run_main, start_run
 from torchfuzzy import ANFIS, MLP, GaussianFFN
 from torchfuzzy.control import ADHDP, FORMS, Mocca, Rewarder
@@ -121,6 +121,7 @@ def joint_names(n: int) -> tuple[list[str], list[str]]:
 
 def main() -> None:
     args = parse(Args, __doc__)
+    three_segments_only(args, "train/adhdp.py")
     if args.quick:
         args.cap(steps=2_000, arms=32, trials=16, test_trials=16, horizon=30, rules=8, warmup=10)
         args.hidden = "32,32"

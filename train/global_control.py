@@ -37,6 +37,7 @@ from experiment_tools.arm_runs import (
     ExplorationArgs,
     exploration_data,
     finish_evaluation,
+    three_segments_only,
 )
 from experiment_tools.experiment import option, parse, run_main, start_run
 from torchfuzzy import MLP, NNC, RBF
@@ -95,6 +96,7 @@ def fit_nnc(args, x, y, xt, yt, writer, sigma: float, tag: str | None) -> NNC:
 
 def main() -> None:
     args = parse(Args, __doc__)
+    three_segments_only(args, "train/global_control.py")
     if args.quick:
         args.cap(starts=12, max_generations=30, trials=16, epochs=20, centers=20)
     begin = time.perf_counter()

@@ -44,7 +44,7 @@ from arm_env.exploration.explore import (
 )
 from arm_env.harness.evaluate import evaluate, harness_generator
 from arm_env.planning.planner import cached_plan
-from experiment_tools.arm_runs import ControlArgs, finish_evaluation
+from experiment_tools.arm_runs import ControlArgs, finish_evaluation, three_segments_only
 from experiment_tools.experiment import option, parse, run_main, start_run
 from torchfuzzy import FIS, MLP, GaussianFFN
 from torchfuzzy.control import Mocca, Policy
@@ -155,6 +155,7 @@ def local_actor_on(sim: ArmSim, function):
 
 def main() -> None:
     args = parse(Args, __doc__)
+    three_segments_only(args, "train/local_control.py")
     if args.quick:
         args.cap(starts=64, max_generations=20, trials=16, epochs=30)
     begin = time.perf_counter()

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from arm_env.harness.evaluate import evaluate, harness_generator
 from arm_env.harness.ompl_planner import PLANNERS, OmplPlanner, ompl_controller
 from arm_env.planning.planner import cached_plan
-from experiment_tools.arm_runs import ControlArgs, finish_evaluation
+from experiment_tools.arm_runs import ControlArgs, finish_evaluation, three_segments_only
 from experiment_tools.experiment import option, parse, run_main, start_run
 
 
@@ -38,6 +38,7 @@ class Args(ControlArgs):
 
 def main() -> None:
     args = parse(Args, __doc__)
+    three_segments_only(args, "train/ompl_control.py")
     if args.device != "cpu":
         raise SystemExit("train/ompl_control.py plans on the CPU (OMPL is a CPU library)")
     sim = args.make_sim("cpu")

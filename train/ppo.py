@@ -28,7 +28,7 @@ from arm_env.control.episode import ArmEpisodes, ArmState
 from arm_env.control.plant import split_state
 from arm_env.harness.evaluate import evaluate, harness_generator
 from arm_env.planning.planner import cached_plan
-from experiment_tools.arm_runs import ControlArgs, finish_evaluation
+from experiment_tools.arm_runs import ControlArgs, finish_evaluation, three_segments_only
 from experiment_tools.experiment import option, parse, run_main, start_run
 
 
@@ -41,6 +41,7 @@ class Args(ControlArgs):
 
 def main() -> None:
     args = parse(Args, __doc__)
+    three_segments_only(args, "train/ppo.py")
     try:
         from stable_baselines3 import PPO
         from stable_baselines3.common.vec_env import VecMonitor
