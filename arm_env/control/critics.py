@@ -26,7 +26,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from arm_env.control.plant import ArmPlant, split_state, with_map_goal
+from arm_env.control.plant import ArmPlant, split_state, with_goals, with_map_goal
 from arm_env.control.value import (
     END_RULES,
     angle_circles,
@@ -444,11 +444,6 @@ def learn_critic(
 
 
 # ------------------------------------------------------------------ every goal at once
-def with_goals(q: Tensor, goals: Tensor) -> Tensor:
-    """Joint angles ``(B, n)`` and goal cells ``(B, 2)`` → plant states ``(B, n + 2)``."""
-    return torch.cat([q, goals.to(device=q.device, dtype=q.dtype).expand(q.shape[0], 2)], -1)
-
-
 def random_goal_starts(sim: ArmSim, generator: torch.Generator | None) -> Callable[[int], Tensor]:
     """``count → (count, n + 2)`` plant states at random free configurations, each with
     its own goal cell (:meth:`ArmSim.sample_goals <arm_env.world.sim.ArmSim.sample_goals>`)

@@ -26,9 +26,15 @@ def plant_state(state: ArmState) -> Tensor:
     return torch.cat([state.q, state.goal.to(state.q.dtype)], -1)
 
 
+def with_goals(q: Tensor, goals: Tensor) -> Tensor:
+    """Joint angles ``(B, n)`` and goal cells ``(B, 2)`` (or one ``(2,)`` for all) → plant
+    states ``(B, n + 2)``."""
+    return torch.cat([q, goals.to(device=q.device, dtype=q.dtype).expand(q.shape[0], 2)], -1)
+
+
 def with_map_goal(sim: ArmSim, q: Tensor) -> Tensor:
     """Joint angles ``(B, n)`` → plant states ``(B, n + 2)`` with the map's goal."""
-    return torch.cat([q, sim.goal.to(q.dtype).expand(q.shape[0], 2)], -1)
+    return with_goals(q, sim.goal)
 
 
 def split_state(state: Tensor, n_joints: int) -> tuple[Tensor, Tensor]:

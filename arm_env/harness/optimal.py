@@ -32,7 +32,7 @@ import math
 import torch
 from torch import Tensor
 
-from arm_env.control.plant import ArmPlant, Controller, split_state
+from arm_env.control.plant import ArmPlant, Controller, split_state, with_goals
 from arm_env.planning.planner import Plan, goal_entry
 from arm_env.world.sim import wrap_angle
 from torchfuzzy.control import rollout
@@ -139,8 +139,7 @@ def executed_planner_steps(plan: Plan, q: Tensor) -> Tensor:
     horizon = 2 * int(claimed[rows].max())
     with torch.no_grad():
         goal = sim.goal if plan.goal is None else plan.goal  # the plan's goal, the arm's
-        start = torch.cat([q[rows], goal.to(q.dtype).expand(rows.numel(), 2)], -1)
-        done = rollout(planner_controller(plan), ArmPlant(sim), start, horizon)
+        done = rollout(planner_controller(plan), ArmPlant(sim), with_goals(q[rows], goal), horizon)
     reached = done.terminated.any(0)
     steps = done.alive.sum(0).double()
     out[rows] = torch.where(reached, steps, math.inf)
