@@ -145,16 +145,8 @@ class ArmEpisodes:
         )
 
     def _sample_outside(self, goal: Tensor, generator) -> Tensor:
-        """Uniform collision-free states with each tip outside its own goal cell (rejection:
-        the states whose tip lies in their goal are drawn again)."""
-        q = self.sim.sample_free(goal.shape[0], generator)
-        for _ in range(1000):
-            inside = self.sim.reached(q, goal)
-            if not bool(inside.any()):
-                return q
-            redo = inside.nonzero().squeeze(-1)
-            q[redo] = self.sim.sample_free(redo.numel(), generator)
-        raise RuntimeError("could not find states with the tip outside the goal cell")
+        """Uniform collision-free states with each tip outside its own goal cell."""
+        return self.sim.sample_free(goal.shape[0], generator, outside_goal=True, goal=goal)
 
     def _check_goal(self, goal: Tensor, batch: int) -> Tensor:
         if not isinstance(goal, Tensor) or goal.is_floating_point() or goal.shape[-1:] != (2,):

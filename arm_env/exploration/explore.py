@@ -198,12 +198,7 @@ def explore_block(
     g = block_generator(seed, block)
     if goals and not local:
         cells = sim.sample_goals(size, g)
-        starts = sim.sample_free(size, g)
-        for _ in range(1000):  # the tip outside its own goal: those inside drawn again
-            inside = sim.reached(starts, cells).nonzero().squeeze(1)
-            if inside.numel() == 0:
-                break
-            starts[inside] = sim.sample_free(inside.numel(), g)
+        starts = sim.sample_free(size, g, outside_goal=True, goal=cells)
         return explore_global(sim, starts, ga, g, ga.genes // sim.n_joints, callback, cells)
     starts = sim.sample_free(size, g, outside_goal=not local)
     if not local:

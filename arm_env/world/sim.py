@@ -428,8 +428,21 @@ class ArmSim:
         goal: Tensor | None = None,
     ) -> Tensor:
         """``(n, joints)`` states drawn uniformly from the collision-free configurations
-        (rejection sampling), optionally with the tip outside the goal cell."""
+        (rejection sampling), optionally with the tip outside the goal cell: the map's, one
+        ``goal`` ``(2,)``, or each state's own, ``goal`` ``(n, 2)`` (the states whose tip
+        lies in their goal drawn again)."""
         check_size(n, "n", minimum=0)
+        if outside_goal and goal is not None and goal.dim() == 2:
+            if goal.shape != (n, 2):
+                raise ValueError(f"goal must be (2,) or ({n}, 2) cells, got {tuple(goal.shape)}")
+            q = self.sample_free(n, generator)
+            for _ in range(1000):
+                inside = self.reached(q, goal)
+                if not bool(inside.any()):
+                    return q
+                redo = inside.nonzero().squeeze(-1)
+                q[redo] = self.sample_free(redo.numel(), generator)
+            raise RuntimeError("could not find states with the tip outside the goal cell")
         kept, total, tries = [self.lengths.new_zeros(0, self.n_joints)], 0, 0
         while total < n:
             tries += 1
