@@ -125,6 +125,8 @@ def main() -> None:
     args.device = world.device(args.device)
     writer, logdir = start_run("evaluator_control", args, world)
     sim = args.make_sim()
+    if args.critic == "exact" and not grid_fits(sim):  # before any work
+        raise SystemExit(f"error: --critic exact needs the planner's grid, out of reach for {sim}")
     stream = torch.Generator().manual_seed(args.seed)  # the run's random stream
     # each phase a line when it ends (and a bar while it runs, on a terminal)
     show = world.is_main and not args.quiet
@@ -139,9 +141,8 @@ def main() -> None:
     plan_begin = time.perf_counter()
     if not grid_fits(sim):  # more joints than the planner's grid holds: OMPL's reference
         plan, grid = None, ompl_reference_planner(sim, every_goal, args.seed)
-        what = "OMPL's plans per start (the joint grid is out of reach)"
-        if grid is None:
-            what = "none: the joint grid is out of reach and OMPL is not installed"
+        what = "OMPL's plans per start" if grid is not None else "no reference"
+        what += " (the joint grid is out of reach)"
     elif every_goal:  # the planner's grid, solved for each trial's goal by the harness
         grid = world.main_first(lambda: cached_grid(sim))  # built once, then loaded
         plan = grid.solve() if sim.goal is not None else None  # the map's, to judge values
@@ -150,8 +151,6 @@ def main() -> None:
         plan = grid = world.main_first(lambda: cached_plan(sim))  # solved once, then loaded
         what = "the exact planner's values"
     report_phase("plan", what, time.perf_counter() - plan_begin, show)
-    if plan is None and args.critic == "exact":
-        raise SystemExit(f"--critic exact needs the planner's grid, out of reach for {sim}")
     # the exact values the critic is judged by (for the map's goal)
     reference = None if plan is None else value_reference(plan, args.gamma)
 
