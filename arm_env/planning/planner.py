@@ -20,6 +20,7 @@ it finds those paths.  It costs ~30× the coarse solve (9 s instead of 0.3 s on 
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import itertools
 import math
@@ -33,6 +34,7 @@ from torch import Tensor
 
 from arm_env.world.sim import ArmSim, wrap_angle
 from torchfuzzy._validation import check_size
+from torchfuzzy.distributed import atomic_save
 
 UNREACHED = -1
 
@@ -146,15 +148,11 @@ class PlanGrid:
     def shape(self) -> tuple[int, ...]:
         return tuple(self.free.shape)
 
-    @property
+    @functools.cached_property
     def tips(self) -> Tensor:
         """``(S, 2)`` every grid state's tip (computed once: each goal measures from it)."""
-        if getattr(self, "_tips", None) is None:
-            parts = [
-                self.sim.forward_kinematics(p)[..., -1, :] for p in self.states.split(self.chunk)
-            ]
-            self._tips = torch.cat(parts)
-        return self._tips
+        parts = [self.sim.forward_kinematics(p)[..., -1, :] for p in self.states.split(self.chunk)]
+        return torch.cat(parts)
 
     def solve(
         self, goal: tuple[int, int] | Tensor | None = None, starts: Tensor | None = None
@@ -380,7 +378,7 @@ def _touches_goal(
     box = units.to(sim.dtype) * (half / points)
     touches = sim.reached(q, goal) if q.shape[0] else torch.zeros(0, dtype=torch.bool)
     if q.device.type == "cpu":
-        state, k = _moves_inside(sim, q, goal, units, box, points, half / points)
+        state, k = _moves_inside(sim, q, goal, box, points, half / points)
         sure = sim.reached(wrap_angle(q[state] + box[k]), goal)
         touches[state[sure]] = True
         return touches
@@ -450,7 +448,7 @@ def _entry_moves(
     for start in range(0, q.shape[0], rows):
         part = q[start : start + rows]
         # the moves that may put the tip in the goal, by state and then in lattice order
-        state, k = _moves_inside(sim, part, goal, units, moves, lattice)
+        state, k = _moves_inside(sim, part, goal, moves, lattice)
         if state.numel() == 0:
             continue
         # each state's first move into the goal that is clear, in lattice order (the one a
@@ -479,7 +477,7 @@ def _entry_moves(
 
 
 def _moves_inside(
-    sim: ArmSim, q: Tensor, goal: Tensor | None, units: Tensor, moves: Tensor, lattice: int,
+    sim: ArmSim, q: Tensor, goal: Tensor | None, moves: Tensor, lattice: int,
     step: float | None = None,
 ) -> tuple[Tensor, Tensor]:  # fmt: skip
     """The ``(state, move)`` pairs of states ``q`` and lattice ``moves`` that may put the
@@ -548,8 +546,17 @@ _PLAN_FIELDS = ("steps", "free", "moves", "bound")
 def _plan_digest(data: dict) -> str:
     """A hash of a cached plan's tensors: a file whose content is not what was saved (edited,
     or another plan under this name) does not match and is solved again."""
+    return _content_digest(data, (*_PLAN_FIELDS, "goal"))
+
+
+#: the tensors of a cached grid (:func:`cached_grid`), its digest's content
+_GRID_FIELDS = ("free", "allowed", "moves")
+
+
+def _content_digest(data: dict, names: tuple[str, ...]) -> str:
+    """A hash of a cached file's ``resolution`` and its tensors ``names`` (``None`` skipped)."""
     h = hashlib.sha256(repr(data["resolution"]).encode())
-    for name in (*_PLAN_FIELDS, "goal"):
+    for name in names:
         t = data[name]
         h.update(name.encode())
         if t is not None:
@@ -631,15 +638,12 @@ def cached_plan(
         except Exception:  # unreadable, another layout or a wrong content (several types)
             pass  # solve again and overwrite it
     solved = plan(sim, goal, resolution, reach=reach)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    partial = path.with_suffix(f".{os.getpid()}.tmp")
     data = {name: getattr(solved, name).cpu() for name in _PLAN_FIELDS}
     data.update(
         resolution=solved.resolution, goal=None if solved.goal is None else solved.goal.cpu()
     )
     data["digest"] = _plan_digest(data)
-    torch.save(data, partial)
-    os.replace(partial, path)  # atomic: a reader never sees half a file
+    atomic_save(data, path)  # a reader never sees half a file
     return solved
 
 
@@ -687,18 +691,11 @@ def cached_grid(
     fingerprint = _rule_fingerprint(sim, resolution, reach, None)
     path = _cache_root(directory) / "grids" / f"{fingerprint}.pt"
 
-    def digest(data: dict) -> str:
-        h = hashlib.sha256(repr(data["resolution"]).encode())
-        for name in ("free", "allowed", "moves"):
-            h.update(name.encode())
-            h.update(data[name].contiguous().numpy().tobytes())
-        return h.hexdigest()
-
     if path.exists():
         try:
             start = time.perf_counter()
             data = torch.load(path, weights_only=True)
-            if data.get("digest") != digest(data):
+            if data.get("digest") != _content_digest(data, _GRID_FIELDS):
                 raise ValueError("the cached grid's content is not what was saved")
             shape = tuple(data["shape"])
             bits = np.unpackbits(data["allowed"].numpy())[: math.prod(shape)]
@@ -717,8 +714,6 @@ def cached_grid(
         except Exception:  # unreadable, another layout or a wrong content (several types)
             pass  # build again and overwrite it
     built = plan_grid(sim, resolution, reach=reach)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    partial = path.with_suffix(f".{os.getpid()}.tmp")
     packed = np.packbits(built.allowed.cpu().numpy().reshape(-1))
     data = {
         "resolution": built.resolution,
@@ -727,7 +722,6 @@ def cached_grid(
         "allowed": torch.from_numpy(packed),
         "moves": built.moves.cpu(),
     }
-    data["digest"] = digest(data)
-    torch.save(data, partial)
-    os.replace(partial, path)  # atomic: a reader never sees half a file
+    data["digest"] = _content_digest(data, _GRID_FIELDS)
+    atomic_save(data, path)  # a reader never sees half a file
     return built

@@ -219,12 +219,8 @@ def test_cached_grid_loads_what_it_built_and_builds_again_a_torn_or_forged_file(
 
     data = torch.load(path, weights_only=True)
     data["allowed"] = torch.from_numpy(np.full(data["allowed"].shape, 255, dtype=np.uint8))
-    import hashlib
+    from arm_env.planning.planner import _GRID_FIELDS, _content_digest
 
-    h = hashlib.sha256(repr(data["resolution"]).encode())
-    for name in ("free", "allowed", "moves"):
-        h.update(name.encode())
-        h.update(data[name].contiguous().numpy().tobytes())
-    data["digest"] = h.hexdigest()
+    data["digest"] = _content_digest(data, _GRID_FIELDS)
     torch.save(data, path)
     assert torch.equal(cached_grid(sim, directory=tmp_path, reach=1).allowed, built.allowed)
