@@ -185,16 +185,21 @@ _NOT_RESUMED = ("resume", "logdir", "summary_json", "threads")
 
 
 def resume_into(args, checkpoints: str, what: str) -> None:
-    """``--resume RUN_DIR``: check that ``RUN_DIR/<checkpoints>/`` holds a run's manifest,
-    make ``RUN_DIR`` the run folder (``args.logdir``) and continue with the run's own
-    settings (``RUN_DIR/args.json``, written by :func:`start_run`): an option left at its
-    default takes the run's value, an option given with another value than the run's is
-    refused (naming both).  Nothing without ``--resume``."""
+    """``--resume RUN_DIR``: check that ``RUN_DIR`` holds a run (its ``args.json`` or its
+    ``<checkpoints>/manifest.pt``), make ``RUN_DIR`` the run folder (``args.logdir``) and
+    continue with the run's own settings (``RUN_DIR/args.json``, written by
+    :func:`start_run`): an option left at its default takes the run's value, an option given
+    with another value than the run's is refused (naming both).  Nothing without ``--resume``."""
     if not args.resume:
         return
     folder = Path(args.resume)
-    if not (folder / checkpoints / "manifest.pt").exists():
-        raise SystemExit(f"--resume {args.resume}: no {what} checkpoints there")
+    # a run stopped after start_run saved its settings and before its first checkpoint (a
+    # kill while the manifest was written) resumes from nothing with the run's settings
+    started = (folder / checkpoints / "manifest.pt").exists() or (folder / "args.json").exists()
+    if not started:
+        raise SystemExit(
+            f"--resume {args.resume}: no {what} run there (no settings, no checkpoints)"
+        )
     if args.logdir and Path(args.logdir) != folder:
         raise SystemExit("--resume continues in its own run folder; leave out --logdir")
     args.logdir = args.resume

@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.in_process import run_script
+
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPTS = sorted(p for p in (ROOT / "train").glob("*.py") if "parse(Args" in p.read_text())
 
@@ -19,10 +21,9 @@ def test_every_script_is_covered():
 
 
 @pytest.mark.parametrize("script", SCRIPTS, ids=lambda p: p.stem)
-def test_help_shows_the_whole_description_and_the_choices(script):
-    run = subprocess.run(
-        [sys.executable, str(script), "--help"], capture_output=True, text=True, cwd=ROOT
-    )
+def test_help_shows_the_whole_description_and_the_choices(script, monkeypatch):
+    monkeypatch.setenv("COLUMNS", "80")  # the width a piped --help gets
+    run = run_script(script, "--help")
     assert run.returncode == 0, run.stderr[-2000:]
     doc = ast.get_docstring(ast.parse(script.read_text()), clean=False)
     last = [line.strip() for line in doc.strip().splitlines() if line.strip()][-1]

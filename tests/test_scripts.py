@@ -8,6 +8,8 @@ from pathlib import Path
 import pytest
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
+from tests.in_process import run_script
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -341,10 +343,7 @@ def test_evaluator_control_with_random_goals_judges_each_trial_against_its_own_g
 
 
 def test_evaluator_control_refuses_random_goals_for_a_critic_of_one_goal():
-    done = subprocess.run(
-        [sys.executable, "train/evaluator_control.py", "--goals", "random", "--critic", "td-mlp"],
-        cwd=ROOT, capture_output=True, text=True, timeout=120,
-    )  # fmt: skip
+    done = run_script("train/evaluator_control.py", "--goals", "random", "--critic", "td-mlp")
     assert done.returncode == 1 and "Traceback" not in done.stderr
     assert "goals='random'" in done.stderr and "'td-mlp'" in done.stderr
 
@@ -353,10 +352,7 @@ def test_evaluator_control_refuses_random_goals_for_a_critic_of_one_goal():
     ("option", "value"), [("--critic", "nnc-fitness"), ("--end-rule", "fitness")]
 )
 def test_evaluator_control_refuses_an_unknown_choice_by_name(option, value):
-    done = subprocess.run(
-        [sys.executable, "train/evaluator_control.py", option, value],
-        cwd=ROOT, capture_output=True, text=True, timeout=120,
-    )  # fmt: skip
+    done = run_script("train/evaluator_control.py", option, value)
     assert done.returncode == 2
     assert f"argument {option}: invalid choice: {value!r}" in done.stderr
 
@@ -386,10 +382,7 @@ BAD_OPTIONS = [
 @pytest.mark.parametrize(("script", "option", "value", "said"), BAD_OPTIONS)
 def test_scripts_refuse_a_bad_option_before_any_work(tmp_path, script, option, value, said):
     run = tmp_path / "run"
-    done = subprocess.run(
-        [sys.executable, f"train/{script}", option, value, "--logdir", str(run)],
-        cwd=ROOT, capture_output=True, text=True, timeout=120,
-    )  # fmt: skip
+    done = run_script(f"train/{script}", option, value, "--logdir", str(run))
     assert done.returncode == 2, done.stderr[-2000:]
     assert f"argument {option}:" in done.stderr and said in done.stderr
     assert not run.exists()  # refused before the run folder was made
@@ -499,9 +492,6 @@ def test_a_script_built_for_three_segments_refuses_others_by_name():
     three_segments_only(ControlArgs(), "x.py")  # the thesis's arm passes
     with pytest.raises(SystemExit, match="--segments 5: x.py is built for the thesis's arm"):
         three_segments_only(ControlArgs(segments=5), "x.py")
-    done = subprocess.run(
-        [sys.executable, "train/global_control.py", "--segments", "5"],
-        cwd=ROOT, capture_output=True, text=True, timeout=120,
-    )  # fmt: skip
+    done = run_script("train/global_control.py", "--segments", "5")
     assert done.returncode == 1 and "Traceback" not in done.stderr
     assert "train/global_control.py is built for the thesis's arm of 3 segments" in done.stderr

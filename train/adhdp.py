@@ -62,7 +62,7 @@ from experiment_tools.arm_runs import ControlArgs, finish_evaluation, three_segm
 from experiment_tools.experiment import option, parse, resume_into, run_main, start_run
 from torchfuzzy import ANFIS, MLP, GaussianFFN
 from torchfuzzy.control import ADHDP, FORMS, Mocca, Rewarder
-from torchfuzzy.distributed import BlockCheckpoints, World, atomic_save
+from torchfuzzy.distributed import BlockCheckpoints, World, atomic_save, atomic_write
 
 ACTORS = ("mlp", "ffn", "anfis")
 CRITICS = ("mlp", "ffn")
@@ -232,7 +232,7 @@ def main() -> None:
     if args.actor in ("ffn", "anfis"):  # the fuzzy actor's rules, readable and reloadable
         inputs, outputs = joint_names(n)
         text = actor.rules_text(input_names=inputs, output_names=outputs)
-        (logdir / "actor_rules.txt").write_text(text)
+        atomic_write(logdir / "actor_rules.txt", text)
     atomic_save(
         {"actor": adhdp.actor.state_dict(), "critic": critic.state_dict(), "args": vars(args)},
         logdir / "adhdp.pt",

@@ -34,7 +34,7 @@ from torchfuzzy import ANFIS
 from torchfuzzy import datasets as jang
 from torchfuzzy.anfis import rmse
 from torchfuzzy.datasets import JANG_DATA
-from torchfuzzy.distributed import atomic_save
+from torchfuzzy.distributed import atomic_save, atomic_write
 
 EXAMPLES = ("sinc", "three-input", "mackey-glass", "mackey-glass-generated")
 # Jang (1993): figures printed in the paper, for the table
@@ -113,7 +113,7 @@ def run_example(name: str, args: Args, writer) -> dict[str, float]:
             result["check_ape"] = jang.ape(model(x_check), y_check)
         if name.startswith("mackey-glass"):
             result["ndei"] = jang.ndei(model(x_check), y_check)
-    (Path(writer.log_dir) / f"{name}.rules.txt").write_text(model.rules_text())
+    atomic_write(Path(writer.log_dir) / f"{name}.rules.txt", model.rules_text())
     atomic_save(model.state_dict(), Path(writer.log_dir) / f"{name}.pt")
     return result
 

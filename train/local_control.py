@@ -48,6 +48,7 @@ from experiment_tools.arm_runs import ControlArgs, finish_evaluation, three_segm
 from experiment_tools.experiment import option, parse, run_main, start_run
 from torchfuzzy import FIS, MLP, GaussianFFN
 from torchfuzzy.control import Mocca, Policy
+from torchfuzzy.distributed import atomic_write
 from torchfuzzy.fis import JOINT_CONTROL_RULES
 
 MODELS = ("flc", "mlp", "ffn")
@@ -168,7 +169,7 @@ def main() -> None:
     train_seconds, extra = 0.0, {}
     function = None  # the fuzzy controller has no learnt function
     if args.model == "flc":
-        (logdir / "rules.txt").write_text(JOINT_CONTROL_RULES)
+        atomic_write(logdir / "rules.txt", JOINT_CONTROL_RULES)
     else:
         x, y, path, paths = local_data(sim, args, g, logdir)
         test_paths = torch.randperm(paths, generator=g)[: max(1, round(args.test_fraction * paths))]
@@ -201,7 +202,7 @@ def main() -> None:
             extra["rmse_test"] = float((function(xt) - yt).square().mean().sqrt())
         extra["train_samples"], extra["test_samples"] = int(x.shape[0]), int(xt.shape[0])
         if isinstance(function, GaussianFFN):
-            (logdir / "rules.txt").write_text(function.rules_text())
+            atomic_write(logdir / "rules.txt", function.rules_text())
     # judged on local tasks of this map, or (--eval-map) on another map's goal
     task = args.make_sim(map_name=args.eval_map) if args.eval_map else sim
     actor = local_actor_on(task, function)

@@ -15,6 +15,8 @@ from pathlib import Path
 import torch
 from torch import Tensor
 
+from torchfuzzy.distributed import atomic_write
+
 MAPS_DIR = Path(__file__).resolve().parent / "maps"
 #: the most cells a map may have a side: checked before any field is computed
 MAX_SIDE = 1024
@@ -91,9 +93,7 @@ class GridMap:
         return "\n".join(rows) + "\n"
 
     def save(self, path: str | Path) -> Path:
-        path = Path(path)
-        path.write_text(self.to_text())
-        return path
+        return atomic_write(path, self.to_text())  # the old file or the whole new one
 
     def with_goal(self, goal: tuple[int, int]) -> GridMap:
         row, col = goal

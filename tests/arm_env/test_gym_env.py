@@ -86,9 +86,10 @@ def test_the_sb3_vec_env_follows_sb3s_autoreset():
         env.step(np.zeros((3, 3), np.float32))
 
 
-def test_ppo_trains_on_the_sb3_vec_env():
+def test_ppo_trains_on_the_sb3_vec_env(tmp_path, monkeypatch):
     from stable_baselines3 import PPO
 
+    monkeypatch.setenv("SB3_LOGDIR", str(tmp_path))  # SB3's logger folder (else under /tmp)
     env = ArmSB3VecEnv(8, "wall", max_episode_steps=10)
     model = PPO("MlpPolicy", env, n_steps=16, batch_size=64, n_epochs=1, seed=0, device="cpu")
     model.learn(256)
