@@ -154,4 +154,4 @@ def test_script_refuses_a_mismatched_resume(single_run, tmp_path):
     done = _explore(folder, "--resume", str(folder), "--seed", "1", check=False)
     assert done.returncode != 0 and "seed: checkpoint 0, this run 1" in done.stderr
     done = _explore(tmp_path, "--resume", str(tmp_path / "nothing"), check=False)
-    assert done.returncode != 0 and "no exploration checkpoints" in done.stderr
+    assert done.returncode != 0 and "no exploration run there" in done.stderr
