@@ -62,10 +62,12 @@ CONTROLLERS: dict[str, tuple[str, tuple[str, ...]]] = {
     "global-rbf": ("global_control.py", ("--model", "rbf")),
     "global-nnc": ("global_control.py", ("--model", "nnc")),
     "global-nnc-wta": ("global_control.py", ("--model", "nnc-wta")),
-    # each critic as the thesis (or TD(λ)) has it: Ant-Q without the graph continuation
+    # each critic as the thesis (or TD(λ)) has it: Ant-Q without the graph continuation (the
+    # roadmap critic, of the moves between nodes only, is not the thesis's)
     **{
         f"evaluator-{critic}": ("evaluator_control.py", ("--critic", critic, "--reach", "0"))
         for critic in CRITICS
+        if critic != "nnc-roadmap"
     },
     # the main job's critic: the single pass continued over moves, then five rounds of dreaming
     "evaluator-nnc-antq-walls-dream": (

@@ -15,8 +15,11 @@ learning ``V = 100 · γ^k`` (``k`` control steps to the goal) on ``(sin q, cos 
 the Ant-Q ones continue their node values over the clear moves of up to ``--reach`` control
 steps between nodes, ``--reach 0``: the thesis's Ant-Q alone; ``--dream N``: N rounds of its
 own dreamt paths learnt too), ``td-mlp``, ``td-rbf``, ``td-ffn``, ``td-anfis`` (TD(λ),
-offline on the fractured GA paths, then online on its own exploring dreams) and ``exact``
-(the planner's value: the upper bound).
+offline on the fractured GA paths, then online on its own exploring dreams), ``nnc-roadmap``
+(every state walked a node, valued by the fewest control steps over the clear moves between
+nodes to the goal: ``arm_env.control.critics.learn_goal_critic``; the critic for arms of
+more than three segments, ``--segments N``) and ``exact`` (the planner's value: the upper
+bound).
 
 The single-pass critics value the states of a GA path that ends short of the goal at 0
 (``--end-rule zero``); ``--end-rule distance`` is the thesis's rule
@@ -24,8 +27,8 @@ The single-pass critics value the states of a GA path that ends short of the goa
 search box) are given in control steps.  Without ``--dataset`` the script explores the map
 itself (``--starts`` starts) and saves the exploration in its run folder.
 
-``--goals random``: one critic of every goal of the map (the Ant-Q critics,
-``arm_env.control.critics.learn_goal_critic``): the exploration gives each start its own
+``--goals random``: one critic of every goal of the map (``nnc-roadmap``, or the Ant-Q
+critics, learnt as a roadmap then): the exploration gives each start its own
 goal cell, the dreams random goals, and each trial of the harness its own goal cell drawn
 from the harness's stream, judged against the planner's reference for that goal (the grid
 built once per map, solved per goal).  ``--goals map`` (the default) is the thesis's task.
@@ -51,7 +54,6 @@ from arm_env.control.critics import (
     ArmCriticConfig,
     arm_controller,
     learn_critic,
-    learn_goal_critic,
 )
 from arm_env.control.plant import with_map_goal
 from arm_env.control.value import value_error, value_reference, value_slice_image
@@ -73,6 +75,7 @@ from experiment_tools.experiment import (
     run_main,
     start_run,
 )
+from torchfuzzy.control import GoalCritic
 from torchfuzzy.distributed import World, atomic_save
 
 # the thesis's figures on its own map (ours differs): 100 trials, 50 steps
@@ -155,12 +158,9 @@ def main() -> None:
     reference = None if plan is None else value_reference(plan, args.gamma)
 
     critic_begin = time.perf_counter()
-    if every_goal:
-        critic, info = learn_goal_critic(config, sim, fractured, stream, world, writer, show)
-    else:
-        critic, info = learn_critic(
-            config, sim, fractured, stream, plan, world, writer, reference, show=show
-        )
+    critic, info = learn_critic(
+        config, sim, fractured, stream, plan, world, writer, reference, show=show
+    )
     critic_seconds = time.perf_counter() - critic_begin
     nodes = f", {info['nodes']} nodes" if "nodes" in info else ""
     report_phase("critic", f"{args.critic}{nodes}", critic_seconds, show)
@@ -197,7 +197,7 @@ def main() -> None:
         save_png(picture, logdir / "value_slice.png")
     # the learnt critic, to reload (the exact one is the plan; a goal critic's values are
     # its roadmap's, computed per goal, which a state dict does not hold)
-    if args.critic != "exact" and not every_goal:
+    if args.critic != "exact" and not isinstance(critic, GoalCritic):
         atomic_save(
             {"critic": args.critic, "state_dict": critic.state_dict()}, logdir / "critic.pt"
         )

@@ -66,6 +66,8 @@ CRITICS: dict[str, str] = {
     "nnc-biased": "the same with biased activation: the value falls to 0 off the data",
     "nnc-antq": "biased, Ant-Q maximum values (§8.3.4), continued between nodes a move apart",
     "nnc-antq-walls": "Ant-Q and zero-value wall nodes at random collision states (§8.3.5)",
+    "nnc-roadmap": "every state walked a node, valued by the fewest control steps over the "
+    "clear moves between nodes to the goal, and wall nodes: for any goal (learn_goal_critic)",
     "td-mlp": "TD(λ) over an MLP, offline on the GA paths, then online on its dreams",
     "td-rbf": "TD(λ) over an RBF network",
     "td-ffn": "TD(λ) over a GaussianFFN",
@@ -78,9 +80,13 @@ GOALS = {
     "map": "the map's goal cell (the thesis's task)",
     "random": "every goal: one critic over (angles, goal), each trial its own goal cell",
 }
-#: the critics that learn every goal at once (:class:`~torchfuzzy.control.GoalCritic`)
-GOAL_CRITICS = ("nnc-antq-walls", "nnc-antq")
-SINGLE_PASS = {"nnc": "plain", "nnc-biased": "biased", "nnc-antq": "antq", "nnc-antq-walls": "antq"}
+#: the critics that learn every goal at once (:class:`~torchfuzzy.control.GoalCritic`): the
+#: roadmap critic, and the Ant-Q critics under ``goals="random"`` (learnt as a roadmap then)
+GOAL_CRITICS = ("nnc-roadmap", "nnc-antq-walls", "nnc-antq")
+SINGLE_PASS = {"nnc": "plain", "nnc-biased": "biased", "nnc-antq": "antq", "nnc-antq-walls": "antq",
+               "nnc-roadmap": "antq"}  # fmt: skip
+#: the critics with wall nodes
+WALL_CRITICS = ("nnc-antq-walls", "nnc-roadmap")
 #: dreaming: an episode whose last this-many steps moved less than one control step is stuck
 STUCK_STEPS = 5
 
@@ -166,11 +172,12 @@ class ArmCriticConfig:
 
     def __post_init__(self) -> None:
         check_options(self)
-        if self.goals == "random" and (self.critic not in GOAL_CRITICS or self.reach <= 0):
+        roadmap = self.goals == "random" or self.critic == "nnc-roadmap"
+        if roadmap and (self.critic not in GOAL_CRITICS or self.reach <= 0):
             raise ValueError(
-                f"goals='random' learns one critic of every goal over the moves between its "
-                f"nodes: critic {' or '.join(map(repr, GOAL_CRITICS))} with reach > 0, got "
-                f"{self.critic!r}, reach {self.reach}"
+                f"goals={self.goals!r} with critic {self.critic!r} learns a roadmap over the "
+                f"moves between its nodes: critic {' or '.join(map(repr, GOAL_CRITICS))} with "
+                f"reach > 0, got {self.critic!r}, reach {self.reach}"
             )
 
 
@@ -342,7 +349,7 @@ def single_pass_config(sim: ArmSim, config: ArmCriticConfig) -> SinglePassConfig
         sigma=config.sigma * step,
         bias=config.bias,
         gamma=config.gamma,
-        walls=config.walls if config.critic == "nnc-antq-walls" else 0,
+        walls=config.walls if config.critic in WALL_CRITICS else 0,
         wall_sigma=config.wall_sigma * step,
         graph=config.reach > 0 and SINGLE_PASS[config.critic] == "antq",
     )
@@ -391,6 +398,8 @@ def learn_critic(
     (:func:`arm_env.control.value.value_reference`) adds ``td/value_rmse`` to them.
     ``show``: the dreaming rounds' bar or lines (on rank 0; False: silent)."""
     world = world or World()
+    if config.critic == "nnc-roadmap" or config.goals == "random":
+        return learn_goal_critic(config, sim, fractured, generator, world, writer, show)
     if config.critic == "exact":
         if plan is None:
             from arm_env.planning.planner import cached_plan
@@ -489,10 +498,11 @@ def learn_goal_critic(
     writer=None,
     show: bool = True,
 ) -> tuple[GoalCritic, dict[str, Any]]:
-    """One critic of every goal (``config.goals == "random"``): the roadmap of the
-    exploration's states (:class:`~torchfuzzy.control.GoalCritic`; whichever goals its
-    paths were after: a node's value is its goal's, not its path's), then ``config.dream``
-    rounds of dreams from random free starts to random goals (:func:`random_goal_starts`),
+    """The roadmap critic (``nnc-roadmap``, and the Ant-Q critics under ``goals="random"``):
+    the roadmap of the exploration's states (:class:`~torchfuzzy.control.GoalCritic`;
+    whichever goals its paths were after: a node's value is its goal's, not its path's),
+    then ``config.dream`` rounds of dreams from random free starts — to random goals
+    (:func:`random_goal_starts`) under ``goals="random"``, to the map's goal otherwise —
     every state they visit joining the roadmap
     (:func:`~torchfuzzy.control.learn_roadmap_by_dreaming`)."""
     world = world or World()
@@ -511,8 +521,10 @@ def learn_goal_critic(
     info = critic.fit(zero_goal(q), generator)
     if config.dream:
         controller = arm_controller(sim, critic, config, generator)
+        every_goal = config.goals == "random"
+        starts = random_goal_starts(sim, generator) if every_goal else free_starts(sim, generator)
         info = learn_roadmap_by_dreaming(
-            critic, controller, random_goal_starts(sim, generator), config.dream,
+            critic, controller, starts, config.dream,
             config.dream_arms, config.horizon, generator, writer, show=show and world.is_main,
         )  # fmt: skip
     return critic, info

@@ -453,15 +453,22 @@ def _entry_moves(
             continue
         # each state's first move into the goal that is clear, in lattice order (the one a
         # check move by move finds): the states' first candidates at once, then the second
-        # of those still without one, ..., the rest at once (most states' first move into
-        # the goal is clear); each candidate confirmed by the simulator's own test
+        # of those still without one, the third, then windows of ranks twice as wide each
+        # time ([3, 5), [5, 9), ...): most states' first move into the goal is clear, and a
+        # state with hundreds of candidates (an arm of many joints by the goal) has its
+        # moves checked a window at a time, not all; each candidate confirmed by the
+        # simulator's own test.  All lower ranks were checked first, so a window's first
+        # clear move is the state's first.
         rank = torch.arange(state.numel(), device=sim.device)
         begins = torch.ones_like(state, dtype=torch.bool)
         begins[1:] = state[1:] != state[:-1]
         rank = rank - torch.cummax(torch.where(begins, rank, 0), 0).values
         done = torch.zeros(part.shape[0], dtype=torch.bool, device=sim.device)
-        for r in range(4):
-            pick = ~done[state] & ((rank == r) if r < 3 else (rank >= r))
+        low, last = 0, int(rank.max())
+        while low <= last:
+            high = low + (1 if low < 3 else low - 1)
+            pick = ~done[state] & (rank >= low) & (rank < high)
+            low = high
             pair = pick.nonzero().squeeze(1)
             pair = pair[sim.reached(wrap_angle(part[state[pair]] + moves[k[pair]]), goal)]
             if pair.numel() == 0:

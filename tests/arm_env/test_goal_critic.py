@@ -151,3 +151,25 @@ def test_learn_goal_critic_dreams_random_goals():
     sample = random_goal_starts(sim, g)(8)
     assert sample.shape == (8, 5)
     assert not bool(sim.reached(sample[:, :3], split_state(sample, 3)[1]).any())
+
+
+def test_the_roadmap_critic_learns_the_maps_goal_through_learn_critic():
+    from arm_env.control.critics import learn_critic
+    from arm_env.control.plant import with_map_goal
+    from arm_env.exploration.fracture import fracture
+
+    sim = ArmSim("wall")
+    g = torch.Generator().manual_seed(0)
+    q = sim.sample_free(40, g)
+    actions = (torch.rand(40, 3, 3, generator=g) * 2 - 1) * math.pi / 2
+    config = ArmCriticConfig(critic="nnc-roadmap", dream=1, dream_arms=32, horizon=10, walls=20)
+    critic, info = learn_critic(config, sim, fracture(sim, q, actions), g, show=False)
+    assert isinstance(critic, GoalCritic) and info["wall_nodes"] == 20
+    assert info["samples"] > 40 * 3 and "dream_reached_0" in info  # the dreams joined it
+    states = critic.node_states
+    assert torch.equal(split_state(states, 3)[1][0], torch.zeros(2, dtype=torch.long))
+    value = critic(with_map_goal(sim, split_state(states, 3)[0]))
+    inside = sim.reached(split_state(states, 3)[0], sim.goal)
+    assert bool(inside.any()) and bool((value[inside] > 90).all())
+    with pytest.raises(ValueError, match="reach > 0"):
+        ArmCriticConfig(critic="nnc-roadmap", reach=0)

@@ -184,7 +184,10 @@ class GoalCritic(nn.Module):
         goals = self.goal_of(state)
         if goals.dim() != 2 or goals.shape[0] != state.shape[0]:
             raise ValueError(f"goal_of must return (B, G) goals, got {tuple(goals.shape)}")
-        unique, column = torch.unique(goals, dim=0, return_inverse=True)
+        if bool((goals == goals[:1]).all()):  # one goal (a map's): no sort of every row
+            unique, column = goals[:1], goals.new_zeros(goals.shape[0])
+        else:
+            unique, column = torch.unique(goals, dim=0, return_inverse=True)
         values = torch.stack([self.node_values(g) for g in unique], 1)  # (M + walls, U)
         x = self.features(state).to(self.function.dtype)
         return self.function.forward_columns(x, values, column).to(state.dtype)
