@@ -77,6 +77,18 @@ def test_the_run_writes_every_file_atomically(whole):
     assert files - streamed <= set(written), sorted(files - streamed - set(written))
 
 
+def test_the_main_jobs_script_writes_every_file_atomically(tmp_path):
+    folder = tmp_path / "run"
+    done = _run(["train/evaluator_control.py", "--quick", "--logdir", str(folder),
+                 "--save-trajectories", str(tmp_path / "t.pt")], kill_at="(none)")  # fmt: skip
+    assert done.returncode == 0, done.stderr[-3000:]
+    written = set(_written(done))
+    assert {"critic.pt", "t.pt", "value_slice.png", "summary.json"} <= written
+    files = {p.name for p in folder.rglob("*") if p.is_file()}
+    streamed = {n for n in files if n.startswith("events.out.tfevents") or n == ".lock"}
+    assert files - streamed <= written, sorted(files - streamed - written)
+
+
 @pytest.mark.parametrize("name", ["args.json", "manifest.pt", "exploration.pt", "summary.json"])
 def test_a_kill_inside_a_write_leaves_no_torn_file_and_the_rerun_finishes(whole, name, tmp_path):
     folder = tmp_path / "run"

@@ -18,6 +18,7 @@ import experiment_tools.threads  # noqa: F401  (first: OpenMP waits without spin
 
 # isort: split
 
+import io
 import time
 from dataclasses import dataclass
 
@@ -30,6 +31,7 @@ from arm_env.harness.evaluate import evaluate, harness_generator
 from arm_env.planning.planner import cached_plan
 from experiment_tools.arm_runs import ControlArgs, finish_evaluation, three_segments_only
 from experiment_tools.experiment import option, parse, run_main, start_run
+from torchfuzzy.distributed import atomic_write
 
 
 @dataclass
@@ -66,7 +68,9 @@ def main() -> None:
     train_begin = time.perf_counter()
     model.learn(args.steps, tb_log_name="ppo")
     train_seconds = time.perf_counter() - train_begin
-    model.save(logdir / "ppo.zip")
+    saved = io.BytesIO()  # through the atomic write, as every file of a run
+    model.save(saved)
+    atomic_write(logdir / "ppo.zip", saved.getvalue())
 
     episodes = ArmEpisodes(sim, args.horizon)
 

@@ -3,6 +3,7 @@ files and TensorBoard images (drawn with Pillow)."""
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +20,7 @@ from torch import Tensor
 
 from arm_env.world.maps import GridMap
 from arm_env.world.sim import ArmSim
+from torchfuzzy.distributed import atomic_write
 
 COLORS = {
     "free": (250, 250, 250),
@@ -102,10 +104,11 @@ def render(
 
 
 def save_png(image: np.ndarray, path: str | Path) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    Image.fromarray(image).save(path)
-    return path
+    """``image`` as a PNG file at ``path``, written atomically (the old file or the whole
+    new one, never a part)."""
+    buffer = io.BytesIO()
+    Image.fromarray(image).save(buffer, format="PNG")
+    return atomic_write(path, buffer.getvalue())
 
 
 def log_image(writer, tag: str, image: np.ndarray, step: int = 0) -> None:

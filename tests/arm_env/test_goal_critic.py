@@ -171,5 +171,6 @@ def test_the_roadmap_critic_learns_the_maps_goal_through_learn_critic():
     value = critic(with_map_goal(sim, split_state(states, 3)[0]))
     inside = sim.reached(split_state(states, 3)[0], sim.goal)
     assert bool(inside.any()) and bool((value[inside] > 90).all())
+    assert critic(with_map_goal(sim, torch.zeros(0, 3))).shape == (0,)  # no states: no values
     with pytest.raises(ValueError, match="reach > 0"):
         ArmCriticConfig(critic="nnc-roadmap", reach=0)

@@ -184,6 +184,8 @@ class GoalCritic(nn.Module):
         goals = self.goal_of(state)
         if goals.dim() != 2 or goals.shape[0] != state.shape[0]:
             raise ValueError(f"goal_of must return (B, G) goals, got {tuple(goals.shape)}")
+        if state.shape[0] == 0:
+            return state.new_zeros(0)
         if bool((goals == goals[:1]).all()):  # one goal (a map's): no sort of every row
             unique, column = goals[:1], goals.new_zeros(goals.shape[0])
         else:
