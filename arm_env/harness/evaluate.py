@@ -32,6 +32,7 @@ from arm_env.control.episode import ArmEpisodes
 from arm_env.control.plant import ArmPlant, Controller, plant_state
 from arm_env.harness.ompl_planner import OmplPlanner, ompl_reference
 from arm_env.harness.optimal import (
+    certify,
     executed_planner_steps,
     optimal_steps,
     planner_controller,
@@ -310,12 +311,7 @@ def certified_reference(
     (:func:`~arm_env.harness.optimal.optimal_steps`), at most ``planned``, and a trial's
     own steps where the bound has no finite count for a start that trial reached."""
     planned = executed_planner_steps(plan, starts)
-    bound = optimal_steps(plan, starts).double()
-    certified = torch.isfinite(planned) | reached
-    optimal = torch.minimum(bound, planned)
-    optimal = torch.where(torch.isfinite(optimal), optimal, steps.double())
-    optimal = torch.where(certified, optimal, math.inf)
-    return optimal, planned
+    return certify(optimal_steps(plan, starts), planned, steps, reached), planned
 
 
 def goal_reference(

@@ -28,6 +28,7 @@ import torch
 from torch import Tensor
 
 from arm_env.control.plant import Controller, split_state
+from arm_env.harness.optimal import certify
 from arm_env.planning.planner import _goal_gap
 from arm_env.world.sim import ArmSim, wrap_angle
 
@@ -276,6 +277,4 @@ def ompl_reference(
         if made is not None:
             planned[row] = float(made[1].shape[0])
     planned = planned.to(starts.device)
-    reachable = torch.where(torch.isfinite(planned), planned, steps.double())
-    reachable = torch.where(torch.isfinite(planned) | reached, reachable, math.inf)
-    return reachable, planned
+    return certify(planned, planned, steps, reached), planned  # the plan its own bound

@@ -144,3 +144,14 @@ def executed_planner_steps(plan: Plan, q: Tensor) -> Tensor:
     steps = done.alive.sum(0).double()
     out[rows] = torch.where(reached, steps, math.inf)
     return out
+
+
+def certify(bound: Tensor, planned: Tensor, steps: Tensor, reached: Tensor) -> Tensor:
+    """The reference steps of trials that took ``steps`` and ``reached`` the goal or not,
+    given a ``bound`` on the fewest steps and the ``planned`` steps a planner's path took
+    as the simulator executed it (``inf``: none reached): float64 ``(N,)``, finite exactly
+    where the executed plan or the trial itself reached the goal — the smaller of bound and
+    plan, or the trial's own steps where neither has a finite count."""
+    optimal = torch.minimum(bound.double(), planned.double())
+    optimal = torch.where(torch.isfinite(optimal), optimal, steps.double())
+    return torch.where(torch.isfinite(planned) | reached, optimal, math.inf)

@@ -258,18 +258,25 @@ class SinglePassCritic(nn.Module):
         """:func:`graph_continuation` of the fitted (learnt, not yet wall) nodes over the
         moves between their states — a node's state is its leader's, the sample that made
         it, whose features are the node's centre (``node``: each sample's nearest node)."""
-        leader = (x - nnc.centers[node]).square().sum(1) == 0
-        index = torch.arange(x.shape[0], device=x.device)
-        first = torch.full((nnc.n_nodes,), x.shape[0], dtype=torch.long, device=x.device)
-        first = first.scatter_reduce(0, node[leader], index[leader], "amin")
-        if bool((first == x.shape[0]).any()):  # a node's centre is a sample: cannot happen
-            raise RuntimeError("a node without its leading sample")
-        source, target, steps = self.node_moves(states[first])
+        source, target, steps = self.node_moves(states[node_leaders(nnc, x, node)])
         before = nnc.values[:, 0]
         after, sweeps = graph_continuation(before, source, target, steps, self.config.gamma)
         raised = float((after > before).double().mean())
         nnc.values = after[:, None].to(nnc.values)
         return {"graph_moves": int(source.shape[0]), "graph_sweeps": sweeps, "graph_raised": raised}
+
+
+def node_leaders(nnc: NNC, x: Tensor, node: Tensor) -> Tensor:
+    """``(M,)`` each fitted node's leading sample: the first of the samples ``x`` (``node``:
+    each one's node) at its node's centre — the sample that made the node, whose state is
+    the node's state for the moves between nodes."""
+    leader = (x - nnc.centers[node]).square().sum(1) == 0
+    index = torch.arange(x.shape[0], device=x.device)
+    first = torch.full((nnc.n_nodes,), x.shape[0], dtype=torch.long, device=x.device)
+    first = first.scatter_reduce(0, node[leader], index[leader], "amin")
+    if bool((first == x.shape[0]).any()):  # a node's centre is a sample: cannot happen
+        raise RuntimeError("a node without its leading sample")
+    return first
 
 
 class EvaluatorControl(Mocca):

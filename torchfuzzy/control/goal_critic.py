@@ -35,7 +35,13 @@ import torch
 from torch import Tensor, nn
 
 from torchfuzzy._validation import NotFittedError, check_finite
-from torchfuzzy.control.critics import NodeMoves, Sampler, SinglePassConfig, dreaming_rounds
+from torchfuzzy.control.critics import (
+    NodeMoves,
+    Sampler,
+    SinglePassConfig,
+    dreaming_rounds,
+    node_leaders,
+)
 from torchfuzzy.neighbours import check_circles
 from torchfuzzy.nnc import NNC
 
@@ -112,14 +118,8 @@ class GoalCritic(nn.Module):
                   circles=self.circles)  # fmt: skip
         nnc = nnc.to(device=states.device, dtype=states.dtype)
         nnc.fit(x, x.new_zeros(x.shape[0], 1))
-        # a node's state is its leader's, the sample that made it (whose features are the
-        # node's centre): the first sample at the centre of its own node
-        node = nnc.assigned
-        leader = (x - nnc.centers[node]).square().sum(1) == 0
-        index = torch.arange(x.shape[0], device=x.device)
-        first = torch.full((nnc.n_nodes,), x.shape[0], dtype=torch.long, device=x.device)
-        first = first.scatter_reduce(0, node[leader], index[leader], "amin")
-        self._nodes = first
+        # a node's state is its leader's, the sample that made it
+        self._nodes = first = node_leaders(nnc, x, nnc.assigned)
         source, target, steps = self.node_moves(states[first])
         m = nnc.n_nodes
         from scipy.sparse import csr_matrix
