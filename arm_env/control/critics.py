@@ -109,7 +109,8 @@ class ArmCriticConfig:
         gamma: discount per control step.
         end_rule: the value where a GA path ends short (:data:`arm_env.control.value.END_RULES`).
         radius, sigma, bias: the NNC's radius, σ and biased activation.
-        walls, wall_sigma: wall nodes (``nnc-antq-walls``) and their σ (trap nodes too).
+        walls, wall_sigma: wall nodes (``nnc-antq-walls``, ``nnc-roadmap``) and their σ
+            (trap nodes too).
         reach: Ant-Q critics: node values continued over the clear moves of at most this
             many control steps between nodes (:func:`node_moves`,
             :func:`~torchfuzzy.control.graph_continuation`); 0: the thesis's Ant-Q alone.
@@ -139,7 +140,7 @@ class ArmCriticConfig:
     radius: float = option(0.5, "NNC radius, in control steps", interval=_POSITIVE)
     sigma: float = option(0.5, "NNC σ, in control steps", interval=_POSITIVE)
     bias: float = option(0.01, "biased activation (nnc-biased on)", interval=_SHARE)
-    walls: int = option(100, "wall nodes (nnc-antq-walls)", interval="[0, inf)")
+    walls: int = option(100, "wall nodes (nnc-antq-walls, nnc-roadmap)", interval="[0, inf)")
     wall_sigma: float = option(0.5, "wall nodes' σ, in control steps", interval=_POSITIVE)
     reach: float = option(
         2.0,
