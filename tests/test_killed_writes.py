@@ -33,7 +33,7 @@ def killed(path, write):
     print(f"WRITE {path}", file=sys.stderr, flush=True)
     if path.name == name:
         path.parent.mkdir(parents=True, exist_ok=True)
-        write(path.with_name(f".{path.name}.{os.getpid()}.tmp"))
+        write(distributed._temporary(path))
         os.kill(os.getpid(), signal.SIGKILL)
     return atomic(path, write)
 
@@ -57,6 +57,15 @@ def _written(done: subprocess.CompletedProcess) -> list[str]:
     return [Path(line[6:]).name for line in done.stderr.splitlines() if line.startswith("WRITE ")]
 
 
+def _not_written_atomically(folder: Path, written: set[str]) -> list[str]:
+    """The files of a run folder its run did not write through the atomic write, but for
+    TensorBoard's event files — a stream of records, each with its own checksum: a kill
+    leaves the last one short, which TensorBoard skips — and the lock naming its owner."""
+    files = {p.name for p in folder.rglob("*") if p.is_file()}
+    streamed = {n for n in files if n.startswith("events.out.tfevents") or n == ".lock"}
+    return sorted(files - streamed - written)
+
+
 @pytest.fixture(scope="module")
 def whole(tmp_path_factory) -> tuple[Path, list[str]]:
     """The uninterrupted run, and the names of the files it wrote, in order."""
@@ -70,11 +79,7 @@ def test_the_run_writes_every_file_atomically(whole):
     folder, written = whole
     # every kind of file is written through the atomic write, the ones the test kills at too
     assert {"args.json", "manifest.pt", "exploration.pt", "summary.json"} <= set(written)
-    files = {p.name for p in folder.rglob("*") if p.is_file()}
-    streamed = {n for n in files if n.startswith("events.out.tfevents") or n == ".lock"}
-    # TensorBoard's event file is a stream of records, each with its own checksum: a kill
-    # leaves its last record short, which TensorBoard skips; the lock names its owner
-    assert files - streamed <= set(written), sorted(files - streamed - set(written))
+    assert not _not_written_atomically(folder, set(written))
 
 
 def test_the_main_jobs_script_writes_every_file_atomically(tmp_path):
@@ -84,9 +89,7 @@ def test_the_main_jobs_script_writes_every_file_atomically(tmp_path):
     assert done.returncode == 0, done.stderr[-3000:]
     written = set(_written(done))
     assert {"critic.pt", "t.pt", "value_slice.png", "summary.json"} <= written
-    files = {p.name for p in folder.rglob("*") if p.is_file()}
-    streamed = {n for n in files if n.startswith("events.out.tfevents") or n == ".lock"}
-    assert files - streamed <= written, sorted(files - streamed - written)
+    assert not _not_written_atomically(folder, written)
 
 
 @pytest.mark.parametrize("name", ["args.json", "manifest.pt", "exploration.pt", "summary.json"])
@@ -95,8 +98,8 @@ def test_a_kill_inside_a_write_leaves_no_torn_file_and_the_rerun_finishes(whole,
     argv = [*EXPLORE, "--logdir", str(folder)]
     done = _run(argv, kill_at=name)
     assert done.returncode == -signal.SIGKILL, done.stderr[-3000:]
-    torn = [p for p in folder.rglob(name)]
-    assert not torn, f"{name} was under its name before its rename"  # the old file: none
+    # the old file, none: nothing under the name before its rename
+    assert not list(folder.rglob(name)), f"{name} was under its name before its rename"
     assert list(folder.rglob(f".{name}.*.tmp"))  # the killed write's bytes, set aside
     for path in folder.rglob("*.json"):  # every file there is whole
         json.loads(path.read_text())

@@ -264,10 +264,16 @@ def atomic_write(path: str | Path, data: str | bytes) -> Path:
     return _atomic(path, lambda tmp: tmp.write_bytes(data))
 
 
+def _temporary(path: Path) -> Path:
+    """Where :func:`_atomic` writes ``path``'s new bytes before its rename: hidden beside
+    it, named by this process."""
+    return path.with_name(f".{path.name}.{os.getpid()}.tmp")
+
+
 def _atomic(path: str | Path, write: Callable[[Path], Any]) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp = _temporary(path)
     try:
         write(tmp)
         os.replace(tmp, path)

@@ -268,7 +268,7 @@ def ompl_reference(
     float64 ``(N,)``: ``planned`` the executed plan's control steps (``inf`` where none was
     found, or its execution fails); ``reachable`` finite — the plan's steps, or the trial's
     own where only the trial reached the goal — exactly where the plan or the judged trial
-    reached the goal, as :func:`arm_env.harness.evaluate.certified_reference` certifies.
+    reached the goal (:func:`~arm_env.harness.optimal.certify`, as for the planner's grid).
     There is no lower bound: a path ratio against ``planned`` is at least 1 only where
     OMPL's path is optimal (the planner path ratio)."""
     planned = torch.full((starts.shape[0],), math.inf, dtype=torch.float64)

@@ -119,8 +119,8 @@ class GoalCritic(nn.Module):
         nnc = nnc.to(device=states.device, dtype=states.dtype)
         nnc.fit(x, x.new_zeros(x.shape[0], 1))
         # a node's state is its leader's, the sample that made it
-        self._nodes = first = node_leaders(nnc, x, nnc.assigned)
-        source, target, steps = self.node_moves(states[first])
+        self._nodes = node_leaders(nnc, x, nnc.assigned)
+        source, target, steps = self.node_moves(states[self._nodes])
         m = nnc.n_nodes
         from scipy.sparse import csr_matrix
 
