@@ -8,8 +8,9 @@ and judged by the same harness as every other controller.  Needs the ``[rl]`` ex
 
 Settings: SB3's PPO defaults except ``n_steps`` (steps per arm per rollout): 256 for 64
 arms, a shorter rollout than SB3's default 2048, which reaches the goal far more often in
-the same budget on this task.  The harness runs the deterministic policy (the mean action,
-clipped to the bound by SB3).
+the same budget on this task.  Its Adam takes torch's multi-tensor update (``ADAM``): the
+same updates, a quarter less time on the CPU.  The harness runs the deterministic policy
+(the mean action, clipped to the bound by SB3).
 """
 
 from __future__ import annotations
@@ -32,6 +33,12 @@ from arm_env.planning.planner import cached_plan
 from experiment_tools.arm_runs import ControlArgs, finish_evaluation, three_segments_only
 from experiment_tools.experiment import option, parse, run_main, start_run
 from torchfuzzy.distributed import atomic_write
+
+#: SB3's optimiser settings for PPO (Adam, ``eps=1e-5``) with torch's multi-tensor update.
+#: torch takes it by default only on GPUs; on the CPU it updates one parameter tensor at a
+#: time, and for this small policy that loop is a quarter of the training time.  The update
+#: is the same bit for bit (``tests/arm_env/test_gym_env.py`` trains both ways, compares)
+ADAM = {"eps": 1e-5, "foreach": True}
 
 
 @dataclass
@@ -63,7 +70,7 @@ def main() -> None:
     )
     model = PPO(
         "MlpPolicy", env, n_steps=args.n_steps, seed=args.seed, device=args.device,
-        tensorboard_log=str(logdir), verbose=0,
+        policy_kwargs={"optimizer_kwargs": ADAM}, tensorboard_log=str(logdir), verbose=0,
     )  # fmt: skip
     train_begin = time.perf_counter()
     model.learn(args.steps, tb_log_name="ppo")

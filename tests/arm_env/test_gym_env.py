@@ -1,3 +1,6 @@
+import runpy
+from pathlib import Path
+
 import gymnasium
 import numpy as np
 import pytest
@@ -7,6 +10,8 @@ from gymnasium.utils.env_checker import check_env
 import arm_env  # noqa: F401  (registers the environments)
 from arm_env.adapters.sb3 import ArmSB3VecEnv
 from arm_env.control.episode import progress_reward
+
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def start_one_step_from_the_goal(sim):
@@ -95,6 +100,29 @@ def test_ppo_trains_on_the_sb3_vec_env(tmp_path, monkeypatch):
     model.learn(256)
     action, _ = model.predict(env.reset(), deterministic=True)
     assert action.shape == (8, 3)
+
+
+def test_train_ppos_multi_tensor_adam_updates_as_sb3s_default_does(tmp_path, monkeypatch):
+    """train/ppo.py gives SB3's Adam torch's multi-tensor update for speed; the policy it
+    trains must be SB3's default one, bit for bit."""
+    from stable_baselines3 import PPO
+
+    adam = runpy.run_path(str(ROOT / "train" / "ppo.py"), run_name="ppo")["ADAM"]
+    monkeypatch.setenv("SB3_LOGDIR", str(tmp_path))
+    policies = []
+    for kwargs in ({}, {"policy_kwargs": {"optimizer_kwargs": adam}}):
+        env = ArmSB3VecEnv(8, "wall", max_episode_steps=10, seed=0)
+        model = PPO("MlpPolicy", env, n_steps=32, batch_size=64, n_epochs=2, seed=0, **kwargs)
+        untrained = {k: v.clone() for k, v in model.policy.state_dict().items()}
+        model.learn(512)
+        policies.append(model.policy)
+    default, multi_tensor = (policy.optimizer.param_groups[0] for policy in policies)
+    assert default["foreach"] is None and multi_tensor["foreach"] is True  # on the CPU: a loop
+    assert default["eps"] == multi_tensor["eps"] == 1e-5
+    first, second = (policy.state_dict() for policy in policies)
+    assert not torch.equal(first["action_net.weight"], untrained["action_net.weight"])
+    for name, tensor in first.items():
+        assert torch.equal(tensor, second[name]), name
 
 
 def test_make_sets_the_time_limit_and_the_spec_says_it():
