@@ -88,13 +88,11 @@ OWN_DATA = ("adhdp.py", "ppo.py", "ompl_control.py")
 #: (2 cores, two rows at a time, one thread each); a row not listed goes last.  Only the
 #: order depends on it, never a row's result
 ROW_SECONDS = {
-    "ppo": 391, "adhdp-stable": 166, "adhdp-paper": 49, "evaluator-td-rbf": 47,
-    "evaluator-td-ffn": 45, "evaluator-td-anfis": 45, "evaluator-td-mlp": 35,
-    "evaluator-nnc-antq-walls-dream": 35, "global-rbf": 15, "evaluator-nnc": 14,
-    "local-ffn": 12, "evaluator-nnc-biased": 11, "evaluator-nnc-antq": 10,
-    "evaluator-nnc-antq-walls": 10, "global-nnc": 9, "global-nnc-wta": 7, "global-mlp": 6,
-    "evaluator-exact": 5, "local-flc": 3,
-    "ompl": 10,  # not measured in a table: 74 ms a trial in its own 500-trial run, and start-up
+    "ppo": 405, "adhdp-stable": 220, "adhdp-paper": 59, "evaluator-td-anfis": 43,
+    "evaluator-nnc-antq-walls-dream": 42, "evaluator-td-mlp": 31, "evaluator-td-ffn": 27,
+    "evaluator-td-rbf": 21, "global-rbf": 16, "evaluator-nnc": 12, "local-ffn": 12, "ompl": 11,
+    "global-nnc": 8, "evaluator-nnc-biased": 7, "evaluator-nnc-antq": 7, "global-nnc-wta": 7,
+    "evaluator-nnc-antq-walls": 7, "global-mlp": 4, "evaluator-exact": 4, "local-flc": 3,
 }  # fmt: skip
 COLUMNS = (
     "success_rate",
