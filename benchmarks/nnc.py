@@ -74,12 +74,15 @@ def main() -> None:
     )
     box = (torch.rand(states, 64, 3, generator=g, dtype=torch.float64) * 2 - 1) * 2 * math.pi / 20
     queries = features((q[:states, None] + box).reshape(-1, 3)).to(args.device)
-    local = median_seconds(lambda: value(queries), args.repeats, args.device)
+    # the median of 3 runs of this 50-ms call swung from 4.3 to 7.0 in local_vs_balltree
+    # from one benchmark run to the next: both sides of that ratio run for a second
+    fast = 0.0 if args.quick else 1.0
+    local = median_seconds(lambda: value(queries), args.repeats, args.device, min_seconds=fast)
     dense = median_seconds(lambda: value.forward_dense(queries), args.repeats, args.device)
     gap = float((value(queries) - value.forward_dense(queries)).abs().max())
     if gap > NNC.LOCAL_TOLERANCE * float(value.values.abs().max()):
         raise SystemExit(f"local and dense NNC inference differ by {gap}; not reporting")
-    tree_seconds, tree_gap = _ball_tree_baseline(value, queries, args)
+    tree_seconds, tree_gap = _ball_tree_baseline(value, queries, args, fast)
     report(
         "nnc",
         baseline,
@@ -104,7 +107,9 @@ def main() -> None:
     )
 
 
-def _ball_tree_baseline(value: NNC, queries: torch.Tensor, args) -> tuple[float, float]:
+def _ball_tree_baseline(
+    value: NNC, queries: torch.Tensor, args, min_seconds: float
+) -> tuple[float, float]:
     """The ball-tree local sum's time on ``queries``, and how far its outputs lie from the
     grid's (it adds each query's neighbours in the tree's order: rounding apart).  Exits
     where the two find other neighbours, or where, added in one order, they differ at all."""
@@ -124,7 +129,7 @@ def _ball_tree_baseline(value: NNC, queries: torch.Tensor, args) -> tuple[float,
         return _nnc_kernel.softmax_rows(queries, value.centers, value.sigmas, shift,
                                         value.values, value.bias, indptr, indices)  # fmt: skip
 
-    seconds = median_seconds(old_path, args.repeats, args.device)
+    seconds = median_seconds(old_path, args.repeats, args.device, min_seconds=min_seconds)
     grid = value._search()
     grid_out, _, counts = grid.softmax(x, value.sigmas.square().numpy(), shift.numpy(),
                                        value.values.numpy(), value.bias)  # fmt: skip

@@ -31,13 +31,21 @@ def sync(device: str) -> None:
 
 
 def median_seconds(
-    fn: Callable[[], object], repeats: int, device: str = "cpu", warmup: int = 1
+    fn: Callable[[], object],
+    repeats: int,
+    device: str = "cpu",
+    warmup: int = 1,
+    min_seconds: float = 0.0,
 ) -> float:
+    """The median time of ``fn()`` over ``repeats`` runs after ``warmup`` untimed ones;
+    with ``min_seconds``, over more runs (at most 100) until the timed ones add up to that
+    long, as ``timeit``'s autorange does: for a call of milliseconds, whose median of three
+    swings with one thread woken late."""
     for _ in range(warmup):
         fn()
     sync(device)
-    times = []
-    for _ in range(repeats):
+    times: list[float] = []
+    while len(times) < repeats or (sum(times) < min_seconds and len(times) < 100):
         start = time.perf_counter()
         fn()
         sync(device)
