@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import functools
 import hashlib
-import itertools
 import math
 import os
 import time
@@ -120,6 +119,15 @@ class Plan:
                 raise RuntimeError("inconsistent plan: no neighbour one step closer")
             remaining -= 1
         return torch.stack(route)
+
+
+def lattice_moves(n: int, reach: int, device: torch.device | str | None = None) -> Tensor:
+    """The moves ``{−reach … reach}^n`` without the zero move, ``((2 reach + 1)^n − 1, n)``
+    whole steps in lattice order (the last joint fastest): the order the compiled kernels
+    number them in (:mod:`arm_env.planning._bfs_kernel`)."""
+    offsets = torch.arange(-reach, reach + 1, device=device)
+    units = torch.cartesian_prod(*[offsets] * n).reshape(-1, n)
+    return units[units.abs().amax(1) > 0]
 
 
 def _resolution(sim: ArmSim, resolution: float | None, reach: int) -> float:
@@ -277,8 +285,7 @@ def plan_grid(
     clearance = torch.cat([sim.clearance(part) for part in states.split(chunk)])
     free = clearance > 0
 
-    moves = [v for v in itertools.product(range(-reach, reach + 1), repeat=n) if any(v)]
-    moves = torch.tensor(moves, device=sim.device)
+    moves = lattice_moves(n, reach, sim.device)
     allowed = torch.zeros(len(moves), states.shape[0], dtype=torch.bool, device=sim.device)
     lengths = torch.tensor(sim.params.lengths, dtype=torch.float64, device=sim.device)
     tolerance = sim.params.contact_tolerance
@@ -372,10 +379,7 @@ def _touches_goal(
     entry finds the lattice points that may (:func:`_moves_inside`) and the simulator's own
     test confirms them."""
     n = sim.n_joints
-    offsets = torch.arange(-points, points + 1, device=sim.device)
-    units = torch.cartesian_prod(*[offsets] * n).reshape(-1, n)
-    units = units[units.abs().amax(1) > 0]
-    box = units.to(sim.dtype) * (half / points)
+    box = lattice_moves(n, points, sim.device).to(sim.dtype) * (half / points)
     touches = sim.reached(q, goal) if q.shape[0] else torch.zeros(0, dtype=torch.bool)
     if q.device.type == "cpu":
         state, k = _moves_inside(sim, q, goal, box, points, half / points)
@@ -438,10 +442,7 @@ def _entry_moves(
 ) -> tuple[Tensor, Tensor]:
     """:func:`goal_entry` for every state of ``q``, tried."""
     n = sim.n_joints
-    offsets = torch.arange(-lattice, lattice + 1, device=sim.device)
-    units = torch.cartesian_prod(*[offsets] * n).reshape(-1, n)
-    units = units[units.abs().amax(1) > 0]
-    moves = units.to(sim.dtype) * (sim.max_step / lattice)
+    moves = lattice_moves(n, lattice, sim.device).to(sim.dtype) * (sim.max_step / lattice)
     found = torch.zeros(q.shape[0], dtype=torch.bool, device=sim.device)
     chosen = q.new_zeros(q.shape)
     rows = max(1, chunk // moves.shape[0]) if q.device.type != "cpu" else 1 << 16

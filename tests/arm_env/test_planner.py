@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from arm_env import ArmSim, from_text, wrap_angle
-from arm_env.planning.planner import plan
+from arm_env.planning.planner import lattice_moves, plan
 
 SMALL_MAP = "........\n...#....\n.G.#....\n........\n......##\n........\n........\n........\n"
 
@@ -224,3 +224,13 @@ def test_cached_grid_loads_what_it_built_and_builds_again_a_torn_or_forged_file(
     data["digest"] = _content_digest(data, _GRID_FIELDS)
     torch.save(data, path)
     assert torch.equal(cached_grid(sim, directory=tmp_path, reach=1).allowed, built.allowed)
+
+
+def test_lattice_moves_leave_out_only_the_zero_move_in_lattice_order():
+    moves = lattice_moves(3, 2)
+    assert moves.shape == (5**3 - 1, 3) and moves.dtype == torch.int64
+    assert bool(moves.abs().amax(1).gt(0).all()) and int(moves.abs().max()) == 2
+    # the last joint fastest: the rows read as base-5 numbers rise, skipping the middle one
+    number = ((moves + 2) * torch.tensor([25, 5, 1])).sum(1)
+    assert number.tolist() == [k for k in range(125) if k != 62]
+    assert lattice_moves(1, 1).tolist() == [[-1], [1]]
