@@ -655,12 +655,7 @@ class NNC(RuleText, Function):
                 indices_np,
             )  # fmt: skip
             return self._dense_where_loose(x, out, kept, per_row == 0)
-        node = torch.from_numpy(indices_np).to(device=x.device, dtype=torch.long)
-        row = torch.repeat_interleave(torch.arange(n, device=x.device), per_row)
-        dist2 = (x[row] - self.centers[node]).square().sum(-1)
-        logits = -dist2 / self.sigmas[node].square()
-        if self.mode == "mean":
-            logits = logits + self.counts[node].log()
+        row, node, logits = self._csr_logits(x, indptr_np, indices_np)
         out = x.new_zeros(n, self.out_features)
         if self.mode == "wta":
             # the winner: the most activated neighbour (σ-scaled), weighted with its count
@@ -677,29 +672,57 @@ class NNC(RuleText, Function):
             # the winner must lie within the cutoff of its own σ to be the dense winner
             loose = ~found | (best < -(self.cutoff**2))
         else:
-            # a softmax per row over its neighbours (and the bias), shifted by the row's max
-            top = x.new_full((n,), -torch.inf).scatter_reduce(0, row, logits, "amax")
-            top = torch.where(torch.isfinite(top), top, 0.0)
-            g = (logits - top[row]).exp()
-            total = x.new_zeros(n).index_add_(0, row, g)
+            g, total, top = self._csr_softmax(logits, row, n)
             numerator = out.index_add_(0, row, g[:, None] * self.values[node])
-            shifted_bias = self.bias * (-top).exp()
-            denominator = total + shifted_bias
-            out = numerator / torch.where(denominator > 0, denominator, 1.0)[:, None]
-            kept = total * top.exp()
+            out, kept = self._csr_outputs(numerator, total, top)
             loose = per_row == 0
         return self._dense_where_loose(x, out, kept, loose)
 
-    def _dense_where_loose(self, x: Tensor, out: Tensor, kept: Tensor, loose: Tensor) -> Tensor:
-        """The local outputs ``out``, summed over every node instead in the rows ``loose``
-        and in those whose neighbours' activation ``kept`` is too small for the left-out
-        nodes (each beyond ``cutoff · σ``) to be negligible."""
+    def _csr_logits(
+        self, x: Tensor, indptr: np.ndarray, indices: np.ndarray
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        """The neighbours of each query as CSR rows (``indptr``, ``indices``) → each entry's
+        query row, node and logit ``−d² / σ²`` (``+ log count`` in mode ``mean``)."""
+        per_row = torch.from_numpy(np.diff(indptr)).to(x.device)
+        node = torch.from_numpy(indices).to(device=x.device, dtype=torch.long)
+        row = torch.repeat_interleave(torch.arange(x.shape[0], device=x.device), per_row)
+        dist2 = (x[row] - self.centers[node]).square().sum(-1)
+        logits = -dist2 / self.sigmas[node].square()
+        if self.mode == "mean":
+            logits = logits + self.counts[node].log()
+        return row, node, logits
+
+    @staticmethod
+    def _csr_softmax(logits: Tensor, row: Tensor, n: int) -> tuple[Tensor, Tensor, Tensor]:
+        """A softmax per query row over its entries, shifted by the row's largest logit
+        ``top`` (0 where a row has none): each entry's ``exp(logit − top)``, each row's sum
+        of them, and ``top``."""
+        top = logits.new_full((n,), -torch.inf).scatter_reduce(0, row, logits, "amax")
+        top = torch.where(torch.isfinite(top), top, 0.0)
+        g = (logits - top[row]).exp()
+        return g, logits.new_zeros(n).index_add_(0, row, g), top
+
+    def _csr_outputs(self, numerator: Tensor, total: Tensor, top: Tensor) -> tuple[Tensor, Tensor]:
+        """Eq 2.11's quotient from a row's weighted sum ``numerator`` and weight ``total``
+        (both shifted by ``top``), the bias shifted alike; and the activation the row kept."""
+        denominator = total + self.bias * (-top).exp()
+        safe = torch.where(denominator > 0, denominator, 1.0)
+        out = numerator / (safe[:, None] if numerator.dim() == 2 else safe)
+        return out, total * top.exp()
+
+    def _dense_where_loose(
+        self, x: Tensor, out: Tensor, kept: Tensor, loose: Tensor, dense=None
+    ) -> Tensor:
+        """The local outputs ``out``, summed over every node instead (``dense(rows)``, by
+        default :meth:`forward_dense` of those rows' queries) in the rows ``loose`` and in
+        those whose neighbours' activation ``kept`` is too small for the left-out nodes
+        (each beyond ``cutoff · σ``) to be negligible."""
         weight = float(self.counts.sum()) if self.mode == "mean" else float(self.n_nodes)
         left_out = weight * float(np.exp(-(self.cutoff**2)))
         loose = loose | (2 * left_out > self.LOCAL_TOLERANCE * (kept + self.bias))
         if bool(loose.any()):
             rows = loose.nonzero().squeeze(1)
-            out[rows] = self.forward_dense(x[rows])
+            out[rows] = self.forward_dense(x[rows]) if dense is None else dense(rows)
         return out
 
     def forward_columns(self, x: Tensor, values: Tensor, column: Tensor) -> Tensor:
@@ -727,30 +750,14 @@ class NNC(RuleText, Function):
         with torch.no_grad():
             if self.cutoff is None or x.device.type != "cpu" or n == 0:
                 return self._dense_columns(x, values, column)
-            search = self._search()
-            indptr_np, indices_np = search.rows(x.detach().cpu().contiguous().numpy())
-            indptr = torch.from_numpy(indptr_np).to(x.device)
-            per_row = indptr[1:] - indptr[:-1]
-            node = torch.from_numpy(indices_np).to(device=x.device, dtype=torch.long)
-            row = torch.repeat_interleave(torch.arange(n, device=x.device), per_row)
-            logits = -(x[row] - self.centers[node]).square().sum(-1) / self.sigmas[node].square()
-            if self.mode == "mean":
-                logits = logits + self.counts[node].log()
-            top = x.new_full((n,), -torch.inf).scatter_reduce(0, row, logits, "amax")
-            top = torch.where(torch.isfinite(top), top, 0.0)
-            g = (logits - top[row]).exp()
-            total = x.new_zeros(n).index_add_(0, row, g)
+            indptr, indices = self._search().rows(x.detach().cpu().contiguous().numpy())
+            row, node, logits = self._csr_logits(x, indptr, indices)
+            g, total, top = self._csr_softmax(logits, row, n)
             numerator = x.new_zeros(n).index_add_(0, row, g * values[node, column[row]])
-            denominator = total + self.bias * (-top).exp()
-            out = numerator / torch.where(denominator > 0, denominator, 1.0)
-            kept = total * top.exp()
-            weight = float(self.counts.sum()) if self.mode == "mean" else float(m)
-            left_out = weight * float(np.exp(-(self.cutoff**2)))
-            loose = (per_row == 0) | (2 * left_out > self.LOCAL_TOLERANCE * (kept + self.bias))
-            if bool(loose.any()):
-                rows = loose.nonzero().squeeze(1)
-                out[rows] = self._dense_columns(x[rows], values, column[rows])
-            return out
+            out, kept = self._csr_outputs(numerator, total, top)
+            empty = torch.from_numpy(np.diff(indptr) == 0).to(x.device)
+            dense = lambda rows: self._dense_columns(x[rows], values, column[rows])  # noqa: E731
+            return self._dense_where_loose(x, out, kept, empty, dense)
 
     def _dense_columns(self, x: Tensor, values: Tensor, column: Tensor) -> Tensor:
         """:meth:`forward_columns` over every node, in blocks of rows."""
