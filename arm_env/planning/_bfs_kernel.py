@@ -103,23 +103,23 @@ def bfs(goal, allowed, moves, free, entry=None, needed=None, extra=2):
 
 
 @njit(cache=True)
-def _inside_row(s, q, lengths, lattice, turns, left, top, margin, at, out):  # pragma: no cover
+def _inside_row(s, q, lengths, lattice, step, turns, left, top, margin, at, out):  # noqa: E501  # pragma: no cover
     """State ``q[s]``: the moves of the lattice ``{−lattice … lattice}^n`` (without the zero
     move; index ``k`` in lattice order, the last joint fastest) that might put the tip
     within ``margin`` of the goal's square ``[left, left + 1] × [top − 1, top]``; counted,
     or (``at >= 0``) written to ``out[at:]``.
 
     The segments' absolute angles move by whole multiples of the lattice step, so the
-    state's segment vectors are tabled once per multiple (``turns``: each multiple's cosine
-    and sine) and a move costs additions only.  Whole families of moves are dismissed
-    together: those sharing the first joint's turn where the tip with the other joints
-    unturned lies farther from the square than the others can move it, and those sharing
-    every joint's turn but the last where the tip lies farther than the last segment's arc
-    (a chord is at most its arc)."""
+    state's segment vectors are tabled once per multiple (``turns``: the cosine and sine of
+    each multiple of ``step``) and a move costs additions only.  Whole families of moves are
+    dismissed together: those sharing the first joint's turn where the tip with the other
+    joints unturned lies farther from the square than the others can move it, and those
+    sharing every joint's turn but the last where the tip lies farther than the last
+    segment's arc (a chord is at most its arc)."""
     n = q.shape[1]
     side = 2 * lattice + 1
     reach = (turns.shape[0] - 1) // 2
-    step = abs(np.arctan2(turns[reach + 1, 1], turns[reach + 1, 0]))
+    step = abs(step)
     table = np.empty((n, turns.shape[0], 2))
     phi = 0.0
     for i in range(n):
@@ -190,19 +190,19 @@ def _inside_row(s, q, lengths, lattice, turns, left, top, margin, at, out):  # p
 
 
 @njit(cache=True)
-def inside_serial(q, lengths, lattice, turns, left, top, margin, starts, out):  # pragma: no cover
+def inside_serial(q, lengths, lattice, step, turns, left, top, margin, starts, out):  # noqa: E501  # pragma: no cover
     for s in range(q.shape[0]):
         at = starts[s] if starts.shape[0] else -1
-        count = _inside_row(s, q, lengths, lattice, turns, left, top, margin, at, out)
+        count = _inside_row(s, q, lengths, lattice, step, turns, left, top, margin, at, out)
         if not starts.shape[0]:
             out[s] = count
 
 
 @njit(cache=True, parallel=True)
-def inside_parallel(q, lengths, lattice, turns, left, top, margin, starts, out):  # noqa: E501  # pragma: no cover
+def inside_parallel(q, lengths, lattice, step, turns, left, top, margin, starts, out):  # noqa: E501  # pragma: no cover
     for s in prange(q.shape[0]):
         at = starts[s] if starts.shape[0] else -1
-        count = _inside_row(s, q, lengths, lattice, turns, left, top, margin, at, out)
+        count = _inside_row(s, q, lengths, lattice, step, turns, left, top, margin, at, out)
         if not starts.shape[0]:
             out[s] = count
 
@@ -224,7 +224,7 @@ def inside_pairs(q, lengths, lattice, step, left, top, margin=1e-9):
     angle = np.arange(-reach, reach + 1) * float(step)
     turns = np.ascontiguousarray(np.stack([np.cos(angle), np.sin(angle)], 1))
     lengths = np.ascontiguousarray(lengths, dtype=np.float64)
-    args = (q, lengths, int(lattice), turns, float(left), float(top), float(margin))
+    args = (q, lengths, int(lattice), float(step), turns, float(left), float(top), float(margin))
     counts = np.zeros(q.shape[0], dtype=np.int64)
     with LOCK:
         parallel = use_threads(threads() if q.shape[0] >= 256 else 1)
