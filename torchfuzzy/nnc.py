@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import functools
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import torch
@@ -711,7 +711,12 @@ class NNC(RuleText, Function):
         return out, total * top.exp()
 
     def _dense_where_loose(
-        self, x: Tensor, out: Tensor, kept: Tensor, loose: Tensor, dense=None
+        self,
+        x: Tensor,
+        out: Tensor,
+        kept: Tensor,
+        loose: Tensor,
+        dense: Callable[[Tensor], Tensor] | None = None,
     ) -> Tensor:
         """The local outputs ``out``, summed over every node instead (``dense(rows)``, by
         default :meth:`forward_dense` of those rows' queries) in the rows ``loose`` and in
