@@ -655,7 +655,7 @@ class NNC(RuleText, Function):
                 indices_np,
             )  # fmt: skip
             return self._dense_where_loose(x, out, kept, per_row == 0)
-        row, node, logits = self._csr_logits(x, indptr_np, indices_np)
+        row, node, logits = self._csr_logits(x, per_row, indices_np)
         out = x.new_zeros(n, self.out_features)
         if self.mode == "wta":
             # the winner: the most activated neighbour (σ-scaled), weighted with its count
@@ -679,11 +679,11 @@ class NNC(RuleText, Function):
         return self._dense_where_loose(x, out, kept, loose)
 
     def _csr_logits(
-        self, x: Tensor, indptr: np.ndarray, indices: np.ndarray
+        self, x: Tensor, per_row: Tensor, indices: np.ndarray
     ) -> tuple[Tensor, Tensor, Tensor]:
-        """The neighbours of each query as CSR rows (``indptr``, ``indices``) → each entry's
-        query row, node and logit ``−d² / σ²`` (``+ log count`` in mode ``mean``)."""
-        per_row = torch.from_numpy(np.diff(indptr)).to(x.device)
+        """The neighbours of each query as CSR rows (``per_row`` neighbours each, their
+        nodes ``indices``) → each entry's query row, node and logit ``−d² / σ²`` (``+ log
+        count`` in mode ``mean``)."""
         node = torch.from_numpy(indices).to(device=x.device, dtype=torch.long)
         row = torch.repeat_interleave(torch.arange(x.shape[0], device=x.device), per_row)
         dist2 = (x[row] - self.centers[node]).square().sum(-1)
@@ -756,13 +756,13 @@ class NNC(RuleText, Function):
             if self.cutoff is None or x.device.type != "cpu" or n == 0:
                 return self._dense_columns(x, values, column)
             indptr, indices = self._search().rows(x.detach().cpu().contiguous().numpy())
-            row, node, logits = self._csr_logits(x, indptr, indices)
+            per_row = torch.from_numpy(np.diff(indptr)).to(x.device)
+            row, node, logits = self._csr_logits(x, per_row, indices)
             g, total, top = self._csr_softmax(logits, row, n)
             numerator = x.new_zeros(n).index_add_(0, row, g * values[node, column[row]])
             out, kept = self._csr_outputs(numerator, total, top)
-            empty = torch.from_numpy(np.diff(indptr) == 0).to(x.device)
             dense = lambda rows: self._dense_columns(x[rows], values, column[rows])  # noqa: E731
-            return self._dense_where_loose(x, out, kept, empty, dense)
+            return self._dense_where_loose(x, out, kept, per_row == 0, dense)
 
     def _dense_columns(self, x: Tensor, values: Tensor, column: Tensor) -> Tensor:
         """:meth:`forward_columns` over every node, in blocks of rows."""
