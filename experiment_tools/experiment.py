@@ -10,13 +10,18 @@ which rank it is."""
 from __future__ import annotations
 
 import argparse
+import atexit
 import dataclasses
 import hashlib
 import json
 import math
+import multiprocessing
 import os
 import re
+import runpy
 import subprocess
+import sys
+import tempfile
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -558,19 +563,78 @@ def row_jobs(jobs: int, world: World) -> tuple[int, int | None]:
     return jobs, max(1, (os.cpu_count() or 1) // jobs)
 
 
+#: what every row's script imports: loaded once, in the server a row's process is forked
+#: from, instead of by each row's new interpreter (about 2.5 s a row, importing torch and the
+#: project; a comparison runs 20 rows)
+ROW_IMPORTS = ["experiment_tools.threads", "experiment_tools.arm_runs"]
+
+
 def run_script(
     argv: list[str], summary_json: Path, name: str, threads: int | None = None
 ) -> dict[str, Any]:
     """Run a training script as a process of its own (without torchrun's variables: it is
     a job of its own; ``threads``: its ``OMP_NUM_THREADS``) and return the summary it wrote
-    to ``summary_json``."""
+    to ``summary_json``.  ``argv`` is its command line, ``[sys.executable, script, ...]``.
+
+    Where the platform has it (POSIX), the process is forked from multiprocessing's fork
+    server, which has imported :data:`ROW_IMPORTS` once; it runs the script as
+    ``python script ...`` would (:func:`_script_process`).  Elsewhere, a new interpreter."""
     env = single_process_env()
     if threads is not None:
         env["OMP_NUM_THREADS"] = str(threads)
-    done = subprocess.run(argv, capture_output=True, text=True, env=env)
-    if done.returncode != 0:
-        raise SystemExit(f"{name} failed:\n{done.stderr[-3000:]}")
+    if argv[0] == sys.executable and "forkserver" in multiprocessing.get_all_start_methods():
+        status, stderr = _run_forked(argv[1:], env)
+    else:
+        done = subprocess.run(argv, capture_output=True, text=True, env=env)
+        status, stderr = done.returncode, done.stderr
+    if status != 0:
+        raise SystemExit(f"{name} failed (status {status}):\n{stderr[-3000:]}")
     return json.loads(Path(summary_json).read_text())
+
+
+def _run_forked(args: list[str], env: dict[str, str]) -> tuple[int, str]:
+    """``python *args`` in a process forked from the row server: its exit status (negative:
+    the signal that ended it, as :mod:`subprocess` has it) and its stderr."""
+    context = multiprocessing.get_context("forkserver")
+    context.set_forkserver_preload(ROW_IMPORTS)  # read when the server starts (the first row)
+    descriptor, stderr_path = tempfile.mkstemp(prefix="row-", suffix=".stderr")
+    os.close(descriptor)
+    try:
+        process = context.Process(
+            target=_script_process, args=(args, env, os.getcwd(), stderr_path), name=args[0]
+        )
+        process.start()
+        process.join()
+        return process.exitcode, Path(stderr_path).read_text(errors="replace")
+    finally:
+        os.unlink(stderr_path)
+
+
+def _script_process(args: list[str], env: dict[str, str], cwd: str, stderr_path: str) -> None:
+    """The body of a row's process: the script ``args[0]`` run as ``python *args`` runs it.
+
+    The server imported torch with its own environment, so what a new interpreter would
+    take from ``env`` at start is set here: the environment itself, ``OMP_NUM_THREADS``
+    as the thread count (:func:`set_threads`: OpenMP read the variable when torch loaded),
+    ``sys.argv`` and the script's folder first on ``sys.path``.  Stdout is discarded and
+    stderr goes to ``stderr_path``; the exit handlers run at the end, as the interpreter's
+    would (multiprocessing's children skip them: a run folder's lock is released by one).
+    A ``SystemExit`` gives the status, any other exception status 1 and its traceback."""
+    os.environ.clear()
+    os.environ.update(env)
+    os.chdir(cwd)
+    with open(os.devnull, "w") as null, open(stderr_path, "w") as stderr:
+        os.dup2(null.fileno(), sys.stdout.fileno())
+        os.dup2(stderr.fileno(), sys.stderr.fileno())
+    if "OMP_NUM_THREADS" in env:
+        set_threads(int(env["OMP_NUM_THREADS"]))
+    script = args[0]
+    sys.argv = list(args)
+    sys.path.insert(0, str(Path(script).resolve().parent))
+    try:
+        runpy.run_path(script, run_name="__main__")
+    finally:
+        atexit._run_exitfuncs()
 
 
 def run_main(main: Callable[[], None]) -> None:

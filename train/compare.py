@@ -17,7 +17,9 @@ holds nothing the scripts do not.  ``--map`` takes any map file; nothing is tune
 
 Under ``torchrun --nproc-per-node N`` the ranks explore the blocks of the shared exploration
 together, then take the controllers from one queue (the online learners, the longest, first),
-each run as a process of its own; rank 0 writes the table.  Without ``torchrun`` the rows run
+each run as a process of its own (forked from a server that imported torch and the project
+once: a row starts in a fraction of a second, not the 2.5 s of a new interpreter); rank 0
+writes the table.  Without ``torchrun`` the rows run
 ``--jobs`` at a time (default one per core, each with its share of the threads).  Every
 finished row is saved under ``RUN_DIR/rows/`` and the exploration's blocks under
 ``RUN_DIR/exploration-checkpoints/``: ``--resume RUN_DIR`` (same settings) finishes a killed
@@ -88,11 +90,12 @@ OWN_DATA = ("adhdp.py", "ppo.py", "ompl_control.py")
 #: (2 cores, two rows at a time, one thread each); a row not listed goes last.  Only the
 #: order depends on it, never a row's result
 ROW_SECONDS = {
-    "ppo": 405, "adhdp-stable": 220, "adhdp-paper": 59, "evaluator-td-anfis": 43,
-    "evaluator-nnc-antq-walls-dream": 42, "evaluator-td-mlp": 31, "evaluator-td-ffn": 27,
-    "evaluator-td-rbf": 21, "global-rbf": 16, "evaluator-nnc": 12, "local-ffn": 12, "ompl": 11,
-    "global-nnc": 8, "evaluator-nnc-biased": 7, "evaluator-nnc-antq": 7, "global-nnc-wta": 7,
-    "evaluator-nnc-antq-walls": 7, "global-mlp": 4, "evaluator-exact": 4, "local-flc": 3,
+    "ppo": 353, "adhdp-stable": 201, "adhdp-paper": 48, "evaluator-td-anfis": 42,
+    "evaluator-td-ffn": 42, "evaluator-nnc-antq-walls-dream": 35, "evaluator-td-rbf": 35,
+    "evaluator-td-mlp": 25, "global-rbf": 16, "evaluator-nnc": 12, "local-ffn": 12,
+    "ompl": 12, "global-nnc": 8, "global-nnc-wta": 7, "evaluator-nnc-antq": 6,
+    "evaluator-nnc-antq-walls": 5, "evaluator-nnc-biased": 5, "global-mlp": 4,
+    "evaluator-exact": 3, "local-flc": 2,
 }  # fmt: skip
 COLUMNS = (
     "success_rate",

@@ -110,6 +110,53 @@ def test_set_threads_sets_torchs_threads_and_refuses_nonsense():
             set_threads(bad)
 
 
+_ROW = """
+import atexit, json, os, sys
+import torch
+summary, mark = sys.argv[1:]
+atexit.register(lambda: open(mark, "w").write("exit handlers ran"))
+print("a line to stdout")
+with open(summary, "w") as file:
+    json.dump({"name": __name__, "argv": sys.argv, "path0": sys.path[0], "cwd": os.getcwd(),
+               "threads": torch.get_num_threads(), "omp": os.environ.get("OMP_NUM_THREADS"),
+               "rank": os.environ.get("RANK"), "pid": os.getpid()}, file)
+"""
+
+
+def test_a_row_runs_as_python_would_run_its_script(tmp_path, monkeypatch):
+    """run_script forks a table's row from a server that imported torch: the script still
+    sees its own command line, folder, environment and thread count, and its exit
+    handlers run."""
+    import os
+
+    from experiment_tools.experiment import run_script
+
+    script = tmp_path / "scripts" / "row.py"
+    script.parent.mkdir()
+    script.write_text(_ROW)
+    monkeypatch.setenv("RANK", "3")  # torchrun's variables are not a row's
+    monkeypatch.chdir(tmp_path)
+    args = [str(script), str(tmp_path / "summary.json"), str(tmp_path / "mark")]
+    summary = run_script([sys.executable, *args], tmp_path / "summary.json", "row", threads=1)
+    assert summary["name"] == "__main__" and summary["argv"] == args
+    assert summary["path0"] == str(script.parent.resolve()) and summary["cwd"] == str(tmp_path)
+    assert summary["threads"] == 1 and summary["omp"] == "1" and summary["rank"] is None
+    assert summary["pid"] != os.getpid()
+    assert (tmp_path / "mark").read_text() == "exit handlers ran"
+
+
+def test_a_failed_row_fails_with_its_message_or_traceback(tmp_path):
+    from experiment_tools.experiment import run_script
+
+    refused, crashed = tmp_path / "refused.py", tmp_path / "crashed.py"
+    refused.write_text("raise SystemExit('error: no map named moon')")
+    crashed.write_text("import sys\nprint('on the way', file=sys.stderr)\n1 / 0")
+    with pytest.raises(SystemExit, match=r"moon failed \(status 1\):\nerror: no map named moon"):
+        run_script([sys.executable, str(refused)], tmp_path / "none.json", "moon")
+    with pytest.raises(SystemExit, match=r"(?s)status 1.*on the way.*ZeroDivisionError"):
+        run_script([sys.executable, str(crashed)], tmp_path / "none.json", "crash")
+
+
 def test_a_scripts_critic_options_are_the_configs_own(monkeypatch, tmp_path):
     """evaluator_control's command line is built from ArmCriticConfig (options_of): the same
     defaults and checks; the config refuses what the command line refuses; a tuple option
