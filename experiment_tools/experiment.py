@@ -563,10 +563,10 @@ def row_jobs(jobs: int, world: World) -> tuple[int, int | None]:
     return jobs, max(1, (os.cpu_count() or 1) // jobs)
 
 
-#: what every row's script imports: loaded once, in the server a row's process is forked
-#: from, instead of by each row's new interpreter (about 2.5 s a row, importing torch and the
-#: project; a comparison runs 20 rows)
-ROW_IMPORTS = ["experiment_tools.threads", "experiment_tools.arm_runs"]
+#: what every row's script needs before it starts: loaded once, in the server a row's
+#: process is forked from, instead of by each row's new interpreter (about 3 s a row: torch,
+#: the project, numba's compiler; a comparison runs 20 rows)
+ROW_IMPORTS = ["experiment_tools.row_server"]
 
 
 def run_script(
