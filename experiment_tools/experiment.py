@@ -563,9 +563,8 @@ def row_jobs(jobs: int, world: World) -> tuple[int, int | None]:
     return jobs, max(1, (os.cpu_count() or 1) // jobs)
 
 
-#: what every row's script needs before it starts: loaded once, in the server a row's
-#: process is forked from, instead of by each row's new interpreter (about 3 s a row: torch,
-#: the project, numba's compiler; a comparison runs 20 rows)
+#: the modules the row server imports when it starts (what they load, and why:
+#: :mod:`experiment_tools.row_server`)
 ROW_IMPORTS = ["experiment_tools.row_server"]
 
 

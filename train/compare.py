@@ -17,11 +17,10 @@ holds nothing the scripts do not.  ``--map`` takes any map file; nothing is tune
 
 Under ``torchrun --nproc-per-node N`` the ranks explore the blocks of the shared exploration
 together, then take the controllers from one queue (the online learners, the longest, first),
-each run as a process of its own (forked from a server that imported torch and the project
-once: a row starts in a fraction of a second, not the 2.5 s of a new interpreter); rank 0
-writes the table.  Without ``torchrun`` the rows run
-``--jobs`` at a time (default one per core, each with its share of the threads).  Every
-finished row is saved under ``RUN_DIR/rows/`` and the exploration's blocks under
+each run as a process of its own (``run_script``: forked from a server that imported torch
+and the project once); rank 0 writes the table.  Without ``torchrun`` the rows run ``--jobs``
+at a time (default one per core, each with its share of the threads).  Every finished row is
+saved under ``RUN_DIR/rows/`` and the exploration's blocks under
 ``RUN_DIR/exploration-checkpoints/``: ``--resume RUN_DIR`` (same settings) finishes a killed
 comparison without redoing them.
 """
